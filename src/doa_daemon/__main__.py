@@ -1,0 +1,3 @@
+from doa_daemon.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,493 @@
+"""The daemon's configuration: one typed, validated structure loaded from TOML.
+
+Every number the pipeline uses is a field here, with the letter's value as the
+default (Mandaokar and Rinner, sections IV and V). A TOML file overrides any
+subset; an unknown key, a wrong type or an out-of-range value is rejected with
+the file, the dotted key and the reason (:class:`~doa_daemon.errors.ConfigError`).
+
+    cfg = load_config("doa.toml")      # or load_config(None) for the defaults
+    cfg.detection.eps_m                # 0.5
+    print(to_toml(cfg))                # the effective configuration, re-loadable
+
+Sections mirror the domain: ``radar`` (ports, wire format), ``mounting`` (radar
+on the vehicle), ``detection``, ``tracker``, ``avoidance``, ``bounds`` (section III
+analysis defaults), ``px4`` (the vehicle link) and ``daemon`` (process wiring).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+import typing
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from doa_daemon.errors import ConfigError
+
+__all__ = [
+    "AvoidanceConfig",
+    "BoundsConfig",
+    "Config",
+    "DaemonConfig",
+    "DetectionConfig",
+    "MountingConfig",
+    "Px4Config",
+    "RadarConfig",
+    "TrackerConfig",
+    "config_from_mapping",
+    "load_config",
+    "to_toml",
+]
+
+
+def param(default: Any, doc: str, *, unit: str = "", ge: float | None = None,
+          gt: float | None = None, le: float | None = None, lt: float | None = None,
+          choices: tuple[str, ...] | None = None, length: int | None = None) -> Any:
+    """A config field: its default, what it is, its unit and its admissible range.
+
+    Bounds apply to a number, or to every number of a (nested) tuple; ``length``
+    fixes the length of a tuple; ``choices`` lists the admissible strings.
+    """
+    meta = {"doc": doc, "unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt,
+            "choices": choices, "length": length}
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- radar
+@dataclass(frozen=True)
+class RadarConfig:
+    """The TI radar's two UARTs and its data-port wire format (paper IV-A)."""
+
+    cli_port: str = param("/dev/ttyACM0", "configuration (CLI) UART device")
+    cli_baud: int = param(115200, "CLI port baud rate", unit="bit/s", gt=0)
+    data_port: str = param("/dev/ttyACM1", "data UART device (TLV frames)")
+    data_baud: int = param(3125000, "data port baud rate; AWR294x MCU+ SDK >= 4.4 uses "
+                           "3,125,000, older SDKs 852,272, xWR18xx/68xx 921,600",
+                           unit="bit/s", gt=0)
+    profile_cfg: str = param("", "radar .cfg sent over the CLI port at start "
+                             "(empty: the radar is configured by someone else)")
+    configure_on_start: bool = param(False, "send profile_cfg to the radar when the daemon starts")
+    command_timeout_s: float = param(2.0, "longest wait for a CLI line's 'Done'", unit="s", gt=0)
+    dialect: str = param("auto", "data-port header dialect, or 'auto' to detect it from the stream",
+                         choices=("auto", "sdk1", "sdk3", "area_scanner_44",
+                                  "people_counting_48", "overhead_52"))
+    max_points: int = param(256, "points held per frame (buffer size); more are counted and "
+                            "dropped", ge=1, le=65535)
+    max_frame_bytes: int = param(65536, "largest frame accepted; a longer totalPacketLen is "
+                                 "treated as corruption", unit="B", ge=64, le=1 << 24)
+    max_tlvs: int = param(64, "most TLVs per frame before the header is treated as corrupt",
+                          ge=1, le=4096)
+    frame_period_s: float = param(0.010, "radar frame period T_f (paper IV-A: 10 ms)",
+                                  unit="s", gt=0)
+    sdk1_velocity_resolution_mps: float = param(
+        0.295, "Doppler bin width used to turn SDK 1.x Q-format dopplerIdx into m/s "
+        "(the paper profile's delta-v)", unit="m/s", gt=0)
+
+
+@dataclass(frozen=True)
+class MountingConfig:
+    """Where the radar sits on the vehicle.
+
+    Radar frame (TI): x across (azimuth, right), y along boresight, z up.
+    Body frame: FRD (x forward, y right, z down), as PX4. A point p_r in the radar
+    frame is p_b = R_br p_r + t_b in the body frame.
+    """
+
+    rotation_body_from_radar: tuple[tuple[float, ...], ...] = param(
+        ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0)),
+        "R_br, rows of the 3x3 rotation taking radar-frame vectors to the body frame "
+        "(default: facing forward, upright)", ge=-1.0, le=1.0, length=3)
+    offset_body_m: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0), "t_b, the radar's origin in the body frame", unit="m", length=3)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        rot = self.rotation_body_from_radar
+        if any(len(row) != 3 for row in rot):
+            yield "rotation_body_from_radar", "must be 3 rows of 3 numbers"
+            return
+        for i in range(3):
+            for j in range(3):
+                dot = sum(rot[k][i] * rot[k][j] for k in range(3))
+                if abs(dot - (1.0 if i == j else 0.0)) > 1e-6:
+                    yield "rotation_body_from_radar", "is not orthonormal (R^T R != I)"
+                    return
+        det = (rot[0][0] * (rot[1][1] * rot[2][2] - rot[1][2] * rot[2][1])
+               - rot[0][1] * (rot[1][0] * rot[2][2] - rot[1][2] * rot[2][0])
+               + rot[0][2] * (rot[1][0] * rot[2][1] - rot[1][1] * rot[2][0]))
+        if det < 0:
+            yield "rotation_body_from_radar", "is a reflection (det = -1), not a rotation"
+
+
+# ----------------------------------------------------------------------- detection
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Dynamic filter, sliding window, DBSCAN and candidate boxes (paper IV-B, V)."""
+
+    dynamic_threshold_mps: float = param(
+        0.5, "a point is dynamic when its ego-compensated |radial velocity| reaches this",
+        unit="m/s", ge=0)
+    window_frames: int = param(1, "sliding window W of frames of dynamic points", ge=1, le=64)
+    eps_m: float = param(0.5, "DBSCAN neighbourhood radius epsilon", unit="m", gt=0)
+    min_points: int = param(2, "DBSCAN minPts, counting the point itself (scikit-learn's "
+                            "min_samples)", ge=1)
+    cluster_axes: str = param("xyz", "coordinates DBSCAN measures distance on",
+                              choices=("xyz", "xy", "xz", "yz"))
+    brute_force_max_points: int = param(
+        96, "below this many points DBSCAN searches neighbours by brute force, above it on "
+        "a grid", ge=1)
+    max_window_points: int = param(1024, "points held by the sliding window (buffer size)",
+                                   ge=1)
+    max_candidates: int = param(32, "obstacle candidates per frame (buffer size)", ge=1)
+    max_range_m: float = param(15.0, "points beyond this range are ignored (paper IV-A: "
+                               "detection considered up to 15 m)", unit="m", gt=0)
+    min_range_m: float = param(0.2, "points nearer than this are ignored (antenna leakage)",
+                               unit="m", ge=0)
+    range_resolution_m: float = param(0.23, "delta-R of the radar profile (paper eq. 5); "
+                                      "range std = delta-R / sqrt(12)", unit="m", gt=0)
+    angle_std_rad: float = param(0.26, "std of a point's azimuth/elevation (about 15 deg "
+                                 "angular resolution of 3TX x 4RX)", unit="rad", gt=0)
+    velocity_resolution_mps: float = param(0.295, "delta-v of the radar profile (paper eq. 3)",
+                                           unit="m/s", gt=0)
+    min_full_velocity_span_rad: float = param(
+        0.35, "least angular spread of a cluster's lines of sight for a least-squares "
+        "full-velocity estimate", unit="rad", gt=0)
+    cross_range_velocity_std_mps: float = param(
+        10.0, "std given to the unobserved velocity components of a radial-only candidate",
+        unit="m/s", gt=0)
+
+
+# ------------------------------------------------------------------------- tracker
+@dataclass(frozen=True)
+class TrackerConfig:
+    """SAFE-IMM with CV/CA models and GNN association (paper IV-C; SAFE-IMM's code)."""
+
+    max_tracks: int = param(16, "tracks held (buffer size)", ge=1, le=256)
+    q_cv: float = param(0.5, "CV white-acceleration spectral density q", unit="m^2/s^3", gt=0)
+    q_ca: float = param(0.2, "CA white-jerk spectral density q", unit="m^2/s^5", gt=0)
+    init_pos_var_m2: float = param(4.0, "initial position variance (x, y)", unit="m^2", gt=0)
+    init_vel_var_m2ps2: float = param(25.0, "initial velocity variance (x, y)",
+                                      unit="m^2/s^2", gt=0)
+    init_acc_var_m2ps4: float = param(25.0, "initial acceleration variance (CA, x, y)",
+                                      unit="m^2/s^4", gt=0)
+    init_z_var: tuple[float, ...] = param((9.0, 36.0, 36.0), "initial variances of z, vz, az",
+                                          gt=0, length=3)
+    transition: tuple[tuple[float, ...], ...] = param(
+        ((0.992, 0.008), (0.015, 0.985)), "Markov mode transition matrix [CV, CA]",
+        ge=0, le=1, length=2)
+    initial_mode_prob: tuple[float, ...] = param((0.9, 0.1), "initial [CV, CA] probabilities",
+                                                 ge=0, le=1, length=2)
+    model_gate_probability: float = param(0.999, "per-model NIS gate: chi-square quantile",
+                                          gt=0, lt=1)
+    association_gate_probability: float = param(0.999, "GNN gate: chi-square quantile of the "
+                                                "Mahalanobis cost", gt=0, lt=1)
+    safe_bound_m: float = param(0.5, "SAFE gate: output the winning model only while the "
+                                "drift bound B stays below this", unit="m", gt=0)
+    safe_dominance: float = param(0.9, "SAFE gate: least probability of the winning model",
+                                  gt=0.5, lt=1)
+    ca_mixing_acc_var_m2ps4: float = param(
+        25.0, "variance given to the acceleration CV lacks when mixed into CA",
+        unit="m^2/s^4", gt=0)
+    confirm_hits: int = param(1, "hits that confirm a track (paper: 1)", ge=1)
+    delete_misses: int = param(5, "consecutive misses that delete a track (paper: 5)", ge=1)
+    max_dt_s: float = param(0.5, "longest prediction step; a longer gap resets the track",
+                            unit="s", gt=0)
+    covariance_ridge: float = param(1e-9, "ridge added before a Cholesky factorisation", gt=0)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        for i, row in enumerate(self.transition):
+            if len(row) != 2:
+                yield "transition", f"row {i} must have 2 entries"
+            elif abs(sum(row) - 1.0) > 1e-9:
+                yield "transition", f"row {i} sums to {sum(row)}, not 1"
+        if abs(sum(self.initial_mode_prob) - 1.0) > 1e-9:
+            yield "initial_mode_prob", f"sums to {sum(self.initial_mode_prob)}, not 1"
+
+
+# ----------------------------------------------------------------------- avoidance
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """DR-ACBF: DR-CVaR trigger, acceleration barrier and projection (paper IV-D, V)."""
+
+    horizon_s: float = param(1.0, "prediction horizon H", unit="s", gt=0)
+    r_ego_m: float = param(0.5, "radius of the UAV", unit="m", gt=0)
+    r_obstacle_m: float = param(0.3, "radius of the obstacle", unit="m", gt=0)
+    a_max_mps2: float = param(15.0, "maximum UAV acceleration a (actuator box |a| <= a_max)",
+                              unit="m/s^2", gt=0)
+    v_max_mps: float = param(7.0, "maximum ego velocity", unit="m/s", gt=0)
+    alpha_total: float = param(0.15, "total risk budget, split over the obstacles", gt=0, lt=1)
+    cvar_alpha: float = param(0.01, "CVaR risk sensitivity alpha", gt=0, lt=1)
+    wasserstein_radius: float = param(0.05, "Wasserstein ambiguity radius epsilon_wass",
+                                      unit="m", ge=0)
+    clearance_offset_m: float = param(1.0, "lateral clearance offset d_cl", unit="m", ge=0)
+    smd_lipschitz: float = param(1.5, "sliding-mode differentiator gamma (Lipschitz bound)",
+                                 gt=0)
+    smd_gains: tuple[float, ...] = param((4.0, 3.0, 2.0), "sliding-mode differentiator "
+                                         "gains (L0, L1, L2)", gt=0, length=3)
+    smd_regularisation: float = param(1e-2, "alpha_smd: epsilon of the smoothed sign "
+                                      "s / (|s| + eps)", gt=0)
+    projection_iterations: int = param(15, "Gauss-Southwell iteration budget", ge=1, le=1000)
+    projection_relaxation: float = param(1.0, "Gauss-Southwell relaxation factor", gt=0, lt=2)
+    projection_tolerance: float = param(1e-9, "projection feasibility tolerance epsilon_proj",
+                                        gt=0)
+    lateral_only: bool = param(True, "evade in the plane normal to the line of sight only "
+                               "(paper: space constraints)")
+    hold_min_s: float = param(0.3, "shortest manoeuvre hold t_min", unit="s", gt=0)
+    hold_max_s: float = param(2.0, "longest manoeuvre hold t_max", unit="s", gt=0)
+    reaction_latency_s: float = param(1.5, "tau: reaction latency used to predict the "
+                                      "obstacle for the DR-CVaR trigger", unit="s", ge=0)
+    prediction_step_s: float = param(0.1, "Delta: step of the trigger's prediction",
+                                     unit="s", gt=0)
+    actuation_delay_s: float = param(0.08, "vehicle dead time folded into the effective "
+                                     "clearance (paper t_r: 60-100 ms)", unit="s", ge=0)
+    cbf_k0: float = param(4.0, "second-order CBF gain k0 (h term)", unit="1/s^2", gt=0)
+    cbf_k1: float = param(4.0, "second-order CBF gain k1 (h-dot term)", unit="1/s", gt=0)
+
+    @property
+    def r_sum_m(self) -> float:
+        """R_sum = r_ego + r_obstacle (paper V: 0.8 m)."""
+        return self.r_ego_m + self.r_obstacle_m
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        if self.hold_min_s > self.hold_max_s:
+            yield "hold_min_s", f"{self.hold_min_s} exceeds hold_max_s {self.hold_max_s}"
+
+
+@dataclass(frozen=True)
+class BoundsConfig:
+    """Defaults of the section III analysis (`doa-daemon bounds`, paper Table I)."""
+
+    ranges_m: tuple[float, ...] = param((2.0, 4.0, 5.0, 8.0), "sensing ranges R", unit="m",
+                                        gt=0)
+    accelerations_mps2: tuple[float, ...] = param((10.0, 25.0, 50.0, 200.0),
+                                                  "lateral acceleration budgets a",
+                                                  unit="m/s^2", gt=0)
+    t_end_s: float = param(0.015, "end-to-end latency t_end = t_det + t_avoid "
+                           "(100 Hz sensing + 200 Hz control)", unit="s", ge=0)
+    r_sum_m: float = param(0.8, "aggregated radius R_sum", unit="m", gt=0)
+
+
+# ----------------------------------------------------------------------------- px4
+@dataclass(frozen=True)
+class Px4Config:
+    """The MAVLink link to PX4 and the setpoint stream (paper Fig. 3: 200 Hz)."""
+
+    connection: str = param("/dev/serial0,921600", "pymavlink connection: a serial device "
+                            "'DEVICE,BAUD' or 'udpin:HOST:PORT' / 'udpout:HOST:PORT'")
+    source_system: int = param(1, "our MAVLink system id (the vehicle's)", ge=1, le=255)
+    source_component: int = param(191, "our component id (MAV_COMP_ID_ONBOARD_COMPUTER)",
+                                  ge=1, le=255)
+    target_system: int = param(1, "the autopilot's system id", ge=1, le=255)
+    target_component: int = param(1, "the autopilot's component id", ge=0, le=255)
+    setpoint_rate_hz: float = param(200.0, "SET_POSITION_TARGET_LOCAL_NED stream rate",
+                                    unit="Hz", gt=2, le=1000)
+    heartbeat_timeout_s: float = param(3.0, "the link is lost when no vehicle HEARTBEAT "
+                                       "came for this long (PX4 sends 1 Hz)", unit="s", gt=0)
+    ego_timeout_s: float = param(0.2, "ego state older than this stops evasive output",
+                                 unit="s", gt=0)
+    allow_mode_switch: bool = param(False, "the daemon may request OFFBOARD itself")
+    nominal: str = param("hold", "nominal setpoint: hold the start position, or fly waypoints",
+                         choices=("hold", "waypoints"))
+    waypoints_ned_m: tuple[tuple[float, ...], ...] = param(
+        (), "waypoints in local NED for nominal = 'waypoints'", unit="m")
+    cruise_speed_mps: float = param(1.0, "speed limit along the waypoints", unit="m/s", gt=0)
+    waypoint_radius_m: float = param(0.3, "a waypoint is reached within this distance",
+                                     unit="m", gt=0)
+    ego_stream_rate_hz: float = param(100.0, "rate requested for LOCAL_POSITION_NED and "
+                                      "ATTITUDE_QUATERNION", unit="Hz", gt=0, le=500)
+    telemetry_period_s: float = param(1.0, "period of the latency histogram publication",
+                                      unit="s", gt=0)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        for i, wp in enumerate(self.waypoints_ned_m):
+            if len(wp) != 3:
+                yield "waypoints_ned_m", f"waypoint {i} must have 3 coordinates (N, E, D)"
+        if self.nominal == "waypoints" and not self.waypoints_ned_m:
+            yield "waypoints_ned_m", "nominal = 'waypoints' needs at least one waypoint"
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """Process wiring: logging, recording, fault handling."""
+
+    log_level: str = param("info", "structlog level",
+                           choices=("debug", "info", "warning", "error"))
+    record_dir: str = param("", "write a msgpack recording of every run here (empty: off)")
+    radar_silence_s: float = param(0.25, "no frame for this long raises the stalled-sensor "
+                                   "warning", unit="s", gt=0)
+    reopen_backoff_min_s: float = param(0.1, "first delay before reopening a lost serial port",
+                                        unit="s", gt=0)
+    reopen_backoff_max_s: float = param(5.0, "longest delay between reopen attempts",
+                                        unit="s", gt=0)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        if self.reopen_backoff_min_s > self.reopen_backoff_max_s:
+            yield "reopen_backoff_min_s", "exceeds reopen_backoff_max_s"
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; every section defaults to the paper's values."""
+
+    radar: RadarConfig = field(default_factory=RadarConfig)
+    mounting: MountingConfig = field(default_factory=MountingConfig)
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    avoidance: AvoidanceConfig = field(default_factory=AvoidanceConfig)
+    bounds: BoundsConfig = field(default_factory=BoundsConfig)
+    px4: Px4Config = field(default_factory=Px4Config)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+
+
+# ---------------------------------------------------------------------- machinery
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        return f"array of {_type_name(args[0])}"
+    return {float: "number", int: "integer", bool: "boolean", str: "string"}.get(tp, str(tp))
+
+
+def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
+    """Check ``value`` against the annotation ``tp``; return it in canonical form."""
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        inner = typing.get_args(tp)[0]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(source, key, f"expected {_type_name(tp)}, got "
+                              f"{type(value).__name__} {value!r}")
+        return tuple(_coerce(v, inner, f"{key}[{i}]", source) for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(source, key, f"expected a boolean, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(source, key, f"expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(source, key, f"expected a number, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            raise ConfigError(source, key, "NaN is not a value")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(source, key, f"expected a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config annotation {tp!r} for {key}")
+
+
+def _numbers(value: Any) -> Iterator[float]:
+    if isinstance(value, tuple):
+        for v in value:
+            yield from _numbers(v)
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        yield value
+
+
+def _check_field(value: Any, meta: Mapping[str, Any], key: str, source: str) -> None:
+    length = meta.get("length")
+    if length is not None and len(value) != length:
+        raise ConfigError(source, key, f"must have {length} entries, has {len(value)}")
+    choices = meta.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(source, key, f"{value!r} is not one of {', '.join(choices)}")
+    for v in _numbers(value):
+        if meta.get("ge") is not None and not v >= meta["ge"]:
+            raise ConfigError(source, key, f"{v} is below the minimum {meta['ge']}")
+        if meta.get("gt") is not None and not v > meta["gt"]:
+            raise ConfigError(source, key, f"{v} must be greater than {meta['gt']}")
+        if meta.get("le") is not None and not v <= meta["le"]:
+            raise ConfigError(source, key, f"{v} is above the maximum {meta['le']}")
+        if meta.get("lt") is not None and not v < meta["lt"]:
+            raise ConfigError(source, key, f"{v} must be less than {meta['lt']}")
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str, source: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, prefix, f"expected a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(source, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                          f"unknown key (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        f = fields[name]
+        key = f"{prefix}.{name}" if prefix else name
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, value, key, source)
+            continue
+        value = _coerce(value, tp, key, source)
+        _check_field(value, f.metadata, key, source)
+        kwargs[name] = value
+    obj = cls(**kwargs)
+    check = getattr(obj, "check", None)
+    if check is not None:
+        for name, reason in check():
+            raise ConfigError(source, f"{prefix}.{name}" if prefix else name, reason)
+    return obj
+
+
+def config_from_mapping(data: Mapping[str, Any], source: str = "<config>") -> Config:
+    """Build and validate a :class:`Config` from a parsed TOML mapping."""
+    return _build(Config, data, "", source)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Load ``path`` (TOML) over the paper's defaults; ``None`` gives the defaults.
+
+    Raises :class:`ConfigError` naming the file, the key and the reason.
+    """
+    if path is None:
+        return Config()
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(source, "", f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(source, "", f"not UTF-8 text (byte offset {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, "", f"TOML syntax: {exc}") from None
+    return config_from_mapping(data, source)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def to_toml(cfg: Config) -> str:
+    """The configuration as TOML with each key's meaning and unit; loads back equal."""
+    lines = ["# doa-daemon effective configuration", ""]
+    for section in dataclasses.fields(cfg):
+        obj = getattr(cfg, section.name)
+        lines.append(f"[{section.name}]")
+        for f in dataclasses.fields(obj):
+            doc = f.metadata.get("doc", "")
+            unit = f.metadata.get("unit", "")
+            lines.append(f"# {doc}" + (f" [{unit}]" if unit else ""))
+            lines.append(f"{f.name} = {_toml_value(getattr(obj, f.name))}")
+        lines.append("")
+    return "\n".join(lines)

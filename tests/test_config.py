@@ -1,0 +1,127 @@
+"""Configuration: paper defaults, TOML round trip, and errors that name file, key, reason."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from doa_daemon.config import Config, config_from_mapping, load_config, to_toml
+from doa_daemon.errors import ConfigError
+
+
+def test_defaults_are_the_papers_values() -> None:
+    cfg = Config()
+    assert cfg.detection.dynamic_threshold_mps == 0.5
+    assert cfg.detection.window_frames == 1
+    assert cfg.detection.eps_m == 0.5 and cfg.detection.min_points == 2
+    assert cfg.tracker.confirm_hits == 1 and cfg.tracker.delete_misses == 5
+    a = cfg.avoidance
+    assert (a.horizon_s, a.a_max_mps2, a.v_max_mps) == (1.0, 15.0, 7.0)
+    assert a.r_sum_m == pytest.approx(0.8)
+    assert (a.alpha_total, a.cvar_alpha, a.wasserstein_radius) == (0.15, 0.01, 0.05)
+    assert (a.smd_lipschitz, a.smd_gains, a.smd_regularisation) == (1.5, (4.0, 3.0, 2.0), 1e-2)
+    assert (a.projection_iterations, a.projection_relaxation, a.projection_tolerance) == (
+        15, 1.0, 1e-9)
+    assert (a.hold_min_s, a.hold_max_s, a.reaction_latency_s, a.prediction_step_s) == (
+        0.3, 2.0, 1.5, 0.1)
+    assert a.clearance_offset_m == 1.0
+    assert cfg.px4.setpoint_rate_hz == 200.0
+    assert cfg.radar.frame_period_s == 0.010
+
+
+def test_toml_round_trip(tmp_path) -> None:
+    text = to_toml(Config())
+    path = tmp_path / "doa.toml"
+    path.write_text(text)
+    assert load_config(path) == Config()
+    assert tomllib.loads(text)["detection"]["eps_m"] == 0.5
+
+
+def test_partial_file_overrides_only_its_keys(tmp_path) -> None:
+    path = tmp_path / "doa.toml"
+    path.write_text("[detection]\neps_m = 0.7\n[px4]\nconnection = 'udpin:127.0.0.1:14540'\n")
+    cfg = load_config(path)
+    assert cfg.detection.eps_m == 0.7
+    assert cfg.px4.connection == "udpin:127.0.0.1:14540"
+    assert cfg.detection.min_points == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "fragment"),
+    [
+        ("[detection]\nepsm = 1.0\n", "detection.epsm", "unknown key"),
+        ("[detectoin]\n", "detectoin", "unknown key"),
+        ("[detection]\neps_m = 'wide'\n", "detection.eps_m", "expected a number"),
+        ("[detection]\nmin_points = 2.5\n", "detection.min_points", "expected an integer"),
+        ("[detection]\nmin_points = true\n", "detection.min_points", "expected an integer"),
+        ("[detection]\neps_m = -0.5\n", "detection.eps_m", "greater than 0"),
+        ("[tracker]\ntransition = [[0.9, 0.2], [0.1, 0.9]]\n", "tracker.transition", "sums to"),
+        ("[radar]\ndialect = 'sdk9'\n", "radar.dialect", "not one of"),
+        ("[mounting]\noffset_body_m = [0, 0]\n", "mounting.offset_body_m", "3 entries"),
+        ("[mounting]\nrotation_body_from_radar = [[1,0,0],[0,1,0],[0,0,-1]]\n",
+         "mounting.rotation_body_from_radar", "reflection"),
+        ("[mounting]\nrotation_body_from_radar = [[1,0,0],[1,0,0],[0,0,1]]\n",
+         "mounting.rotation_body_from_radar", "orthonormal"),
+        ("[avoidance]\nhold_min_s = 3.0\n", "avoidance.hold_min_s", "exceeds"),
+        ("[px4]\nnominal = 'waypoints'\n", "px4.waypoints_ned_m", "at least one"),
+        ("[px4]\nwaypoints_ned_m = [[1, 2]]\n", "px4.waypoints_ned_m", "3 coordinates"),
+        ("detection = 3\n", "detection", "expected a table"),
+    ],
+)
+def test_bad_values_name_file_key_and_reason(tmp_path, text, key, fragment) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.key == key
+    assert fragment in info.value.reason
+    assert str(path) in str(info.value)
+
+
+def test_syntax_error_and_missing_file_name_the_file(tmp_path) -> None:
+    path = tmp_path / "broken.toml"
+    path.write_text("[detection\n")
+    with pytest.raises(ConfigError, match="broken.toml: TOML syntax"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "absent.toml")
+
+
+_SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                     st.floats(allow_nan=True), st.text(max_size=5))
+_VALUES = st.recursive(_SCALARS, lambda inner: st.lists(inner, max_size=4), max_leaves=8)
+
+
+@settings(max_examples=300, deadline=None)
+@given(section=st.sampled_from([f.name for f in dataclasses.fields(Config)]),
+       data=st.data())
+def test_any_value_is_accepted_or_rejected_with_config_error(section, data) -> None:
+    """Property: arbitrary values never raise anything but ConfigError."""
+    cls = type(getattr(Config(), section))
+    key = data.draw(st.sampled_from([f.name for f in dataclasses.fields(cls)]))
+    value = data.draw(_VALUES)
+    if value is None:
+        value = {}
+    try:
+        cfg = config_from_mapping({section: {key: value}})
+    except ConfigError as exc:
+        assert exc.key.startswith(f"{section}.{key}")
+    else:
+        assert isinstance(cfg, Config)
+
+
+def test_cli_config_prints_effective_configuration(tmp_path, capsys) -> None:
+    from doa_daemon.cli import main
+
+    path = tmp_path / "doa.toml"
+    path.write_text("[avoidance]\na_max_mps2 = 12.0\n")
+    assert main(["config", "--config", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert tomllib.loads(out)["avoidance"]["a_max_mps2"] == 12.0
+    path.write_text("[avoidance]\na_max_mps2 = 0\n")
+    assert main(["config", "--config", str(path)]) == 2
+    assert "avoidance.a_max_mps2" in capsys.readouterr().err
