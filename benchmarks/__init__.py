@@ -1,0 +1,1 @@
+"""Benchmarks: each ``bench_<module>.py`` measures one stage against its peer."""
