@@ -37,9 +37,11 @@ __all__ = [
     "MountingConfig",
     "Px4Config",
     "RadarConfig",
+    "ConnectionSpec",
     "TrackerConfig",
     "config_from_mapping",
     "load_config",
+    "parse_connection",
     "to_toml",
 ]
 
@@ -272,11 +274,39 @@ class BoundsConfig:
 
 # ----------------------------------------------------------------------------- px4
 @dataclass(frozen=True)
+class ConnectionSpec:
+    """A parsed MAVLink connection string (see :func:`parse_connection`)."""
+
+    kind: str            # "serial" | "udpin" | "udpout"
+    where: str           # device path or host
+    number: int          # baud rate or UDP port
+
+
+def parse_connection(text: str, key: str = "px4.connection",
+                     source: str = "<config>") -> ConnectionSpec:
+    """Parse ``serial:DEVICE:BAUD``, ``udpin:HOST:PORT`` (listen; port 0 picks one) or
+    ``udpout:HOST:PORT`` (send to)."""
+    kind, sep, rest = text.partition(":")
+    where, sep2, number = rest.rpartition(":")
+    if not sep or not sep2 or kind not in ("serial", "udpin", "udpout") or not where:
+        raise ConfigError(source, key, f"{text!r} is not serial:DEVICE:BAUD, "
+                          "udpin:HOST:PORT or udpout:HOST:PORT")
+    try:
+        value = int(number)
+    except ValueError:
+        raise ConfigError(source, key, f"{number!r} is not a number") from None
+    low = 0 if kind == "udpin" else 1
+    if value < low or (kind != "serial" and value > 65535):
+        raise ConfigError(source, key, f"{value} is out of range")
+    return ConnectionSpec(kind, where, value)
+
+
+@dataclass(frozen=True)
 class Px4Config:
     """The MAVLink link to PX4 and the setpoint stream (paper Fig. 3: 200 Hz)."""
 
-    connection: str = param("/dev/serial0,921600", "pymavlink connection: a serial device "
-                            "'DEVICE,BAUD' or 'udpin:HOST:PORT' / 'udpout:HOST:PORT'")
+    connection: str = param("serial:/dev/serial0:921600", "MAVLink link: 'serial:DEVICE:BAUD', "
+                            "'udpin:HOST:PORT' (listen) or 'udpout:HOST:PORT' (send to)")
     source_system: int = param(1, "our MAVLink system id (the vehicle's)", ge=1, le=255)
     source_component: int = param(191, "our component id (MAV_COMP_ID_ONBOARD_COMPUTER)",
                                   ge=1, le=255)
@@ -294,14 +324,22 @@ class Px4Config:
     waypoints_ned_m: tuple[tuple[float, ...], ...] = param(
         (), "waypoints in local NED for nominal = 'waypoints'", unit="m")
     cruise_speed_mps: float = param(1.0, "speed limit along the waypoints", unit="m/s", gt=0)
-    waypoint_radius_m: float = param(0.3, "a waypoint is reached within this distance",
-                                     unit="m", gt=0)
+    nominal_kp_per_s2: float = param(4.0, "nominal acceleration a_nom = kp (p_sp - p) + "
+                                     "kd (v_sp - v): position gain", unit="1/s^2", gt=0)
+    nominal_kd_per_s: float = param(3.0, "nominal acceleration: velocity gain", unit="1/s",
+                                    gt=0)
+    nominal_accel_limit_mps2: float = param(5.0, "bound on |a_nom| (the avoidance keeps the "
+                                            "rest of a_max for evasion)", unit="m/s^2", gt=0)
     ego_stream_rate_hz: float = param(100.0, "rate requested for LOCAL_POSITION_NED and "
                                       "ATTITUDE_QUATERNION", unit="Hz", gt=0, le=500)
     telemetry_period_s: float = param(1.0, "period of the latency histogram publication",
                                       unit="s", gt=0)
 
     def check(self) -> Iterator[tuple[str, str]]:
+        try:
+            parse_connection(self.connection)
+        except ConfigError as exc:
+            yield "connection", exc.reason
         for i, wp in enumerate(self.waypoints_ned_m):
             if len(wp) != 3:
                 yield "waypoints_ned_m", f"waypoint {i} must have 3 coordinates (N, E, D)"
@@ -322,6 +360,15 @@ class DaemonConfig:
                                         unit="s", gt=0)
     reopen_backoff_max_s: float = param(5.0, "longest delay between reopen attempts",
                                         unit="s", gt=0)
+    tick_spin_s: float = param(0.0003, "the 200 Hz timer wakes this early and spins to its "
+                               "deadline (hides the platform's wake-up jitter; costs "
+                               "tick_spin / period of a core; 0 turns it off)", unit="s",
+                               ge=0, lt=0.004)
+    replay_hover_ned_m: tuple[float, ...] = param(
+        (0.0, 0.0, -1.5), "ego position assumed when replaying raw TLV captures (hover; "
+        "paper V-D: ~1.5 m)", unit="m", length=3)
+    replay_hover_yaw_deg: float = param(0.0, "ego heading assumed when replaying raw TLV "
+                                        "captures", unit="deg", ge=-180, le=180)
 
     def check(self) -> Iterator[tuple[str, str]]:
         if self.reopen_backoff_min_s > self.reopen_backoff_max_s:

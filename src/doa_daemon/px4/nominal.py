@@ -1,0 +1,95 @@
+"""The nominal path: hold a position or fly waypoints, and its nominal acceleration.
+
+The letter's control loop (Fig. 3) flies waypoints when no obstacle threatens and
+hands over to the avoidance controller when the trigger fires. PX4 tracks our
+position setpoints itself; during a manoeuvre it gets acceleration-only setpoints,
+which carry no position feedback (../notes/px4-offboard.md: the vehicle then drifts
+0.3-0.6 m in altitude). So the nominal controller also provides
+
+    a_nom = sat( kp (p_sp - p) + kd (v_sp - v), a_nom_max )          (PD law)
+
+which the avoidance projects onto the safe set: the evasive command keeps the
+nominal altitude hold and the pull back to the path in the directions the
+avoidance leaves free. Time is passed in (``t_s``), never read.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from doa_daemon.config import Px4Config
+from doa_daemon.pipeline.ego import EgoState
+
+__all__ = ["NominalController", "yaw_from_quaternion"]
+
+
+def yaw_from_quaternion(q: np.ndarray) -> float:
+    """Heading psi [rad] of a (w, x, y, z) NED-from-FRD quaternion (ZYX Euler)."""
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class NominalController:
+    """Position setpoint (p_sp, v_sp, yaw) and a_nom for the vehicle's nominal path.
+
+    The path is anchored at the ego position and time t_a; then the setpoint is a
+    closed-form function of time, the point at arc length s = v_cruise (t - t_a)
+    along the polyline anchor -> waypoints (the last waypoint held). No state
+    accumulates between calls, so evaluating it at tick times and at frame times
+    in any order gives the same values (replay stays bit-exact).
+    """
+
+    def __init__(self, cfg: Px4Config) -> None:
+        self.cfg = cfg
+        self.pos_sp_ned_m = np.zeros(3)
+        self.vel_sp_ned_mps = np.zeros(3)
+        self.accel_nominal_ned_mps2 = np.zeros(3)
+        self.yaw_sp_rad = 0.0
+        self.anchored = False
+        self.anchor_t_s = 0.0
+        waypoints = np.array(cfg.waypoints_ned_m, dtype=float).reshape(-1, 3)
+        self._vertices = np.zeros((len(waypoints) + 1, 3))
+        self._vertices[1:] = waypoints
+        self._cumulative_m = np.zeros(len(waypoints) + 1)
+
+    def anchor(self, ego: EgoState, t_s: float) -> None:
+        """Start the nominal path from the vehicle's current position and heading."""
+        self._vertices[0] = ego.pos_ned_m
+        if self.cfg.nominal == "hold":
+            self._vertices[1:] = ego.pos_ned_m
+        seg = np.sqrt((np.diff(self._vertices, axis=0) ** 2).sum(axis=1))
+        self._cumulative_m[1:] = np.cumsum(seg)
+        self.yaw_sp_rad = yaw_from_quaternion(ego.q_ned_from_body)
+        self.anchor_t_s = t_s
+        self.anchored = True
+
+    def setpoint_at(self, t_s: float) -> None:
+        """p_sp and v_sp at time ``t_s`` (after :meth:`anchor`)."""
+        s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
+        cum = self._cumulative_m
+        if s >= cum[-1]:
+            self.pos_sp_ned_m[:] = self._vertices[-1]
+            self.vel_sp_ned_mps[:] = 0.0
+            return
+        i = int(np.searchsorted(cum, s, side="right")) - 1
+        length = cum[i + 1] - cum[i]
+        direction = (self._vertices[i + 1] - self._vertices[i]) / length
+        self.pos_sp_ned_m[:] = self._vertices[i] + direction * (s - cum[i])
+        self.vel_sp_ned_mps[:] = direction * self.cfg.cruise_speed_mps
+
+    def update(self, ego: EgoState, t_s: float) -> None:
+        """Setpoint at ``t_s`` and a_nom = sat(kp (p_sp - p) + kd (v_sp - v))."""
+        if not self.anchored:
+            self.anchor(ego, t_s)
+        self.setpoint_at(t_s)
+        cfg = self.cfg
+        a = self.accel_nominal_ned_mps2
+        a[:] = (cfg.nominal_kp_per_s2 * (self.pos_sp_ned_m - ego.pos_ned_m)
+                + cfg.nominal_kd_per_s * (self.vel_sp_ned_mps - ego.vel_ned_mps))
+        norm = math.sqrt(float(a @ a))
+        if not math.isfinite(norm):
+            a[:] = 0.0
+        elif norm > cfg.nominal_accel_limit_mps2:
+            a *= cfg.nominal_accel_limit_mps2 / norm

@@ -1,0 +1,76 @@
+"""Nominal path: hold and waypoints as closed-form functions of time, bounded a_nom."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from doa_daemon.config import Px4Config
+from doa_daemon.pipeline.ego import EgoState
+from doa_daemon.px4.nominal import NominalController, yaw_from_quaternion
+
+
+def _ego(pos=(0.0, 0.0, -1.5), vel=(0.0, 0.0, 0.0), yaw=0.3) -> EgoState:
+    e = EgoState()
+    e.assign(pos, vel, (math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)), 1)
+    return e
+
+
+def test_hold_pulls_back_to_the_anchor_and_keeps_heading() -> None:
+    nc = NominalController(Px4Config())
+    ego = _ego()
+    nc.anchor(ego, 10.0)
+    assert math.isclose(nc.yaw_sp_rad, 0.3)
+    ego.pos_ned_m[:] = (0.0, 0.5, -1.0)  # pushed right and 0.5 m down... up (NED)
+    nc.update(ego, 11.0)
+    a = nc.accel_nominal_ned_mps2
+    assert a[1] < 0 and a[2] < 0 and math.isclose(a[0], 0.0, abs_tol=1e-12)
+    np.testing.assert_allclose(nc.pos_sp_ned_m, (0, 0, -1.5))
+
+
+def test_waypoints_at_cruise_speed_then_hold_last() -> None:
+    cfg = dataclasses.replace(Px4Config(), nominal="waypoints", cruise_speed_mps=1.0,
+                              waypoints_ned_m=((2.0, 0.0, -1.5), (2.0, 2.0, -1.5)))
+    nc = NominalController(cfg)
+    nc.anchor(_ego(), 0.0)
+    nc.setpoint_at(1.0)
+    np.testing.assert_allclose(nc.pos_sp_ned_m, (1.0, 0.0, -1.5))
+    np.testing.assert_allclose(nc.vel_sp_ned_mps, (1.0, 0.0, 0.0))
+    nc.setpoint_at(3.0)
+    np.testing.assert_allclose(nc.pos_sp_ned_m, (2.0, 1.0, -1.5))
+    nc.setpoint_at(100.0)
+    np.testing.assert_allclose(nc.pos_sp_ned_m, (2.0, 2.0, -1.5))
+    np.testing.assert_allclose(nc.vel_sp_ned_mps, 0.0)
+
+
+@given(st.lists(st.floats(0, 50), min_size=2, max_size=20))
+def test_setpoint_is_a_function_of_time_only(times) -> None:
+    """Property: evaluation order does not change the setpoint (replay determinism)."""
+    cfg = dataclasses.replace(Px4Config(), nominal="waypoints",
+                              waypoints_ned_m=((3.0, 1.0, -2.0), (-1.0, 4.0, -1.0)))
+    a, b = NominalController(cfg), NominalController(cfg)
+    a.anchor(_ego(), 0.0)
+    b.anchor(_ego(), 0.0)
+    for t in times:
+        a.setpoint_at(t)
+    b.setpoint_at(times[-1])
+    assert a.pos_sp_ned_m.tobytes() == b.pos_sp_ned_m.tobytes()
+
+
+@given(st.tuples(*[st.floats(-1e6, 1e6)] * 3), st.tuples(*[st.floats(-1e3, 1e3)] * 3))
+def test_nominal_acceleration_is_bounded(pos, vel) -> None:
+    cfg = Px4Config()
+    nc = NominalController(cfg)
+    nc.anchor(_ego(), 0.0)
+    nc.update(_ego(pos, vel), 1.0)
+    assert np.linalg.norm(nc.accel_nominal_ned_mps2) <= cfg.nominal_accel_limit_mps2 + 1e-9
+
+
+def test_yaw_from_quaternion() -> None:
+    for yaw in (-3.0, -1.0, 0.0, 0.7, 3.1):
+        q = np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+        assert math.isclose(yaw_from_quaternion(q), yaw, abs_tol=1e-12)
