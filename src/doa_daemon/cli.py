@@ -32,27 +32,76 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from doa_daemon.config import load_config
+
+    cfg = load_config(args.config)
+    if args.replay is None:
+        from doa_daemon.daemon import run_service
+
+        return run_service(cfg, record_dir=args.record)
+    from doa_daemon.daemon import configure_logging
+    from doa_daemon.replay import replay
+
+    configure_logging("warning", json=False, stream=sys.stderr)
+    result = replay(cfg, args.replay, speed=args.speed, frame_period_s=args.frame_period,
+                    record_dir=args.record, quiet=args.quiet,
+                    use_recorded_config=args.config is None)
+    return 1 if result.mismatches else 0
+
+
+def _with_config(args: argparse.Namespace) -> int:
+    """Run a module's ``handler(args, config)`` with the loaded configuration."""
+    from doa_daemon.config import load_config
+
+    return args.handler(args, load_config(args.config))
+
+
+def _positive_or_zero(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text} is not >= 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="doa-daemon",
-        description="mmWave radar dynamic obstacle avoidance for PX4 quadrotors.")
+        description="mmWave radar dynamic obstacle avoidance for PX4 quadrotors. "
+                    "Without a command: run the service (or replay a file).")
     parser.add_argument("--version", action="version", version=f"doa-daemon {__version__}")
     _config_option(parser)
+    parser.add_argument("--replay", metavar="FILE", default=None,
+                        help="run the pipeline on a raw TLV capture or a recording")
+    parser.add_argument("--speed", type=_positive_or_zero, default=0.0, metavar="X",
+                        help="replay pacing: 1 = recorded timing, 0 = as fast as possible "
+                             "(default)")
+    parser.add_argument("--frame-period", type=float, default=None, metavar="S",
+                        help="frame period assumed for a raw capture (default: "
+                             "radar.frame_period_s)")
+    parser.add_argument("--record", metavar="DIR", default=None,
+                        help="write a msgpack recording of the run into DIR")
+    parser.add_argument("--quiet", action="store_true",
+                        help="replay: print only the summary and the latency table")
+    parser.set_defaults(func=_cmd_run)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("config", help="print the effective configuration as TOML")
     _config_option(p)
     p.set_defaults(func=_cmd_config)
+
+    from doa_daemon import radar_cli
+
+    for p in radar_cli.add_parser(sub):
+        _config_option(p)
+        p.set_defaults(func=_with_config)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    func: Handler | None = getattr(args, "func", None)
-    if func is None:
-        parser.print_help()
-        return 0
+    func: Handler = args.func
     try:
         return func(args)
     except DoaError as exc:

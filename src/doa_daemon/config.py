@@ -77,8 +77,9 @@ class RadarConfig:
     dialect: str = param("auto", "data-port header dialect, or 'auto' to detect it from the stream",
                          choices=("auto", "sdk1", "sdk3", "area_scanner_44",
                                   "people_counting_48", "overhead_52"))
-    max_points: int = param(256, "points held per frame (buffer size); more are counted and "
-                            "dropped", ge=1, le=65535)
+    max_points: int = param(152, "points held per frame (buffer size); more are counted and "
+                            "dropped. 152 is the most a 10 ms frame of points + side info "
+                            "carries at 3.125 Mbaud (doa-daemon radar-profile)", ge=1, le=65535)
     max_frame_bytes: int = param(65536, "largest frame accepted; a longer totalPacketLen is "
                                  "treated as corruption", unit="B", ge=64, le=1 << 24)
     max_tlvs: int = param(64, "most TLVs per frame before the header is treated as corrupt",
