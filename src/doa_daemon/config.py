@@ -86,6 +86,9 @@ class RadarConfig:
     sdk1_velocity_resolution_mps: float = param(
         0.295, "Doppler bin width used to turn SDK 1.x Q-format dopplerIdx into m/s "
         "(the paper profile's delta-v)", unit="m/s", gt=0)
+    frame_slots: int = param(4, "frames the data-port parser keeps valid at once (a ring of "
+                             "preallocated frames; a frame is overwritten after this many "
+                             "newer ones)", ge=1, le=64)
 
 
 @dataclass(frozen=True)

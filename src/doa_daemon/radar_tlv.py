@@ -1,0 +1,1105 @@
+"""The radar's wire format: a streaming parser and an encoder of TI mmWave data-port frames.
+
+A TI radar sends frames on its data UART: the magic word ``02 01 04 03 06 05 08 07``,
+a header, then ``numTLVs`` type-length-value records. :class:`StreamParser` takes the
+bytes as they arrive, in any chunking (one byte at a time included), and yields each
+:class:`Frame` in the ``feed`` call that brings its last byte. :func:`encode_frame`
+writes the same dialects (tests, the simulator, the bundled sample capture).
+
+Dialects (``RadarConfig.dialect``; facts in ``notes/ti-uart-format.md``):
+
+=====================  ======  ======================  ==========================
+name                   header  totalPacketLen          TLV length
+=====================  ======  ======================  ==========================
+``sdk1``               36 B    padded to 32 B          payload only; Q-format points
+``sdk3`` (AWR294x too) 40 B    padded to 32 B          payload only; float points
+``area_scanner_44``    44 B    padded to 32 B          payload only; float points
+``people_counting_48`` 48 B    exact, header checksum  includes the 8-byte TLV header
+``overhead_52``        52 B    exact, header checksum  includes the 8-byte TLV header
+=====================  ======  ======================  ==========================
+
+Payloads decoded into the frame's preallocated arrays (everything else is skipped by
+its length and counted per type):
+
+- type 1, float (``sdk3``, ``area_scanner_44``): ``f32 x, y, z, v`` per point, 16 B;
+- type 1, Q-format (``sdk1``): descriptor ``u16 count, u16 Q``, then 12-B records
+  ``u16 rangeIdx, i16 dopplerIdx, u16 peakVal, i16 x, y, z``: metres = raw / 2**Q and
+  ``v = dopplerIdx * sdk1_velocity_resolution_mps``;
+- type 7 side info (SDK dialects): ``i16 snr, i16 noise`` in 0.1 dB per point (signed;
+  TI's own Python reads them unsigned);
+- type 1020 (SDK dialects) and type 6 (``people_counting_48``), compressed points:
+  units ``f32 elevation, azimuth, doppler, range, snr``, then 8 B per point
+  ``i8 el, i8 az, i16 doppler, u16 range, u16 snr`` (value = raw * unit) and
+  ``x = r sin(az) cos(el), y = r cos(az) cos(el), z = r sin(el)``;
+- type 6 (``overhead_52``): TI's legacy overhead people-counting point cloud, 20 B per
+  point ``f32 range, azimuth, elevation, doppler, snr``, same spherical conversion.
+
+Type 6 is the statistics TLV (skipped) in the SDK dialects. The SNR of the compressed
+and legacy forms lands in ``snr_db`` with ``noise_db`` NaN (not measured).
+
+Synchronisation rules (no length field is ever trusted):
+
+1. Search the magic word. Without one, keep only the last 7 bytes (a magic word may
+   straddle two reads); the rest is counted in ``bytes_skipped``.
+2. Validate the header: ``header <= totalPacketLen <= max_frame_bytes``, a multiple of
+   32 for the padded dialects, ``numTLVs <= max_tlvs``, and the checksum (the folded
+   16-bit sum of the header's words, inverted, is 0) for the 48/52-byte headers. An
+   invalid header is dropped by reason and the search resumes past its magic word.
+3. While the claimed bytes arrive, scan them for another magic word: frames never nest,
+   so one inside the claimed span means this frame was cut short (dropped,
+   ``truncated``) and parsing restarts at the new magic word. This keeps every complete
+   frame that follows a truncated one.
+4. Once all claimed bytes are in, walk the TLV chain: every TLV must fit inside the
+   frame (``tlv_overrun``); known payloads must be whole records whose count matches
+   the header's ``numDetectedObj`` and each other (``bad_payload``); the chain must end
+   less than 32 bytes before ``totalPacketLen`` on the padded dialects and exactly on it
+   on the others (``padding``). Padding content is never read (TI sends garbage there;
+   the real captures have 0 to 28 bytes of it). A valid frame is emitted at once; the
+   search for the next magic word resumes at the end of its last TLV, or 7 bytes before
+   its claimed end if that is earlier, so a next frame whose magic word begins inside
+   this frame's padding or straddles its claimed end (bytes lost on the wire) is kept.
+5. ``dialect = "auto"``: a valid 48- or 52-byte checksum proposes those dialects;
+   otherwise the frame is tried with the 40-, 44- and 36-byte headers and the one whose
+   TLV chain is consistent wins; among several, the one whose point-cloud TLV carries
+   the header's numDetectedObj points. A frame still explained by more than one header
+   size (one without TLVs fits all three) is dropped as ``ambiguous_dialect`` rather
+   than guessed.
+   The dialect locks on the first accepted frame; after that only the locked dialect is
+   accepted, and every frame is still validated.
+
+Non-finite points are dropped and counted; points beyond ``max_points`` are counted in
+``Frame.points_overflow`` and the counters, never lost silently. The parser never
+raises on bad data: it counts (:class:`ParserCounters`). The hot path allocates no
+per-point objects: one Numba kernel (``_step``) decodes into preallocated slots.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from doa_daemon.config import RadarConfig
+
+__all__ = [
+    "DIALECTS",
+    "DROP_REASONS",
+    "HEADER_BYTES",
+    "MAGIC",
+    "Frame",
+    "ParserCounters",
+    "StreamParser",
+    "encode_frame",
+]
+
+MAGIC = b"\x02\x01\x04\x03\x06\x05\x08\x07"
+DIALECTS = ("sdk1", "sdk3", "area_scanner_44", "people_counting_48", "overhead_52")
+HEADER_BYTES = {"sdk1": 36, "sdk3": 40, "area_scanner_44": 44,
+                "people_counting_48": 48, "overhead_52": 52}
+
+# Dialect codes used inside the kernel (indices into DIALECTS).
+_SDK1, _SDK3, _AREA44, _PC48, _OH52 = range(5)
+_AUTO = -1
+_SDK_FAMILY = 5          # auto mode: an SDK header whose size (36/40/44) is still open
+_HDR_LEN = (36, 40, 44, 48, 52)
+
+SEGMENT_BYTES = 32       # TI pads SDK frames to a multiple of this (MMWDEMO_OUTPUT_MSG_SEGMENT_LEN)
+TLV_HEADER_BYTES = 8
+_MAGIC_LEN = 8
+_MIN_AUTO_PROBE = 48     # bytes needed to test the 48-byte checksum in auto mode
+
+# TLV types (TI mmw demo / industrial toolbox names in the comments).
+TLV_DETECTED_POINTS = 1        # MMWDEMO_OUTPUT_MSG_DETECTED_POINTS
+TLV_PC_POINT_CLOUD = 6         # people counting point cloud (stats in the SDK dialects)
+TLV_SIDE_INFO = 7              # MMWDEMO_OUTPUT_MSG_DETECTED_POINTS_SIDE_INFO
+TLV_COMPRESSED_POINTS = 1020   # MMWDEMO_OUTPUT_MSG_COMPRESSED_POINTS
+
+# Record sizes.
+FLOAT_POINT_BYTES = 16
+Q_DESCRIPTOR_BYTES = 4
+Q_POINT_BYTES = 12
+SIDE_INFO_BYTES = 4
+COMPRESSED_UNITS_BYTES = 20
+COMPRESSED_POINT_BYTES = 8
+LEGACY_POLAR_POINT_BYTES = 20
+SIDE_INFO_DB_PER_LSB = 0.1     # side info is in 0.1 dB steps
+_MAX_Q_FORMAT = 31
+
+# Payload kinds of a TLV.
+_K_OTHER, _K_FLOAT, _K_Q, _K_COMPRESSED, _K_LEGACY, _K_SIDE = range(6)
+
+# Drop reasons (codes are indices into DROP_REASONS).
+DROP_REASONS = ("truncated", "truncated_at_eof", "bad_length", "too_many_tlvs", "checksum",
+                "tlv_overrun", "padding", "bad_payload", "no_dialect", "ambiguous_dialect",
+                "not_consumed")
+(_R_TRUNCATED, _R_EOF, _R_BAD_LENGTH, _R_TOO_MANY_TLVS, _R_CHECKSUM, _R_TLV_OVERRUN,
+ _R_PADDING, _R_BAD_PAYLOAD, _R_NO_DIALECT, _R_AMBIGUOUS, _R_NOT_CONSUMED) = range(
+    len(DROP_REASONS))
+_R_OK = -1
+_R_NEED = -2
+
+# Parser state (int64 array).
+(_S_START, _S_END, _S_SCAN, _S_CAND, _S_TOTAL, _S_INNER, _S_HYP, _S_LOCKED, _S_COUNTED,
+ _S_BASE, _S_HINT) = range(11)
+_N_STATE = 11
+
+# Counters (int64 array); drop reasons follow from _C_DROPPED.
+(_C_BYTES_IN, _C_BYTES_SKIPPED, _C_BYTES_FRAMED, _C_FRAMES, _C_MAGIC, _C_OVERFLOW,
+ _C_NONFINITE, _C_TLV_UNTRACKED) = range(8)
+_C_DROPPED = 8
+_N_COUNTERS = _C_DROPPED + len(DROP_REASONS)
+
+# Configuration (int64 array).
+_K_DIALECT_CFG, _K_MAX_FRAME, _K_MAX_TLVS = range(3)
+
+# Frame header fields (int64 array of a slot).
+(_H_DIALECT, _H_VERSION, _H_PLATFORM, _H_FRAME, _H_SUBFRAME, _H_TIME, _H_NUM_OBJ,
+ _H_NUM_TLVS, _H_TOTAL, _H_NUM_STATIC, _H_N_POINTS, _H_OVERFLOW, _H_HAS_SIDE,
+ _H_OFFSET, _H_NONFINITE) = range(15)
+_N_HEADER = 15
+_ABSENT = -1             # a header field this dialect does not have
+
+_TLV_TABLE_SIZE = 64     # distinct TLV types counted; more are counted as untracked
+_EV_NEED_DATA = 0
+_EV_FRAME = 1
+
+# Encoder defaults: the real captures' values (notes/ti-uart-format.md).
+DEFAULT_PADDING_FILL = 0xA5
+DEFAULT_Q_FORMAT = 9
+DEFAULT_COMPRESSED_UNITS = (0.01, 0.01, 0.00028, 0.00025, 0.04)  # el rad, az rad, m/s, m, snr
+DEFAULT_VERSION = {"sdk1": 0x01020000, "sdk3": 0x03050004, "area_scanner_44": 0x03050004,
+                   "people_counting_48": 0x03050004, "overhead_52": 0x03030003}
+DEFAULT_PLATFORM = {"sdk1": 0xA1443, "sdk3": 0xA1843, "area_scanner_44": 0xA6843,
+                    "people_counting_48": 0xA6843, "overhead_52": 0xA1642}
+
+
+# ------------------------------------------------------------------ byte access (Numba)
+@njit(cache=True, inline="always")
+def _u16(buf, i):
+    return np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8)
+
+
+@njit(cache=True, inline="always")
+def _i16(buf, i):
+    v = _u16(buf, i)
+    return v - 65536 if v >= 32768 else v
+
+
+@njit(cache=True, inline="always")
+def _i8(buf, i):
+    v = np.int64(buf[i])
+    return v - 256 if v >= 128 else v
+
+
+@njit(cache=True, inline="always")
+def _u32(buf, i):
+    return (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8) | (np.int64(buf[i + 2]) << 16)
+            | (np.int64(buf[i + 3]) << 24))
+
+
+@njit(cache=True, inline="always")
+def _f32(buf, i):
+    return np.float64(buf[i:i + 4].view(np.float32)[0])
+
+
+@njit(cache=True)
+def _find_magic(buf, lo, hi):
+    """First index i in [lo, hi - 8] where the magic word starts, else -1."""
+    i = max(lo, 0)
+    last = hi - _MAGIC_LEN
+    while i <= last:
+        if (buf[i] == 0x02 and buf[i + 1] == 0x01 and buf[i + 2] == 0x04
+                and buf[i + 3] == 0x03 and buf[i + 4] == 0x06 and buf[i + 5] == 0x05
+                and buf[i + 6] == 0x08 and buf[i + 7] == 0x07):
+            return i
+        i += 1
+    return -1
+
+
+@njit(cache=True)
+def _checksum_ok(buf, s, nbytes):
+    """TI header checksum: the folded 16-bit sum of all header words, inverted, is 0."""
+    acc = np.int64(0)
+    for i in range(s, s + nbytes, 2):
+        acc += _u16(buf, i)
+    while acc >> 16:
+        acc = (acc & 0xFFFF) + (acc >> 16)
+    return (~acc & 0xFFFF) == 0
+
+
+@njit(cache=True)
+def _total_len(buf, s, d):
+    return _u32(buf, s + 20) if d == _OH52 else _u32(buf, s + 12)
+
+
+@njit(cache=True)
+def _num_tlvs(buf, s, d):
+    if d == _PC48:
+        return _u16(buf, s + 44)
+    if d == _OH52:
+        return _u16(buf, s + 48)
+    return _u32(buf, s + 32)
+
+
+@njit(cache=True)
+def _check_header(buf, s, d, cfg_i):
+    """Cheap header invariants for dialect ``d`` (or the SDK family): (reason, total)."""
+    pc = d == _PC48 or d == _OH52
+    if pc and not _checksum_ok(buf, s, _HDR_LEN[d]):
+        return _R_CHECKSUM, 0
+    total = _total_len(buf, s, d)
+    min_len = _HDR_LEN[_SDK1] if d == _SDK_FAMILY else _HDR_LEN[d]
+    if total < min_len or total > cfg_i[_K_MAX_FRAME]:
+        return _R_BAD_LENGTH, total
+    if not pc and total % SEGMENT_BYTES != 0:
+        return _R_BAD_LENGTH, total
+    if _num_tlvs(buf, s, d) > cfg_i[_K_MAX_TLVS]:
+        return _R_TOO_MANY_TLVS, total
+    return _R_OK, total
+
+
+@njit(cache=True)
+def _judge_header(buf, s, end, st, cfg_i):
+    """Classify the candidate at ``s``: (reason or _R_NEED/_R_OK, total, hypothesis)."""
+    avail = end - s
+    d = cfg_i[_K_DIALECT_CFG]
+    if d < 0:
+        d = st[_S_LOCKED]
+    if d >= 0:
+        if avail < _HDR_LEN[d]:
+            return _R_NEED, 0, d
+        reason, total = _check_header(buf, s, d, cfg_i)
+        return reason, total, d
+    if avail < _MIN_AUTO_PROBE:
+        return _R_NEED, 0, _SDK_FAMILY
+    if _checksum_ok(buf, s, _HDR_LEN[_PC48]):
+        reason, total = _check_header(buf, s, _PC48, cfg_i)
+        if reason == _R_OK:
+            return reason, total, _PC48
+    if avail < _HDR_LEN[_OH52]:
+        return _R_NEED, 0, _SDK_FAMILY
+    if _checksum_ok(buf, s, _HDR_LEN[_OH52]):
+        reason, total = _check_header(buf, s, _OH52, cfg_i)
+        if reason == _R_OK:
+            return reason, total, _OH52
+    reason, total = _check_header(buf, s, _SDK_FAMILY, cfg_i)
+    return reason, total, _SDK_FAMILY
+
+
+@njit(cache=True)
+def _payload_kind(d, tlv_type):
+    if d == _PC48:
+        return _K_COMPRESSED if (tlv_type == TLV_PC_POINT_CLOUD
+                                 or tlv_type == TLV_COMPRESSED_POINTS) else _K_OTHER
+    if d == _OH52:
+        return _K_LEGACY if tlv_type == TLV_PC_POINT_CLOUD else _K_OTHER
+    if tlv_type == TLV_DETECTED_POINTS:
+        return _K_Q if d == _SDK1 else _K_FLOAT
+    if tlv_type == TLV_SIDE_INFO:
+        return _K_SIDE
+    if tlv_type == TLV_COMPRESSED_POINTS and d != _SDK1:
+        return _K_COMPRESSED
+    return _K_OTHER
+
+
+@njit(cache=True)
+def _point_count(buf, p0, plen, kind):
+    """Points in a point-cloud payload of ``plen`` bytes, or -1 when it is malformed."""
+    if kind == _K_FLOAT:
+        return plen // FLOAT_POINT_BYTES if plen % FLOAT_POINT_BYTES == 0 else -1
+    if kind == _K_Q:
+        if plen < Q_DESCRIPTOR_BYTES:
+            return -1
+        n = _u16(buf, p0)
+        if plen != Q_DESCRIPTOR_BYTES + Q_POINT_BYTES * n or _u16(buf, p0 + 2) > _MAX_Q_FORMAT:
+            return -1
+        return n
+    if kind == _K_COMPRESSED:
+        body = plen - COMPRESSED_UNITS_BYTES
+        if body < 0 or body % COMPRESSED_POINT_BYTES != 0:
+            return -1
+        return body // COMPRESSED_POINT_BYTES
+    if plen % LEGACY_POLAR_POINT_BYTES != 0:
+        return -1
+    return plen // LEGACY_POLAR_POINT_BYTES
+
+
+@njit(cache=True)
+def _spherical_to_xyz(points, i, r, az, el):
+    """x = r sin(az) cos(el), y = r cos(az) cos(el), z = r sin(el) (TI radar frame)."""
+    ce = math.cos(el)
+    points[i, 0] = r * math.sin(az) * ce
+    points[i, 1] = r * math.cos(az) * ce
+    points[i, 2] = r * math.sin(el)
+
+
+@njit(cache=True)
+def _decode_points(buf, p0, kind, stored, vres_mps, points, snr, noise):
+    """Decode the first ``stored`` points of a point-cloud payload into the slot."""
+    if kind == _K_FLOAT:
+        raw = buf[p0:p0 + FLOAT_POINT_BYTES * stored].view(np.float32)
+        for i in range(stored):
+            for c in range(4):
+                points[i, c] = raw[4 * i + c]
+    elif kind == _K_Q:
+        scale = 1.0 / (1 << _u16(buf, p0 + 2))
+        for i in range(stored):
+            q = p0 + Q_DESCRIPTOR_BYTES + Q_POINT_BYTES * i
+            points[i, 0] = _i16(buf, q + 6) * scale
+            points[i, 1] = _i16(buf, q + 8) * scale
+            points[i, 2] = _i16(buf, q + 10) * scale
+            points[i, 3] = _i16(buf, q + 2) * vres_mps
+    elif kind == _K_COMPRESSED:
+        u_el = _f32(buf, p0)
+        u_az = _f32(buf, p0 + 4)
+        u_dop = _f32(buf, p0 + 8)
+        u_rng = _f32(buf, p0 + 12)
+        u_snr = _f32(buf, p0 + 16)
+        for i in range(stored):
+            q = p0 + COMPRESSED_UNITS_BYTES + COMPRESSED_POINT_BYTES * i
+            _spherical_to_xyz(points, i, _u16(buf, q + 4) * u_rng, _i8(buf, q + 1) * u_az,
+                              _i8(buf, q) * u_el)
+            points[i, 3] = _i16(buf, q + 2) * u_dop
+            snr[i] = _u16(buf, q + 6) * u_snr
+            noise[i] = np.nan
+    else:
+        for i in range(stored):
+            q = p0 + LEGACY_POLAR_POINT_BYTES * i
+            _spherical_to_xyz(points, i, _f32(buf, q), _f32(buf, q + 4), _f32(buf, q + 8))
+            points[i, 3] = _f32(buf, q + 12)
+            snr[i] = _f32(buf, q + 16)
+            noise[i] = np.nan
+
+
+@njit(cache=True)
+def _drop_nonfinite(points, snr, noise, stored):
+    """Compact the rows with four finite coordinates to the front; return how many."""
+    k = 0
+    for i in range(stored):
+        if (np.isfinite(points[i, 0]) and np.isfinite(points[i, 1])
+                and np.isfinite(points[i, 2]) and np.isfinite(points[i, 3])):
+            if k != i:
+                for c in range(4):
+                    points[k, c] = points[i, c]
+                snr[k] = snr[i]
+                noise[k] = noise[i]
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _walk(buf, s, total, d, decode, vres_mps, hdr, points, snr, noise, tlvs):
+    """Walk the TLV chain of a complete frame in dialect ``d``.
+
+    Returns (reason, chain end, points in its point-cloud TLV or -1 without one). With
+    ``decode`` the points land in the slot and ``hdr`` gets the point fields; without
+    it the chain is only checked (used to choose among SDK header sizes).
+    """
+    pc = d == _PC48 or d == _OH52
+    stop = s + total
+    ntlv = _num_tlvs(buf, s, d)
+    num_obj = _ABSENT if pc else _u32(buf, s + 28)
+    pos = s + _HDR_LEN[d]
+    point_kind = _K_OTHER
+    n_raw = 0
+    pt_pos = -1
+    side_pos = -1
+    side_n = 0
+    for i in range(ntlv):
+        if pos + TLV_HEADER_BYTES > stop:
+            return _R_TLV_OVERRUN, pos, -1
+        tlv_type = _u32(buf, pos)
+        length = _u32(buf, pos + 4)
+        if pc:
+            if length < TLV_HEADER_BYTES:
+                return _R_TLV_OVERRUN, pos, -1
+            length -= TLV_HEADER_BYTES
+        p0 = pos + TLV_HEADER_BYTES
+        if length > stop - p0:
+            return _R_TLV_OVERRUN, pos, -1
+        kind = _payload_kind(d, tlv_type)
+        if kind == _K_SIDE:
+            if side_pos >= 0 or length % SIDE_INFO_BYTES != 0:
+                return _R_BAD_PAYLOAD, pos, -1
+            side_pos = p0
+            side_n = length // SIDE_INFO_BYTES
+        elif kind != _K_OTHER:
+            n = _point_count(buf, p0, length, kind)
+            if point_kind != _K_OTHER or n < 0:
+                return _R_BAD_PAYLOAD, pos, -1
+            point_kind = kind
+            n_raw = n
+            pt_pos = p0
+        tlvs[i, 0] = tlv_type
+        tlvs[i, 1] = kind
+        pos = p0 + length
+    pad = stop - pos
+    if (pc and pad != 0) or pad >= SEGMENT_BYTES:
+        return _R_PADDING, pos, -1
+    if (point_kind == _K_FLOAT or point_kind == _K_Q) and n_raw != num_obj:
+        return _R_BAD_PAYLOAD, pos, -1
+    if side_pos >= 0 and side_n != (n_raw if point_kind != _K_OTHER else num_obj):
+        return _R_BAD_PAYLOAD, pos, -1
+    n_cloud = n_raw if point_kind != _K_OTHER else -1
+    if not decode:
+        return _R_OK, pos, n_cloud
+    stored = min(n_raw, points.shape[0])
+    if point_kind != _K_OTHER:
+        _decode_points(buf, pt_pos, point_kind, stored, vres_mps, points, snr, noise)
+    if side_pos >= 0:
+        for i in range(stored):
+            snr[i] = _i16(buf, side_pos + SIDE_INFO_BYTES * i) * SIDE_INFO_DB_PER_LSB
+            noise[i] = _i16(buf, side_pos + SIDE_INFO_BYTES * i + 2) * SIDE_INFO_DB_PER_LSB
+    kept = _drop_nonfinite(points, snr, noise, stored)
+    hdr[_H_N_POINTS] = kept
+    hdr[_H_NONFINITE] = stored - kept
+    hdr[_H_OVERFLOW] = n_raw - stored
+    hdr[_H_HAS_SIDE] = 1 if (side_pos >= 0 or point_kind == _K_COMPRESSED
+                             or point_kind == _K_LEGACY) else 0
+    hdr[_H_NUM_TLVS] = ntlv
+    return _R_OK, pos, n_cloud
+
+
+@njit(cache=True)
+def _fill_header(buf, s, d, total, base, hdr):
+    """Copy the header fields of dialect ``d`` (``_ABSENT`` where it has none)."""
+    hdr[_H_DIALECT] = d
+    hdr[_H_VERSION] = _u32(buf, s + 8)
+    hdr[_H_TOTAL] = total
+    hdr[_H_OFFSET] = base + s
+    hdr[_H_NUM_STATIC] = _ABSENT
+    if d == _PC48:
+        hdr[_H_PLATFORM] = _u32(buf, s + 16)
+        hdr[_H_FRAME] = _u32(buf, s + 20)
+        hdr[_H_SUBFRAME] = _u32(buf, s + 24)
+        hdr[_H_TIME] = _ABSENT
+        hdr[_H_NUM_OBJ] = _ABSENT
+    elif d == _OH52:
+        hdr[_H_PLATFORM] = _u32(buf, s + 12)
+        hdr[_H_TIME] = _u32(buf, s + 16)
+        hdr[_H_FRAME] = _u32(buf, s + 24)
+        hdr[_H_SUBFRAME] = _u32(buf, s + 28)
+        hdr[_H_NUM_OBJ] = _ABSENT
+    else:
+        hdr[_H_PLATFORM] = _u32(buf, s + 16)
+        hdr[_H_FRAME] = _u32(buf, s + 20)
+        hdr[_H_TIME] = _u32(buf, s + 24)
+        hdr[_H_NUM_OBJ] = _u32(buf, s + 28)
+        hdr[_H_SUBFRAME] = _ABSENT if d == _SDK1 else _u32(buf, s + 36)
+        if d == _AREA44:
+            hdr[_H_NUM_STATIC] = _u32(buf, s + 40)
+
+
+@njit(cache=True)
+def _count_tlvs(tlvs, ntlv, table, ctr):
+    """Per-type counts of the accepted frame's TLVs: table rows are (type, seen, skipped)."""
+    for i in range(ntlv):
+        tlv_type = tlvs[i, 0]
+        row = -1
+        for r in range(table.shape[0]):
+            if table[r, 0] == tlv_type or table[r, 0] == -1:
+                row = r
+                break
+        if row < 0:
+            ctr[_C_TLV_UNTRACKED] += 1
+            continue
+        table[row, 0] = tlv_type
+        table[row, 1] += 1
+        if tlvs[i, 1] == _K_OTHER:
+            table[row, 2] += 1
+
+
+@njit(cache=True)
+def _advance(st, ctr, new_start):
+    """Move the read index; bytes passed over and not yet counted become skipped."""
+    lo = max(st[_S_START], st[_S_COUNTED])
+    if new_start > lo:
+        ctr[_C_BYTES_SKIPPED] += new_start - lo
+    st[_S_START] = new_start
+    st[_S_SCAN] = new_start
+    st[_S_COUNTED] = max(st[_S_COUNTED], new_start)
+
+
+@njit(cache=True)
+def _drop(st, ctr, reason, resume):
+    """Drop the current candidate for ``reason`` and resume the search at ``resume``."""
+    ctr[_C_DROPPED + reason] += 1
+    st[_S_CAND] = 0
+    _advance(st, ctr, resume)
+
+
+@njit(cache=True)
+def _choose_sdk_header(buf, s, total, vres_mps, hdr, points, snr, noise, tlvs):
+    """Auto mode: the SDK header size that explains the frame, or -1 when none or several.
+
+    A size explains the frame when its TLV chain is consistent; among several, the one
+    whose point-cloud TLV carries the header's numDetectedObj (> 0) points wins.
+    """
+    num_obj = _u32(buf, s + 28)
+    chosen = -1
+    consistent = 0
+    best = -1
+    strong = 0
+    for d in (_SDK3, _AREA44, _SDK1):
+        reason, _, n_cloud = _walk(buf, s, total, d, False, vres_mps, hdr, points, snr,
+                                   noise, tlvs)
+        if reason == _R_OK:
+            consistent += 1
+            chosen = d
+            if num_obj > 0 and n_cloud == num_obj:
+                strong += 1
+                best = d
+    if strong == 1:
+        return best, 1
+    return (chosen if consistent == 1 else -1), consistent
+
+
+@njit(cache=True)
+def _step(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs, table):
+    """Advance the parser over ``buf[start:end]`` until a frame is ready or data runs out.
+
+    Returns ``_EV_FRAME`` with the frame in (hdr, points, snr, noise), or
+    ``_EV_NEED_DATA``. Drops are counted in ``ctr`` and never returned.
+    """
+    while True:
+        start = st[_S_START]
+        end = st[_S_END]
+        if st[_S_CAND] == 0:
+            p = _find_magic(buf, max(st[_S_SCAN], start), end)
+            if p < 0:
+                _advance(st, ctr, max(start, end - (_MAGIC_LEN - 1)))
+                return _EV_NEED_DATA
+            _advance(st, ctr, p)
+            ctr[_C_MAGIC] += 1
+            st[_S_CAND] = 1
+            st[_S_TOTAL] = 0
+            st[_S_INNER] = p + _MAGIC_LEN
+            start = p
+        if st[_S_TOTAL] == 0:
+            reason, total, hyp = _judge_header(buf, start, end, st, cfg_i)
+            if reason == _R_NEED:
+                # a magic word inside a header that never completes still ends this one
+                q = _find_magic(buf, st[_S_INNER], end)
+                if q >= 0:
+                    _drop(st, ctr, _R_TRUNCATED, q)
+                    continue
+                st[_S_INNER] = max(st[_S_INNER], end - (_MAGIC_LEN - 1))
+                return _EV_NEED_DATA
+            if reason != _R_OK:
+                _drop(st, ctr, reason, start + _MAGIC_LEN)
+                continue
+            st[_S_TOTAL] = total
+            st[_S_HYP] = hyp
+        total = st[_S_TOTAL]
+        stop = start + total
+        hi = min(end, stop)
+        q = _find_magic(buf, st[_S_INNER], hi)
+        if q >= 0:
+            _drop(st, ctr, _R_TRUNCATED, q)
+            continue
+        st[_S_INNER] = max(st[_S_INNER], hi - (_MAGIC_LEN - 1))
+        if end < stop:
+            return _EV_NEED_DATA
+        d = st[_S_HYP]
+        lock = cfg_i[_K_DIALECT_CFG] < 0 and st[_S_LOCKED] < 0
+        if d == _SDK_FAMILY:
+            d, consistent = _choose_sdk_header(buf, start, total, vres_mps, hdr, points, snr,
+                                               noise, tlvs)
+            if consistent != 1:
+                _drop(st, ctr, _R_NO_DIALECT if consistent == 0 else _R_AMBIGUOUS,
+                      start + _MAGIC_LEN)
+                continue
+        reason, chain_end, _ = _walk(buf, start, total, d, True, vres_mps, hdr, points,
+                                     snr, noise, tlvs)
+        if reason != _R_OK:
+            if d == _PC48 or d == _OH52:
+                st[_S_HINT] = d
+            _drop(st, ctr, reason, start + _MAGIC_LEN)
+            continue
+        if lock:
+            st[_S_LOCKED] = d
+        _fill_header(buf, start, d, total, st[_S_BASE], hdr)
+        _count_tlvs(tlvs, hdr[_H_NUM_TLVS], table, ctr)
+        ctr[_C_FRAMES] += 1
+        ctr[_C_BYTES_FRAMED] += stop - max(start, st[_S_COUNTED])
+        ctr[_C_OVERFLOW] += hdr[_H_OVERFLOW]
+        ctr[_C_NONFINITE] += hdr[_H_NONFINITE]
+        # resume where a next magic word could start that the span scan cannot have seen:
+        # inside the padding, or straddling the claimed end (bytes lost on the wire)
+        resume = min(chain_end, stop - (_MAGIC_LEN - 1))
+        st[_S_COUNTED] = stop
+        st[_S_START] = resume
+        st[_S_SCAN] = resume
+        st[_S_CAND] = 0
+        return _EV_FRAME
+
+
+@njit(cache=True)
+def _flush(st, ctr):
+    """End of stream: a pending candidate is dropped as truncated_at_eof."""
+    if st[_S_CAND] != 0:
+        ctr[_C_DROPPED + _R_EOF] += 1
+        st[_S_CAND] = 0
+    _advance(st, ctr, st[_S_END])
+
+
+# ------------------------------------------------------------------------ Python API
+class Frame:
+    """One radar frame in preallocated arrays (see docs/architecture.md "Frame").
+
+    ``points`` is float32 (max_points, 4): x_m, y_m, z_m, v_mps in the radar frame
+    (x across, y along boresight, z up; v radial, positive when the range grows);
+    rows ``[:n_points]`` are valid. ``snr_db``/``noise_db`` (max_points,) are valid when
+    ``has_side_info`` (``noise_db`` is NaN for the compressed forms, which carry none).
+    Header fields a dialect does not have read -1. A frame yielded by
+    :meth:`StreamParser.feed` is a slot of the parser's ring: it stays valid until
+    ``slots`` newer frames are yielded; :meth:`copy` detaches one.
+    """
+
+    __slots__ = ("_h", "arrival_ns", "noise_db", "points", "snr_db")
+
+    def __init__(self, max_points: int) -> None:
+        self.points = np.zeros((max_points, 4), dtype=np.float32)
+        self.snr_db = np.zeros(max_points, dtype=np.float32)
+        self.noise_db = np.zeros(max_points, dtype=np.float32)
+        self._h = np.full(_N_HEADER, _ABSENT, dtype=np.int64)
+        self.arrival_ns = 0
+
+    @property
+    def dialect(self) -> str:
+        return DIALECTS[int(self._h[_H_DIALECT])]
+
+    @property
+    def version(self) -> int:
+        return int(self._h[_H_VERSION])
+
+    @property
+    def platform(self) -> int:
+        return int(self._h[_H_PLATFORM])
+
+    @property
+    def frame_number(self) -> int:
+        return int(self._h[_H_FRAME])
+
+    @property
+    def subframe_number(self) -> int:
+        return int(self._h[_H_SUBFRAME])
+
+    @property
+    def time_cpu_cycles(self) -> int:
+        """timeCpuCycles (SDK dialects) or the 52-byte header's timestamp."""
+        return int(self._h[_H_TIME])
+
+    @property
+    def num_detected_obj(self) -> int:
+        return int(self._h[_H_NUM_OBJ])
+
+    @property
+    def num_tlvs(self) -> int:
+        return int(self._h[_H_NUM_TLVS])
+
+    @property
+    def total_packet_len(self) -> int:
+        return int(self._h[_H_TOTAL])
+
+    @property
+    def num_static_obj(self) -> int:
+        return int(self._h[_H_NUM_STATIC])
+
+    @property
+    def n_points(self) -> int:
+        return int(self._h[_H_N_POINTS])
+
+    @property
+    def points_overflow(self) -> int:
+        """Points the frame carried beyond ``max_points`` (dropped, counted)."""
+        return int(self._h[_H_OVERFLOW])
+
+    @property
+    def has_side_info(self) -> bool:
+        return bool(self._h[_H_HAS_SIDE])
+
+    @property
+    def stream_offset(self) -> int:
+        """Byte offset of the frame's magic word in the stream fed so far."""
+        return int(self._h[_H_OFFSET])
+
+    def header(self) -> dict[str, Any]:
+        """The header fields and the frame's bookkeeping as a plain dict."""
+        return {name: getattr(self, name) for name in (
+            "dialect", "version", "platform", "frame_number", "subframe_number",
+            "time_cpu_cycles", "num_detected_obj", "num_tlvs", "total_packet_len",
+            "num_static_obj", "n_points", "points_overflow", "has_side_info",
+            "stream_offset", "arrival_ns")}
+
+    def copy(self) -> Frame:
+        """A detached copy that later frames do not overwrite."""
+        other = Frame(self.points.shape[0])
+        other.points[:] = self.points
+        other.snr_db[:] = self.snr_db
+        other.noise_db[:] = self.noise_db
+        other._h[:] = self._h
+        other.arrival_ns = self.arrival_ns
+        return other
+
+    def __repr__(self) -> str:
+        return (f"Frame({self.dialect}, frame_number={self.frame_number}, "
+                f"n_points={self.n_points}, offset={self.stream_offset})")
+
+
+@dataclass(frozen=True)
+class ParserCounters:
+    """What the parser saw. ``bytes_in == bytes_framed + bytes_skipped + bytes_pending``."""
+
+    bytes_in: int
+    bytes_framed: int          # bytes of yielded frames (magic word to totalPacketLen)
+    bytes_skipped: int         # every other byte: noise between frames, dropped frames
+    bytes_pending: int         # held for a frame still arriving
+    magic_words: int           # frame candidates examined
+    frames: int                # frames yielded
+    dropped: dict[str, int]    # candidates rejected, by reason (DROP_REASONS)
+    checksum_failures: int     # 48/52-byte headers whose checksum failed
+    tlvs_seen: dict[int, int]  # TLVs of yielded frames, by type
+    tlvs_skipped: dict[int, int]  # of those, the ones skipped by length (not decoded)
+    tlvs_untracked: int        # TLVs of types beyond the per-type table
+    points_overflow: int       # points beyond max_points
+    points_nonfinite: int      # points with a NaN or infinite coordinate, dropped
+    dialect: str | None        # configured or detected dialect; None while unknown
+    dialect_hint: str | None   # auto mode: dialect of a rejected frame's valid checksum
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+
+class StreamParser:
+    """Streaming parser of the TI data port (rules in the module docstring).
+
+    ``feed(data)`` is a generator: iterate it to the end. It yields each frame whose
+    last byte is in ``data``, stamped with ``arrival_ns``. ``flush()`` at the end of a
+    stream reports a frame still arriving as dropped (``truncated_at_eof``).
+    """
+
+    def __init__(self, dialect: str = "auto", *,
+                 max_points: int = RadarConfig.max_points,
+                 max_frame_bytes: int = RadarConfig.max_frame_bytes,
+                 max_tlvs: int = RadarConfig.max_tlvs,
+                 sdk1_velocity_resolution_mps: float = RadarConfig.sdk1_velocity_resolution_mps,
+                 slots: int = RadarConfig.frame_slots) -> None:
+        if dialect != "auto" and dialect not in DIALECTS:
+            raise ValueError(f"dialect {dialect!r} is not one of auto, {', '.join(DIALECTS)}")
+        for name, value, low in (("max_points", max_points, 1), ("slots", slots, 1),
+                                 ("max_tlvs", max_tlvs, 1),
+                                 ("max_frame_bytes", max_frame_bytes, _HDR_LEN[_OH52])):
+            if value < low:
+                raise ValueError(f"{name} must be at least {low}, got {value}")
+        if not sdk1_velocity_resolution_mps > 0:
+            raise ValueError("sdk1_velocity_resolution_mps must be positive")
+        self._configured = dialect
+        self._capacity = 2 * max_frame_bytes
+        self._buf = np.zeros(self._capacity, dtype=np.uint8)
+        self._buf_mv = memoryview(self._buf)
+        self._st = np.zeros(_N_STATE, dtype=np.int64)
+        self._st[_S_LOCKED] = -1
+        self._st[_S_HINT] = -1
+        self._ctr = np.zeros(_N_COUNTERS, dtype=np.int64)
+        self._cfg_i = np.array([_AUTO if dialect == "auto" else DIALECTS.index(dialect),
+                                max_frame_bytes, max_tlvs], dtype=np.int64)
+        self._vres_mps = float(sdk1_velocity_resolution_mps)
+        self._tlvs = np.zeros((max_tlvs, 2), dtype=np.int64)
+        self._table = np.zeros((_TLV_TABLE_SIZE, 3), dtype=np.int64)
+        self._table[:, 0] = -1
+        self._ring = [Frame(max_points) for _ in range(slots)]
+        self._next = 0
+        self._scratch = Frame(max_points)
+        self._active: Iterator[Frame] | None = None
+        self._active_started = False
+
+    @classmethod
+    def from_config(cls, radar: RadarConfig) -> StreamParser:
+        return cls(radar.dialect, max_points=radar.max_points,
+                   max_frame_bytes=radar.max_frame_bytes, max_tlvs=radar.max_tlvs,
+                   sdk1_velocity_resolution_mps=radar.sdk1_velocity_resolution_mps,
+                   slots=radar.frame_slots)
+
+    # ------------------------------------------------------------------ feeding
+    def feed(self, data: bytes | bytearray | memoryview | np.ndarray,
+             arrival_ns: int | None = None) -> Iterator[Frame]:
+        """Parse ``data``; yield every frame completed by it (``arrival_ns``: its time).
+
+        ``arrival_ns`` defaults to ``time.monotonic_ns()`` now; replay passes recorded
+        times. Leaving the generator early (``break``) is allowed: the rest of ``data``
+        is parsed at the next call and its frames are counted as ``not_consumed``.
+        """
+        self._settle_previous()
+        stamp = time.monotonic_ns() if arrival_ns is None else int(arrival_ns)
+        gen = self._feed(data, stamp)
+        self._active = gen
+        self._active_started = False
+        return gen
+
+    def flush(self) -> None:
+        """End of stream: count a frame still arriving as dropped (truncated_at_eof)."""
+        self._settle_previous()
+        _flush(self._st, self._ctr)
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) the kernel on a sample of every dialect."""
+        sample = np.array([[0.5, 2.0, 0.1, -1.0], [0.1, 3.0, -0.2, 0.5]])
+        for dialect in DIALECTS:
+            probe = StreamParser(dialect, max_points=1, slots=1)
+            for _ in probe.feed(encode_frame(dialect, 1, sample, snr_db=(10.0, 11.0)), 0):
+                pass
+            probe.flush()
+
+    def _settle_previous(self) -> None:
+        gen = self._active
+        if gen is None:
+            return
+        self._active = None
+        if not self._active_started:
+            raise RuntimeError("the previous StreamParser.feed() generator was never "
+                               "iterated, so its bytes were not parsed; iterate feed() "
+                               "to the end (for frame in parser.feed(data): ...)")
+        gen.close()  # type: ignore[attr-defined]
+
+    def _feed(self, data: Any, arrival_ns: int) -> Iterator[Frame]:
+        self._active_started = True
+        mv = memoryview(data)
+        if mv.ndim != 1 or mv.format != "B":
+            mv = mv.cast("B")
+        n = mv.nbytes
+        self._ctr[_C_BYTES_IN] += n
+        off = 0
+        done = False
+        try:
+            while True:
+                while self._step(self._ring[self._next]):
+                    frame = self._ring[self._next]
+                    frame.arrival_ns = arrival_ns
+                    self._next = (self._next + 1) % len(self._ring)
+                    yield frame
+                if off >= n:
+                    break
+                off += self._load(mv, off)
+            done = True
+        finally:
+            if not done:
+                self._drain(mv, off)
+
+    def _drain(self, mv: memoryview, off: int) -> None:
+        """Parse the rest of an abandoned feed; its frames are dropped as not_consumed."""
+        n = mv.nbytes
+        while True:
+            while self._step(self._scratch):
+                self._ctr[_C_FRAMES] -= 1
+                self._ctr[_C_DROPPED + _R_NOT_CONSUMED] += 1
+            if off >= n:
+                return
+            off += self._load(mv, off)
+
+    def _step(self, slot: Frame) -> bool:
+        return _step(self._buf, self._st, self._cfg_i, self._vres_mps, slot._h, slot.points,
+                     slot.snr_db, slot.noise_db, self._ctr, self._tlvs,
+                     self._table) == _EV_FRAME
+
+    def _load(self, mv: memoryview, off: int) -> int:
+        """Copy as much of ``mv[off:]`` as fits; compact the buffer first when needed."""
+        st = self._st
+        start, end = int(st[_S_START]), int(st[_S_END])
+        want = mv.nbytes - off
+        if self._capacity - end < want and start > 0:
+            pending = end - start
+            self._buf[:pending] = self._buf[start:end]
+            for i in (_S_START, _S_END, _S_SCAN, _S_INNER, _S_COUNTED):
+                st[i] = max(st[i] - start, 0)
+            st[_S_BASE] += start
+            end = pending
+        k = min(self._capacity - end, want)
+        self._buf_mv[end:end + k] = mv[off:off + k]
+        st[_S_END] = end + k
+        return k
+
+    # ---------------------------------------------------------------- reporting
+    @property
+    def counters(self) -> ParserCounters:
+        c = self._ctr
+        st = self._st
+        table = self._table[self._table[:, 0] >= 0]
+        locked = int(st[_S_LOCKED])
+        hint = int(st[_S_HINT])
+        pending = int(st[_S_END] - max(st[_S_START], st[_S_COUNTED]))
+        return ParserCounters(
+            bytes_in=int(c[_C_BYTES_IN]), bytes_framed=int(c[_C_BYTES_FRAMED]),
+            bytes_skipped=int(c[_C_BYTES_SKIPPED]), bytes_pending=max(pending, 0),
+            magic_words=int(c[_C_MAGIC]), frames=int(c[_C_FRAMES]),
+            dropped={name: int(c[_C_DROPPED + i]) for i, name in enumerate(DROP_REASONS)
+                     if c[_C_DROPPED + i]},
+            checksum_failures=int(c[_C_DROPPED + _R_CHECKSUM]),
+            tlvs_seen={int(t): int(n) for t, n, _ in table},
+            tlvs_skipped={int(t): int(k) for t, _, k in table if k},
+            tlvs_untracked=int(c[_C_TLV_UNTRACKED]),
+            points_overflow=int(c[_C_OVERFLOW]), points_nonfinite=int(c[_C_NONFINITE]),
+            dialect=(self._configured if self._configured != "auto"
+                     else DIALECTS[locked] if locked >= 0 else None),
+            dialect_hint=DIALECTS[hint] if hint >= 0 else None)
+
+
+# --------------------------------------------------------------------------- encoder
+def _checksum(header: bytes) -> int:
+    """The u16 that makes the folded sum of the header's words invert to 0."""
+    acc = sum(struct.unpack(f"<{len(header) // 2}H", header))
+    while acc >> 16:
+        acc = (acc & 0xFFFF) + (acc >> 16)
+    return ~acc & 0xFFFF
+
+
+def _quantise(values: np.ndarray, unit: float, lo: int, hi: int, what: str) -> np.ndarray:
+    raw = np.rint(values / unit)
+    if raw.size and (raw.min() < lo or raw.max() > hi):
+        raise ValueError(f"{what} out of range for unit {unit}: {values.min()}..{values.max()}")
+    return raw.astype(np.int64)
+
+
+def _spherical(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(range, azimuth, elevation) of radar-frame points: the inverse of _spherical_to_xyz."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    r = np.sqrt(x * x + y * y + z * z)
+    az = np.arctan2(x, y)
+    el = np.arcsin(np.divide(z, r, out=np.zeros_like(z), where=r > 0))
+    return r, az, el
+
+
+def _compressed_payload(points: np.ndarray, snr: np.ndarray,
+                        units: Sequence[float]) -> bytes:
+    u_el, u_az, u_dop, u_rng, u_snr = (float(u) for u in units)
+    r, az, el = _spherical(points)
+    rec = np.zeros(len(points), dtype=[("el", "i1"), ("az", "i1"), ("dop", "<i2"),
+                                       ("rng", "<u2"), ("snr", "<u2")])
+    rec["el"] = _quantise(el, u_el, -128, 127, "elevation")
+    rec["az"] = _quantise(az, u_az, -128, 127, "azimuth")
+    rec["dop"] = _quantise(points[:, 3], u_dop, -32768, 32767, "doppler")
+    rec["rng"] = _quantise(r, u_rng, 0, 65535, "range")
+    rec["snr"] = _quantise(snr, u_snr, 0, 65535, "snr")
+    return struct.pack("<5f", u_el, u_az, u_dop, u_rng, u_snr) + rec.tobytes()
+
+
+def _q_payload(points: np.ndarray, q_format: int, vres_mps: float) -> bytes:
+    if not 0 <= q_format <= _MAX_Q_FORMAT:
+        raise ValueError(f"q_format must be 0..{_MAX_Q_FORMAT}, got {q_format}")
+    rec = np.zeros(len(points), dtype=[("range_idx", "<u2"), ("doppler_idx", "<i2"),
+                                       ("peak", "<u2"), ("x", "<i2"), ("y", "<i2"),
+                                       ("z", "<i2")])
+    unit = 1.0 / (1 << q_format)
+    for c, name in enumerate("xyz"):
+        rec[name] = _quantise(points[:, c], unit, -32768, 32767, name)
+    rec["doppler_idx"] = _quantise(points[:, 3], vres_mps, -32768, 32767, "velocity")
+    return struct.pack("<2H", len(points), q_format) + rec.tobytes()
+
+
+def _side_info_payload(snr_db: np.ndarray, noise_db: np.ndarray) -> bytes:
+    rec = np.zeros(len(snr_db), dtype=[("snr", "<i2"), ("noise", "<i2")])
+    rec["snr"] = _quantise(snr_db, SIDE_INFO_DB_PER_LSB, -32768, 32767, "snr_db")
+    rec["noise"] = _quantise(noise_db, SIDE_INFO_DB_PER_LSB, -32768, 32767, "noise_db")
+    return rec.tobytes()
+
+
+def _per_point(values: Sequence[float] | np.ndarray | None, n: int, what: str) -> np.ndarray:
+    if values is None:
+        return np.zeros(n)
+    arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(arr) != n:
+        raise ValueError(f"{what} has {len(arr)} values for {n} points")
+    return arr
+
+
+def encode_frame(dialect: str, frame_number: int,
+                 points_xyzv: Sequence[Sequence[float]] | np.ndarray | None = None, *,
+                 snr_db: Sequence[float] | np.ndarray | None = None,
+                 noise_db: Sequence[float] | np.ndarray | None = None,
+                 compressed: bool = False,
+                 extra_tlvs: Sequence[tuple[int, bytes]] = (),
+                 padding_fill: int = DEFAULT_PADDING_FILL,
+                 version: int | None = None, platform: int | None = None,
+                 subframe_number: int = 0, time_cpu_cycles: int = 0,
+                 num_static_obj: int = 0, q_format: int = DEFAULT_Q_FORMAT,
+                 velocity_resolution_mps: float = RadarConfig.sdk1_velocity_resolution_mps,
+                 compressed_units: Sequence[float] = DEFAULT_COMPRESSED_UNITS) -> bytes:
+    """One data-port frame of ``dialect``, as the radar would send it.
+
+    Points (n, 4: x_m, y_m, z_m, v_mps) become type 1 (float, or Q-format for ``sdk1``),
+    type 1020 with ``compressed`` (SDK dialects), type 6 compressed points
+    (``people_counting_48``, SNR from ``snr_db``) or type 6 legacy polar points
+    (``overhead_52``). ``snr_db``/``noise_db`` become type 7 side info on the SDK
+    dialects. ``extra_tlvs`` (type, payload) follow. SDK frames are padded to 32 bytes
+    with ``padding_fill``; the 48/52-byte headers get their checksum. The quantised
+    forms round to their units and raise ValueError for values they cannot carry, as
+    they do for a frame that would contain the magic word after its start.
+    """
+    if dialect not in DIALECTS:
+        raise ValueError(f"dialect {dialect!r} is not one of {', '.join(DIALECTS)}")
+    d = DIALECTS.index(dialect)
+    pts = (np.zeros((0, 4)) if points_xyzv is None
+           else np.asarray(points_xyzv, dtype=np.float64).reshape(-1, 4))
+    n = len(pts)
+    pc = d in (_PC48, _OH52)
+    tlvs: list[tuple[int, bytes]] = []
+    if pc:
+        if noise_db is not None or compressed:
+            raise ValueError(f"{dialect} carries neither noise_db nor the compressed flag")
+        snr = _per_point(snr_db, n, "snr_db")
+        if n and d == _PC48:
+            tlvs.append((TLV_PC_POINT_CLOUD, _compressed_payload(pts, snr, compressed_units)))
+        elif n:
+            r, az, el = _spherical(pts)
+            polar = np.stack([r, az, el, pts[:, 3], snr], axis=1)
+            tlvs.append((TLV_PC_POINT_CLOUD, polar.astype("<f4").tobytes()))
+    else:
+        if n and compressed:
+            if d == _SDK1:
+                raise ValueError("sdk1 has no compressed point cloud")
+            snr = _per_point(snr_db, n, "snr_db")
+            tlvs.append((TLV_COMPRESSED_POINTS, _compressed_payload(pts, snr, compressed_units)))
+        elif n:
+            payload = (_q_payload(pts, q_format, velocity_resolution_mps) if d == _SDK1
+                       else pts.astype("<f4").tobytes())
+            tlvs.append((TLV_DETECTED_POINTS, payload))
+        if snr_db is not None and not compressed:
+            tlvs.append((TLV_SIDE_INFO, _side_info_payload(
+                _per_point(snr_db, n, "snr_db"), _per_point(noise_db, n, "noise_db"))))
+    tlvs.extend((int(t), bytes(p)) for t, p in extra_tlvs)
+    extra = TLV_HEADER_BYTES if pc else 0
+    body = b"".join(struct.pack("<2I", t, len(p) + extra) + p for t, p in tlvs)
+    hlen = _HDR_LEN[d]
+    version = DEFAULT_VERSION[dialect] if version is None else version
+    platform = DEFAULT_PLATFORM[dialect] if platform is None else platform
+    if d == _PC48:
+        total = hlen + len(body)
+        fields = struct.pack("<9IH", version, total, platform, frame_number, subframe_number,
+                             0, 0, 0, 0, len(tlvs))
+        header = MAGIC + fields
+        frame = header + struct.pack("<H", _checksum(header + b"\0\0")) + body
+    elif d == _OH52:
+        total = hlen + len(body)
+        fields = struct.pack("<10IH", version, platform, time_cpu_cycles, total, frame_number,
+                             subframe_number, 0, 0, 0, 0, len(tlvs))
+        header = MAGIC + fields
+        frame = header + struct.pack("<H", _checksum(header + b"\0\0")) + body
+    else:
+        total = -(-(hlen + len(body)) // SEGMENT_BYTES) * SEGMENT_BYTES
+        header = MAGIC + struct.pack("<7I", version, total, platform, frame_number,
+                                     time_cpu_cycles, n, len(tlvs))
+        if d != _SDK1:
+            header += struct.pack("<I", subframe_number)
+        if d == _AREA44:
+            header += struct.pack("<I", num_static_obj)
+        frame = header + body + bytes([padding_fill]) * (total - hlen - len(body))
+    if frame.find(MAGIC, 1) >= 0:
+        raise ValueError("the encoded frame contains the magic word after its start")
+    return frame

@@ -1,0 +1,604 @@
+"""The data-port parser and encoder: real captures, every dialect, corruption, misuse.
+
+Oracles: the captures' index file, the bytes themselves decoded independently here with
+``struct``/``numpy``, and the encoder (whose output is checked field by field).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import random
+import struct
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from doa_daemon.config import RadarConfig
+from doa_daemon.radar_tlv import (
+    DIALECTS,
+    HEADER_BYTES,
+    MAGIC,
+    Frame,
+    StreamParser,
+    encode_frame,
+)
+
+OOB = "iwr1843-sdk3.5-oob"
+OTHER = "other-dialects"
+PADDED = ("sdk1", "sdk3", "area_scanner_44")
+VRES = RadarConfig.sdk1_velocity_resolution_mps
+UNITS32 = [float(np.float32(u)) for u in (0.01, 0.01, 0.00028, 0.00025, 0.04)]
+
+
+# ------------------------------------------------------------------------- helpers
+def chunked(data: bytes, rng: random.Random, max_chunk: int) -> Iterable[bytes]:
+    i = 0
+    while i < len(data):
+        k = rng.randint(1, max_chunk)
+        yield data[i:i + k]
+        i += k
+
+
+def parse(chunks: Iterable[bytes], **kwargs) -> tuple[list[Frame], StreamParser]:
+    parser = StreamParser(**kwargs)
+    frames = []
+    for chunk in chunks:
+        frames.extend(f.copy() for f in parser.feed(chunk, arrival_ns=0))
+    parser.flush()
+    return frames, parser
+
+
+def index_rows(captures: Path) -> list[dict[str, str]]:
+    with open(captures / OOB / "session-a.index.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def signature(frame: Frame) -> tuple:
+    """Everything a sent frame determines (not where or when it arrived)."""
+    h = frame.header()
+    for key in ("stream_offset", "arrival_ns"):
+        h.pop(key)
+    n = frame.n_points
+    side = (frame.snr_db[:n].tobytes(), frame.noise_db[:n].tobytes()) if frame.has_side_info \
+        else None
+    return tuple(sorted(h.items())), frame.points[:n].tobytes(), side
+
+
+def check_accounting(parser: StreamParser) -> None:
+    c = parser.counters
+    assert c.bytes_in == c.bytes_framed + c.bytes_skipped + c.bytes_pending
+    assert c.magic_words >= c.frames + c.dropped_total - c.dropped.get("not_consumed", 0)
+
+
+# ------------------------------------------------------------------- real captures
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_session_a_yields_the_178_complete_frames_of_its_index(captures, seed) -> None:
+    data = (captures / OOB / "session-a.bin").read_bytes()
+    rows = index_rows(captures)
+    ok = [r for r in rows if r["status"] == "ok"]
+    frames, parser = parse(chunked(data, random.Random(seed), 5000))
+    assert len(ok) == 178 and len(frames) == 178
+    assert [f.stream_offset for f in frames] == [int(r["offset"]) for r in ok]
+    assert [f.frame_number for f in frames] == [int(r["frameNumber"]) for r in ok]
+    assert [f.n_points for f in frames] == [int(r["numDetectedObj"]) for r in ok]
+    assert [f.total_packet_len for f in frames] == [int(r["totalPacketLen"]) for r in ok]
+    c = parser.counters
+    assert c.dropped == {"truncated": 4}
+    assert c.magic_words == 182 and c.frames == 178
+    assert c.dialect == "sdk3" and c.checksum_failures == 0
+    assert c.bytes_skipped == sum(int(r["bytesUntilNextMagic"]) for r in rows
+                                  if r["status"] == "TRUNCATED")
+    assert c.tlvs_seen == {1: 178, 7: 178, 2: 178, 6: 178, 9: 178}
+    assert c.tlvs_skipped == {2: 178, 6: 178, 9: 178}
+    check_accounting(parser)
+
+
+def test_session_a_points_and_side_info_match_an_independent_decode(captures) -> None:
+    data = (captures / OOB / "session-a.bin").read_bytes()
+    frames, _ = parse([data])
+    for f in frames:
+        o, n = f.stream_offset, f.n_points
+        assert struct.unpack_from("<2I", data, o + 40) == (1, 16 * n)
+        expected = np.frombuffer(data, "<f4", count=4 * n, offset=o + 48).reshape(n, 4)
+        np.testing.assert_array_equal(f.points[:n], expected)
+        side = o + 48 + 16 * n
+        assert struct.unpack_from("<2I", data, side) == (7, 4 * n)
+        raw = np.frombuffer(data, "<i2", count=2 * n, offset=side + 8).reshape(n, 2)
+        np.testing.assert_array_equal(f.snr_db[:n], (raw[:, 0] * 0.1).astype(np.float32))
+        np.testing.assert_array_equal(f.noise_db[:n], (raw[:, 1] * 0.1).astype(np.float32))
+        assert f.has_side_info and f.dialect == "sdk3"
+        assert (f.version, f.platform) == (0x03050004, 0xA1843)
+
+
+def test_clean_capture_one_byte_at_a_time_emits_each_frame_on_its_last_byte(captures) -> None:
+    data = (captures / OOB / "clean-15-frames.bin").read_bytes()
+    parser = StreamParser()
+    seen = []
+    for i in range(len(data)):
+        for f in parser.feed(data[i:i + 1], arrival_ns=i):
+            seen.append((i, f.copy()))
+    parser.flush()
+    assert len(seen) == 15
+    for i, f in seen:
+        assert i == f.stream_offset + f.total_packet_len - 1 == f.arrival_ns
+    assert [f.frame_number for _, f in seen] == list(range(138, 153))
+    assert all(f.n_points == f.num_detected_obj > 0 for _, f in seen)
+    whole, _ = parse([data])
+    assert [signature(f) for _, f in seen] == [signature(f) for f in whole]
+    c = parser.counters
+    assert c.dropped == {} and c.bytes_skipped == 0 and c.bytes_framed == len(data)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])  # read-only path
+@given(st.lists(st.integers(1, 3000), min_size=1, max_size=60))
+def test_clean_capture_in_any_chunking_gives_the_same_15_frames(captures, sizes) -> None:
+    data = (captures / OOB / "clean-15-frames.bin").read_bytes()
+    chunks, i, k = [], 0, 0
+    while i < len(data):
+        chunks.append(data[i:i + sizes[k % len(sizes)]])
+        i += sizes[k % len(sizes)]
+        k += 1
+    frames, parser = parse(chunks)
+    assert [f.frame_number for f in frames] == list(range(138, 153))
+    assert parser.counters.dropped == {}
+
+
+def test_area_scanner_44_byte_header(captures) -> None:
+    data = (captures / OTHER / "awr6843-area-scanner-44B-header.bin").read_bytes()
+    for dialect in ("auto", "area_scanner_44"):
+        frames, parser = parse([data], dialect=dialect)
+        assert len(frames) == 1
+        f = frames[0]
+        assert (f.dialect, f.frame_number, f.n_points, f.num_static_obj) == (
+            "area_scanner_44", 159, 26, 1)
+        expected = np.frombuffer(data, "<f4", count=4 * 26, offset=44 + 8).reshape(26, 4)
+        np.testing.assert_array_equal(f.points[:26], expected)
+        assert parser.counters.tlvs_skipped == {8: 1, 9: 1, 10: 1, 11: 1}
+
+
+def test_people_counting_48_byte_header_compressed_points(captures) -> None:
+    data = (captures / OTHER / "iwr6843-3d-people-counting-48B-header-3-frames.bin").read_bytes()
+    frames, parser = parse([data])
+    assert [(f.frame_number, f.total_packet_len, f.n_points) for f in frames] == [
+        (1, 108, 4), (2, 132, 7), (3, 140, 8)]
+    assert parser.counters.dialect == "people_counting_48"
+    assert parser.counters.dropped == {}
+    # first point of frame 1, decoded by hand: units then i8 el, i8 az, i16 dop, u16 r, u16 snr
+    units = struct.unpack_from("<5f", data, 56)
+    el, az, dop, rng, snr = struct.unpack_from("<2bh2H", data, 76)
+    r, a, e = rng * units[3], az * units[1], el * units[0]
+    expected = [r * math.sin(a) * math.cos(e), r * math.cos(a) * math.cos(e), r * math.sin(e),
+                dop * units[2]]
+    np.testing.assert_allclose(frames[0].points[0], expected, rtol=1e-6)
+    assert frames[0].snr_db[0] == pytest.approx(snr * units[4], rel=1e-6)
+    assert math.isnan(frames[0].noise_db[0]) and frames[0].has_side_info
+
+
+def test_people_counting_truncated_fourth_frame_is_dropped_at_eof(captures) -> None:
+    data = (captures / OTHER / "iwr6843-3d-people-counting-48B-header-4th-truncated.bin"
+            ).read_bytes()
+    frames, parser = parse(chunked(data, random.Random(4), 17))
+    assert [f.frame_number for f in frames] == [1, 2, 3]
+    assert parser.counters.dropped == {"truncated_at_eof": 1}
+    check_accounting(parser)
+
+
+@pytest.mark.parametrize("dialect", ["auto", "overhead_52"])
+def test_overhead_52_corrupt_tlv_length_is_rejected_cleanly(captures, dialect) -> None:
+    data = (captures / OTHER / "iwr6843ods-overhead-52B-header-corrupt-tlv.bin").read_bytes()
+    frames, parser = parse([data], dialect=dialect)
+    c = parser.counters
+    assert frames == [] and c.dropped == {"tlv_overrun": 1}
+    assert c.bytes_skipped == len(data) and c.checksum_failures == 0
+    if dialect == "auto":
+        assert c.dialect is None and c.dialect_hint == "overhead_52"
+
+
+def test_wrong_configured_dialect_never_raises_and_says_why(captures) -> None:
+    data = (captures / OOB / "clean-15-frames.bin").read_bytes()
+    frames, parser = parse([data], dialect="people_counting_48")
+    assert frames == [] and parser.counters.dropped == {"checksum": 15}
+    frames, parser = parse([data], dialect="area_scanner_44")
+    assert frames == [] and sum(parser.counters.dropped.values()) == 15
+
+
+# ------------------------------------------------------------------------ encoder
+FLOAT32 = st.floats(-200.0, 200.0, width=32, allow_nan=False, allow_infinity=False)
+EXTRA_TYPES = {"sdk1": (2, 3, 5, 6, 9), "sdk3": (2, 3, 5, 6, 9, 1010),
+               "area_scanner_44": (2, 8, 9, 10, 11), "people_counting_48": (7, 8, 9),
+               "overhead_52": (7, 8, 9)}
+
+
+@st.composite
+def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
+    """Encoder arguments and the frame the parser must produce from them."""
+    n = draw(st.integers(min_points, 12))
+    spec: dict = {"frame_number": draw(st.integers(0, 2**32 - 1)), "kwargs": {}}
+    kw = spec["kwargs"]
+    compressed = dialect == "people_counting_48" or (
+        dialect in ("sdk3", "area_scanner_44") and draw(st.booleans()))
+    if dialect == "sdk1":  # on the Q grid, so the round trip is exact
+        q = draw(st.integers(6, 12))
+        raw = np.array(draw(st.lists(st.tuples(*[st.integers(-30000, 30000)] * 4),
+                                     min_size=n, max_size=n)), dtype=np.float64).reshape(-1, 4)
+        pts = np.column_stack([raw[:, :3] / (1 << q), raw[:, 3] * VRES])
+        kw["q_format"] = q
+        expected = pts.astype(np.float32)
+    elif compressed:  # from raw quantised values, so re-encoding finds them again
+        raw = np.array(draw(st.lists(st.tuples(
+            st.integers(-120, 120), st.integers(-120, 120), st.integers(-30000, 30000),
+            st.integers(1, 60000), st.integers(0, 60000)), min_size=n, max_size=n)),
+            dtype=np.float64).reshape(-1, 5)
+        el, az = raw[:, 0] * UNITS32[0], raw[:, 1] * UNITS32[1]
+        r = raw[:, 3] * UNITS32[3]
+        pts = np.column_stack([r * np.sin(az) * np.cos(el), r * np.cos(az) * np.cos(el),
+                               r * np.sin(el), raw[:, 2] * UNITS32[2]])
+        kw["snr_db"] = raw[:, 4] * UNITS32[4]
+        kw["compressed"] = dialect != "people_counting_48"
+        kw["compressed_units"] = UNITS32
+        expected = pts.astype(np.float32)
+    else:
+        pts = np.array(draw(st.lists(st.tuples(*[FLOAT32] * 4), min_size=n, max_size=n)),
+                       dtype=np.float64).reshape(-1, 4)
+        if dialect == "overhead_52":
+            pts[:, 1] = np.abs(pts[:, 1]) + 0.5  # in front of the radar
+            kw["snr_db"] = np.array(draw(st.lists(st.floats(0, 60, width=32), min_size=n,
+                                                  max_size=n)))
+        expected = pts.astype(np.float32)
+    if dialect in PADDED and not compressed and draw(st.booleans()):
+        kw["snr_db"] = np.array(draw(st.lists(st.integers(-3000, 3000), min_size=n,
+                                              max_size=n))) * 0.1
+        kw["noise_db"] = np.array(draw(st.lists(st.integers(-3000, 3000), min_size=n,
+                                                max_size=n))) * 0.1
+    kw["extra_tlvs"] = draw(st.lists(st.tuples(st.sampled_from(EXTRA_TYPES[dialect]),
+                                               st.binary(max_size=40)), max_size=3))
+    if dialect in PADDED:
+        kw["padding_fill"] = draw(st.integers(1, 255))
+        kw["subframe_number"] = draw(st.integers(0, 3))
+        kw["time_cpu_cycles"] = draw(st.integers(0, 2**32 - 1))
+    spec["points"] = pts
+    spec["expected"] = expected
+    return spec
+
+
+def encode(dialect: str, spec: dict) -> bytes:
+    try:
+        return encode_frame(dialect, spec["frame_number"], spec["points"], **spec["kwargs"])
+    except ValueError:  # the payload happened to contain the magic word
+        assume(False)
+        raise
+
+
+def expected_side_info(dialect: str, spec: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    kw = spec["kwargs"]
+    n = len(spec["points"])
+    if "snr_db" not in kw or n == 0:
+        return None
+    snr = np.asarray(kw["snr_db"], dtype=np.float64)
+    if "noise_db" in kw:
+        noise = np.asarray(kw["noise_db"], dtype=np.float64)
+        return (np.rint(snr * 10) * 0.1).astype(np.float32), \
+            (np.rint(noise * 10) * 0.1).astype(np.float32)
+    if dialect == "overhead_52":
+        return snr.astype(np.float32), np.full(n, np.nan, np.float32)
+    return (np.rint(snr / UNITS32[4]) * UNITS32[4]).astype(np.float32), \
+        np.full(n, np.nan, np.float32)
+
+
+@pytest.mark.parametrize("dialect", DIALECTS)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_encode_then_parse_round_trips(dialect, data) -> None:
+    spec = data.draw(frame_specs(dialect))
+    raw = encode(dialect, spec)
+    hlen = HEADER_BYTES[dialect]
+    if dialect in PADDED:
+        assert len(raw) % 32 == 0
+    else:
+        words = struct.unpack(f"<{hlen // 2}H", raw[:hlen])
+        acc = sum(words)
+        while acc >> 16:
+            acc = (acc & 0xFFFF) + (acc >> 16)
+        assert ~acc & 0xFFFF == 0
+    rng = random.Random(len(raw))
+    frames, parser = parse(chunked(raw, rng, 64), dialect=dialect)
+    assert len(frames) == 1 and parser.counters.dropped == {}
+    f = frames[0]
+    n = len(spec["points"])
+    assert (f.dialect, f.frame_number, f.n_points, f.total_packet_len) == (
+        dialect, spec["frame_number"], n, len(raw))
+    side_tlv = 1 if "noise_db" in spec["kwargs"] else 0  # type 7 is sent even when empty
+    assert f.num_tlvs == len(spec["kwargs"]["extra_tlvs"]) + (1 if n else 0) + side_tlv
+    if dialect == "overhead_52":
+        np.testing.assert_allclose(f.points[:n], spec["expected"], rtol=2e-5, atol=2e-5)
+    elif spec["kwargs"].get("compressed") or dialect == "people_counting_48":
+        np.testing.assert_allclose(f.points[:n], spec["expected"], rtol=1e-5, atol=1e-6)
+    else:
+        np.testing.assert_array_equal(f.points[:n], spec["expected"])
+    side = expected_side_info(dialect, spec)
+    if side is not None:
+        assert f.has_side_info
+        tol = 2e-5 if dialect == "overhead_52" else 1e-5
+        np.testing.assert_allclose(f.snr_db[:n], side[0], rtol=tol, atol=1e-6)
+        np.testing.assert_allclose(f.noise_db[:n], side[1], rtol=tol, atol=1e-6)
+    if dialect in PADDED:
+        assert f.subframe_number == (-1 if dialect == "sdk1" else
+                                     spec["kwargs"]["subframe_number"])
+        assert f.time_cpu_cycles == spec["kwargs"]["time_cpu_cycles"]
+    assert parser.counters.tlvs_skipped == _count_types(spec["kwargs"]["extra_tlvs"])
+
+
+def _count_types(tlvs: Sequence[tuple[int, bytes]]) -> dict[int, int]:
+    out: dict[int, int] = {}
+    for t, _ in tlvs:
+        out[t] = out.get(t, 0) + 1
+    return out
+
+
+def test_encoder_pads_with_the_filler_and_rejects_what_it_cannot_carry() -> None:
+    raw = encode_frame("sdk3", 7, [[0.0, 1.0, 0.0, 0.0]] * 2, padding_fill=0x5A)
+    assert len(raw) == 96 and raw[40 + 8 + 32:] == b"\x5a" * 16
+    with pytest.raises(ValueError, match="magic word"):
+        encode_frame("sdk3", 7, extra_tlvs=[(2, MAGIC)])
+    with pytest.raises(ValueError, match="range"):
+        encode_frame("people_counting_48", 1, [[0.0, 100.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="dialect"):
+        encode_frame("sdk9", 1)
+
+
+# ------------------------------------------------------------------- corruption
+@st.composite
+def corrupted_streams(draw, dialect: str):
+    """Frames separated by noise, then damaged: flips, insertions, deletions, lengths."""
+    actual = draw(st.sampled_from(DIALECTS)) if dialect == "auto" else dialect
+    specs = draw(st.lists(frame_specs(actual, min_points=1 if dialect == "auto" else 0),
+                          min_size=1, max_size=6))
+    frames = [encode(actual, s) for s in specs]
+    noise = [draw(st.binary(max_size=40)) for _ in range(len(frames) + 1)]
+    assume(not any(MAGIC[:2] in g for g in noise))  # no magic word can form in the noise
+    stream = bytearray(noise[0])
+    spans = []
+    for raw, gap in zip(frames, noise[1:], strict=True):
+        spans.append((len(stream), len(stream) + len(raw)))
+        stream += raw + gap
+    origin = list(range(len(stream)))
+    for _ in range(draw(st.integers(0, 4))):
+        op = draw(st.sampled_from(("flip", "insert", "delete", "length")))
+        if not stream:
+            break
+        pos = draw(st.integers(0, len(stream) - 1))
+        if op == "flip":
+            stream[pos] ^= draw(st.integers(1, 255))
+            origin[pos] = -1
+        elif op == "insert":
+            extra = draw(st.binary(min_size=1, max_size=12))
+            stream[pos:pos] = extra
+            origin[pos:pos] = [-1] * len(extra)
+        elif op == "delete":
+            k = draw(st.integers(1, 12))
+            del stream[pos:pos + k]
+            del origin[pos:pos + k]
+        else:  # a garbage length: the frame's totalPacketLen or its first TLV's length
+            i = draw(st.integers(0, len(spans) - 1))
+            field = spans[i][0] + draw(st.sampled_from(
+                (12, 20, HEADER_BYTES[actual] + 4)))
+            if field in origin:
+                at = origin.index(field)
+                value = struct.pack("<I", draw(st.integers(0, 2**32 - 1)))
+                stream[at:at + 4] = value
+                origin[at:at + 4] = [-1] * len(stream[at:at + 4])
+    return actual, specs, frames, spans, bytes(stream), origin
+
+
+def reference_signatures(dialect: str, frames: Sequence[bytes]) -> list[tuple]:
+    out = []
+    for raw in frames:
+        got, _ = parse([raw], dialect=dialect)
+        assert len(got) == 1
+        out.append(signature(got[0]))
+    return out
+
+
+def check_corruption(dialect: str, data) -> None:
+    """Damage never raises, never invents a frame, and never costs an intact frame.
+
+    A yielded frame whose bytes are undamaged must be the sent frame at that place,
+    decoded as sent; a damaged one may only be some sent frame's content or contain the
+    damage (a flipped payload byte is undetectable without a checksum). Every frame
+    whose own bytes arrive undamaged and contiguous is yielded whatever happened around
+    it (auto mode only promises this once the dialect is known, so not checked there).
+    """
+    actual, specs, frames, spans, stream, origin = data.draw(corrupted_streams(dialect))
+    refs = reference_signatures(actual, frames)
+    seed = data.draw(st.integers(0, 2**16))
+    got, parser = parse(chunked(stream, random.Random(seed), 300), dialect=dialect)
+    check_accounting(parser)
+    where = {o: i for i, o in enumerate(origin) if o >= 0}
+    starts = {a: k for k, (a, _) in enumerate(spans)}
+    for f in got:
+        o, end = f.stream_offset, f.stream_offset + f.total_packet_len
+        assert end <= len(stream)
+        seg = origin[o:end]
+        undamaged = seg[0] >= 0 and seg == list(range(seg[0], seg[0] + len(seg)))
+        if undamaged:  # an undamaged span can only be a sent frame, decoded as sent
+            assert seg[0] in starts, "a frame made of noise"
+            assert signature(f) == refs[starts[seg[0]]]
+        else:  # damaged: it must still be some sent frame's content, or contain the damage
+            assert signature(f) in refs or -1 in seg or seg != sorted(seg) or \
+                any(b - a != 1 for a, b in zip(seg, seg[1:], strict=False))
+    yielded = {f.stream_offset for f in got}
+    for k, (a, b) in enumerate(spans):
+        pos = [where.get(i, -1) for i in range(a, b)]
+        intact = pos[0] >= 0 and pos == list(range(pos[0], pos[0] + (b - a)))
+        if intact and dialect != "auto":
+            assert pos[0] in yielded, f"intact frame {k} of {len(spans)} lost"
+    offsets = [f.stream_offset for f in got]
+    assert offsets == sorted(offsets) and len(set(offsets)) == len(offsets)
+
+
+CORRUPTION_HEALTH = [HealthCheck.too_slow, HealthCheck.filter_too_much]
+
+
+@pytest.mark.parametrize("dialect", ("auto", *DIALECTS))
+@settings(max_examples=80, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
+@given(data=st.data())
+def test_corruption_never_invents_a_frame_and_every_intact_frame_survives(dialect, data) -> None:
+    check_corruption(dialect, data)
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("dialect", ("auto", *DIALECTS))
+@settings(max_examples=3000, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
+@given(data=st.data())
+def test_corruption_soak(dialect, data) -> None:
+    check_corruption(dialect, data)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.binary(min_size=0, max_size=3000), st.integers(1, 700))
+def test_random_bytes_never_raise_and_never_make_a_frame(noise, chunk) -> None:
+    assume(MAGIC not in noise)
+    frames, parser = parse([noise[i:i + chunk] for i in range(0, len(noise), chunk)])
+    assert frames == []
+    assert parser.counters.bytes_skipped == len(noise)
+
+
+def test_a_garbage_total_length_costs_only_its_own_frame() -> None:
+    good = [encode_frame("sdk3", i, [[0.1 * i, 2.0, 0.0, 0.5]], snr_db=[20.0]) for i in range(4)]
+    broken = bytearray(good[1])
+    broken[12:16] = struct.pack("<I", 60000)  # claims far more than it has
+    stream = good[0] + bytes(broken) + good[2] + good[3]
+    frames, parser = parse([stream[i:i + 50] for i in range(0, len(stream), 50)])
+    assert [f.frame_number for f in frames] == [0, 2, 3]
+    assert parser.counters.dropped == {"truncated": 1}
+    broken[12:16] = struct.pack("<I", 0xFFFFFFF0)  # beyond max_frame_bytes
+    frames, parser = parse([good[0] + bytes(broken) + good[2]])
+    assert [f.frame_number for f in frames] == [0, 2]
+    assert parser.counters.dropped == {"bad_length": 1}
+
+
+def test_noise_without_a_magic_word_keeps_the_buffer_bounded() -> None:
+    parser = StreamParser(max_frame_bytes=1024)
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        chunk = rng.integers(0, 256, 4096, dtype=np.uint8)
+        chunk[chunk == 0x02] = 0x03
+        assert list(parser.feed(chunk.tobytes())) == []
+        assert parser.counters.bytes_pending <= 7
+    parser.flush()
+    assert parser.counters.bytes_skipped == 200 * 4096
+
+
+# --------------------------------------------------------------- buffers and flags
+def test_points_beyond_max_points_are_counted_not_lost_silently() -> None:
+    pts = np.arange(40, dtype=np.float64).reshape(10, 4)
+    raw = encode_frame("sdk3", 1, pts, snr_db=np.arange(10.0), noise_db=np.zeros(10))
+    frames, parser = parse([raw], max_points=4)
+    f = frames[0]
+    assert (f.n_points, f.points_overflow) == (4, 6)
+    np.testing.assert_array_equal(f.points[:4], pts[:4].astype(np.float32))
+    np.testing.assert_allclose(f.snr_db[:4], [0, 1, 2, 3])
+    assert parser.counters.points_overflow == 6
+
+
+def test_non_finite_points_are_dropped_and_counted() -> None:
+    pts = np.array([[0, 1, 0, 0], [np.nan, 1, 0, 0], [0, np.inf, 0, 0], [1, 2, 3, 4]], float)
+    raw = encode_frame("sdk3", 1, pts, snr_db=[1.0, 2.0, 3.0, 4.0], noise_db=[0.0] * 4)
+    frames, parser = parse([raw])
+    f = frames[0]
+    assert f.n_points == 2 and parser.counters.points_nonfinite == 2
+    np.testing.assert_array_equal(f.points[:2], pts[[0, 3]].astype(np.float32))
+    np.testing.assert_allclose(f.snr_db[:2], [1.0, 4.0])
+
+
+@pytest.mark.parametrize(("mutate", "reason"), [
+    (lambda b: b.__setitem__(slice(44, 48), struct.pack("<I", 17)), "bad_payload"),
+    (lambda b: b.__setitem__(slice(100, 104), struct.pack("<I", 100)), "tlv_overrun"),
+    (lambda b: b.__setitem__(slice(28, 32), struct.pack("<I", 3)), "bad_payload"),
+    (lambda b: b.__setitem__(slice(32, 36), struct.pack("<I", 500)), "too_many_tlvs"),
+    (lambda b: b.__setitem__(slice(32, 36), struct.pack("<I", 0)), "padding"),
+])
+def test_inconsistent_frames_are_dropped_by_reason(mutate, reason) -> None:
+    raw = bytearray(encode_frame("sdk3", 1, [[0, 1, 0, 0], [1, 2, 0, 0]], snr_db=[1.0, 2.0],
+                                 extra_tlvs=[(2, bytes(64))]))
+    mutate(raw)
+    frames, parser = parse([bytes(raw)], dialect="sdk3")
+    assert frames == [] and parser.counters.dropped == {reason: 1}
+
+
+def test_auto_mode_locks_on_the_first_frame_only_one_header_explains() -> None:
+    empty = encode_frame("area_scanner_44", 1)            # no TLVs: fits 36, 40 and 44
+    full = encode_frame("area_scanner_44", 2, [[0.5, 2, 0, 1]], snr_db=[12.0],
+                        num_static_obj=3)
+    frames, parser = parse([empty + full + empty])
+    assert [f.frame_number for f in frames] == [2, 1]
+    assert frames[0].num_static_obj == 3 and frames[1].dialect == "area_scanner_44"
+    assert parser.counters.dropped == {"ambiguous_dialect": 1}
+    assert parser.counters.dialect == "area_scanner_44"
+
+
+@pytest.mark.parametrize("dialect", DIALECTS)
+def test_auto_mode_identifies_every_dialect(dialect) -> None:
+    pts = [[0.3, 2.5, 0.2, -1.0], [-0.4, 3.5, -0.1, 0.7]]
+    kw = {"snr_db": [15.0, 16.0]} if dialect in ("people_counting_48", "overhead_52") else {
+        "snr_db": [15.0, 16.0], "noise_db": [50.0, 51.0]}
+    stream = b"".join(encode_frame(dialect, i, pts, **kw) for i in range(3))
+    frames, parser = parse([stream])
+    assert [f.frame_number for f in frames] == [0, 1, 2]
+    assert parser.counters.dialect == dialect
+
+
+def test_ring_slots_are_reused_and_copy_detaches() -> None:
+    stream = b"".join(encode_frame("sdk3", i, [[float(i), 1, 0, 0]]) for i in range(6))
+    parser = StreamParser(slots=2)
+    held = list(parser.feed(stream))
+    assert [f.frame_number for f in held] == [4, 5, 4, 5, 4, 5]  # two slots, overwritten
+    parser = StreamParser(slots=2)
+    copies = [f.copy() for f in parser.feed(stream)]
+    assert [f.frame_number for f in copies] == list(range(6))
+    assert [float(f.points[0, 0]) for f in copies] == [float(i) for i in range(6)]
+
+
+def test_feed_misuse_is_loud_and_an_early_break_loses_nothing_silently() -> None:
+    stream = b"".join(encode_frame("sdk3", i, [[0, 1, 0, 0]]) for i in range(5))
+    parser = StreamParser()
+    parser.feed(stream)  # never iterated
+    with pytest.raises(RuntimeError, match="never iterated"):
+        parser.feed(b"")
+    parser = StreamParser()
+    for f in parser.feed(stream):
+        assert f.frame_number == 0
+        break
+    assert list(parser.feed(b"")) == []
+    c = parser.counters
+    assert c.frames == 1 and c.dropped == {"not_consumed": 4}
+    check_accounting(parser)
+
+
+def test_arrival_time_defaults_to_the_monotonic_clock_and_replay_sets_it() -> None:
+    import time
+
+    raw = encode_frame("sdk3", 1, [[0, 1, 0, 0]])
+    parser = StreamParser()
+    before = time.monotonic_ns()
+    (f,) = parser.feed(raw)
+    assert before <= f.arrival_ns <= time.monotonic_ns()
+    (g,) = parser.feed(raw, arrival_ns=1234)
+    assert g.arrival_ns == 1234 and g.stream_offset == len(raw)
+
+
+def test_from_config_and_warm_up() -> None:
+    cfg = RadarConfig(dialect="sdk3", max_points=8, frame_slots=2)
+    parser = StreamParser.from_config(cfg)
+    parser.warm_up()
+    assert parser.counters.frames == 0 and parser.counters.dialect == "sdk3"
+    (f,) = parser.feed(encode_frame("sdk3", 3, np.ones((9, 4))))
+    assert (f.n_points, f.points_overflow, f.points.shape) == (8, 1, (8, 4))
+    with pytest.raises(ValueError, match="dialect"):
+        StreamParser("sdk9")
