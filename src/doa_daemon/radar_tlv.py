@@ -146,8 +146,8 @@ _R_NEED = -2
 
 # Parser state (int64 array).
 (_S_START, _S_END, _S_SCAN, _S_CAND, _S_TOTAL, _S_INNER, _S_HYP, _S_LOCKED, _S_COUNTED,
- _S_BASE, _S_HINT) = range(11)
-_N_STATE = 11
+ _S_BASE, _S_HINT, _S_SRC) = range(12)
+_N_STATE = 12
 
 # Counters (int64 array); drop reasons follow from _C_DROPPED.
 (_C_BYTES_IN, _C_BYTES_SKIPPED, _C_BYTES_FRAMED, _C_FRAMES, _C_MAGIC, _C_OVERFLOW,
@@ -561,12 +561,49 @@ def _choose_sdk_header(buf, s, total, vres_mps, hdr, points, snr, noise, tlvs):
 
 
 @njit(cache=True)
-def _step(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs, table):
-    """Advance the parser over ``buf[start:end]`` until a frame is ready or data runs out.
+def _load(buf, st, ctr, src):
+    """Copy what fits of ``src[st[_S_SRC]:]`` into the buffer, compacting it first.
+
+    Compaction moves the pending bytes (fewer than max_frame_bytes, the buffer holds
+    twice that) to the front, so it happens at most once per max_frame_bytes of input.
+    """
+    start = st[_S_START]
+    end = st[_S_END]
+    want = src.shape[0] - st[_S_SRC]
+    if buf.shape[0] - end < want and start > 0:
+        for i in range(end - start):  # forward copy: the destination is below the source
+            buf[i] = buf[start + i]
+        for i in (_S_START, _S_END, _S_SCAN, _S_INNER, _S_COUNTED):
+            st[i] = max(st[i] - start, 0)
+        st[_S_BASE] += start
+        end = st[_S_END]
+    k = min(buf.shape[0] - end, want)
+    lo = st[_S_SRC]
+    buf[end:end + k] = src[lo:lo + k]
+    st[_S_END] = end + k
+    st[_S_SRC] = lo + k
+    ctr[_C_BYTES_IN] += k
+
+
+@njit(cache=True)
+def _step(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs, table, src):
+    """Parse on from where the last call stopped, loading ``src`` as room allows.
 
     Returns ``_EV_FRAME`` with the frame in (hdr, points, snr, noise), or
-    ``_EV_NEED_DATA``. Drops are counted in ``ctr`` and never returned.
+    ``_EV_NEED_DATA`` once ``src`` is used up. Drops are counted in ``ctr``.
     """
+    while True:
+        if _parse(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs,
+                  table) == _EV_FRAME:
+            return _EV_FRAME
+        if st[_S_SRC] >= src.shape[0]:
+            return _EV_NEED_DATA
+        _load(buf, st, ctr, src)
+
+
+@njit(cache=True)
+def _parse(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs, table):
+    """Advance over ``buf[start:end]`` until a frame is ready or the bytes run out."""
     while True:
         start = st[_S_START]
         end = st[_S_END]
@@ -802,9 +839,7 @@ class StreamParser:
         if not sdk1_velocity_resolution_mps > 0:
             raise ValueError("sdk1_velocity_resolution_mps must be positive")
         self._configured = dialect
-        self._capacity = 2 * max_frame_bytes
-        self._buf = np.zeros(self._capacity, dtype=np.uint8)
-        self._buf_mv = memoryview(self._buf)
+        self._buf = np.zeros(2 * max_frame_bytes, dtype=np.uint8)
         self._st = np.zeros(_N_STATE, dtype=np.int64)
         self._st[_S_LOCKED] = -1
         self._st[_S_HINT] = -1
@@ -834,12 +869,15 @@ class StreamParser:
         """Parse ``data``; yield every frame completed by it (``arrival_ns``: its time).
 
         ``arrival_ns`` defaults to ``time.monotonic_ns()`` now; replay passes recorded
-        times. Leaving the generator early (``break``) is allowed: the rest of ``data``
+        times. ``data`` is any bytes-like object (not resized while the generator
+        runs). Leaving the generator early (``break``) is allowed: the rest of ``data``
         is parsed at the next call and its frames are counted as ``not_consumed``.
         """
         self._settle_previous()
         stamp = time.monotonic_ns() if arrival_ns is None else int(arrival_ns)
-        gen = self._feed(data, stamp)
+        src = np.frombuffer(data, dtype=np.uint8)
+        src.flags.writeable = False  # one kernel signature whatever the caller passes
+        gen = self._feed(src, stamp)
         self._active = gen
         self._active_started = False
         return gen
@@ -869,62 +907,31 @@ class StreamParser:
                                "to the end (for frame in parser.feed(data): ...)")
         gen.close()  # type: ignore[attr-defined]
 
-    def _feed(self, data: Any, arrival_ns: int) -> Iterator[Frame]:
+    def _feed(self, src: np.ndarray, arrival_ns: int) -> Iterator[Frame]:
         self._active_started = True
-        mv = memoryview(data)
-        if mv.ndim != 1 or mv.format != "B":
-            mv = mv.cast("B")
-        n = mv.nbytes
-        self._ctr[_C_BYTES_IN] += n
-        off = 0
+        self._st[_S_SRC] = 0
         done = False
         try:
-            while True:
-                while self._step(self._ring[self._next]):
-                    frame = self._ring[self._next]
-                    frame.arrival_ns = arrival_ns
-                    self._next = (self._next + 1) % len(self._ring)
-                    yield frame
-                if off >= n:
-                    break
-                off += self._load(mv, off)
+            while self._step(self._ring[self._next], src):
+                frame = self._ring[self._next]
+                frame.arrival_ns = arrival_ns
+                self._next = (self._next + 1) % len(self._ring)
+                yield frame
             done = True
         finally:
             if not done:
-                self._drain(mv, off)
+                self._drain(src)
 
-    def _drain(self, mv: memoryview, off: int) -> None:
+    def _drain(self, src: np.ndarray) -> None:
         """Parse the rest of an abandoned feed; its frames are dropped as not_consumed."""
-        n = mv.nbytes
-        while True:
-            while self._step(self._scratch):
-                self._ctr[_C_FRAMES] -= 1
-                self._ctr[_C_DROPPED + _R_NOT_CONSUMED] += 1
-            if off >= n:
-                return
-            off += self._load(mv, off)
+        while self._step(self._scratch, src):
+            self._ctr[_C_FRAMES] -= 1
+            self._ctr[_C_DROPPED + _R_NOT_CONSUMED] += 1
 
-    def _step(self, slot: Frame) -> bool:
+    def _step(self, slot: Frame, src: np.ndarray) -> bool:
         return _step(self._buf, self._st, self._cfg_i, self._vres_mps, slot._h, slot.points,
-                     slot.snr_db, slot.noise_db, self._ctr, self._tlvs,
-                     self._table) == _EV_FRAME
-
-    def _load(self, mv: memoryview, off: int) -> int:
-        """Copy as much of ``mv[off:]`` as fits; compact the buffer first when needed."""
-        st = self._st
-        start, end = int(st[_S_START]), int(st[_S_END])
-        want = mv.nbytes - off
-        if self._capacity - end < want and start > 0:
-            pending = end - start
-            self._buf[:pending] = self._buf[start:end]
-            for i in (_S_START, _S_END, _S_SCAN, _S_INNER, _S_COUNTED):
-                st[i] = max(st[i] - start, 0)
-            st[_S_BASE] += start
-            end = pending
-        k = min(self._capacity - end, want)
-        self._buf_mv[end:end + k] = mv[off:off + k]
-        st[_S_END] = end + k
-        return k
+                     slot.snr_db, slot.noise_db, self._ctr, self._tlvs, self._table,
+                     src) == _EV_FRAME
 
     # ---------------------------------------------------------------- reporting
     @property
