@@ -602,3 +602,12 @@ def test_from_config_and_warm_up() -> None:
     assert (f.n_points, f.points_overflow, f.points.shape) == (8, 1, (8, 4))
     with pytest.raises(ValueError, match="dialect"):
         StreamParser("sdk9")
+
+
+def test_feed_takes_any_bytes_like_object() -> None:
+    raw = encode_frame("sdk3", 9, [[0.5, 1.5, 0.0, 0.25]])
+    buffer = bytearray(raw)
+    for data in (raw, buffer, memoryview(buffer), np.frombuffer(raw, dtype=np.uint8)):
+        (f,) = StreamParser("sdk3").feed(data)
+        assert f.frame_number == 9
+    buffer.extend(b"\0")  # no view of the caller's buffer outlives the feed

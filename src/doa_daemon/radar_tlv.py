@@ -132,7 +132,7 @@ SIDE_INFO_DB_PER_LSB = 0.1     # side info is in 0.1 dB steps
 _MAX_Q_FORMAT = 31
 
 # Payload kinds of a TLV.
-_K_OTHER, _K_FLOAT, _K_Q, _K_COMPRESSED, _K_LEGACY, _K_SIDE = range(6)
+_P_OTHER, _P_FLOAT, _P_Q, _P_COMPRESSED, _P_LEGACY, _P_SIDE = range(6)
 
 # Drop reasons (codes are indices into DROP_REASONS).
 DROP_REASONS = ("truncated", "truncated_at_eof", "bad_length", "too_many_tlvs", "checksum",
@@ -156,7 +156,7 @@ _C_DROPPED = 8
 _N_COUNTERS = _C_DROPPED + len(DROP_REASONS)
 
 # Configuration (int64 array).
-_K_DIALECT_CFG, _K_MAX_FRAME, _K_MAX_TLVS = range(3)
+_CFG_DIALECT, _CFG_MAX_FRAME, _CFG_MAX_TLVS = range(3)
 
 # Frame header fields (int64 array of a slot).
 (_H_DIALECT, _H_VERSION, _H_PLATFORM, _H_FRAME, _H_SUBFRAME, _H_TIME, _H_NUM_OBJ,
@@ -255,11 +255,11 @@ def _check_header(buf, s, d, cfg_i):
         return _R_CHECKSUM, 0
     total = _total_len(buf, s, d)
     min_len = _HDR_LEN[_SDK1] if d == _SDK_FAMILY else _HDR_LEN[d]
-    if total < min_len or total > cfg_i[_K_MAX_FRAME]:
+    if total < min_len or total > cfg_i[_CFG_MAX_FRAME]:
         return _R_BAD_LENGTH, total
     if not pc and total % SEGMENT_BYTES != 0:
         return _R_BAD_LENGTH, total
-    if _num_tlvs(buf, s, d) > cfg_i[_K_MAX_TLVS]:
+    if _num_tlvs(buf, s, d) > cfg_i[_CFG_MAX_TLVS]:
         return _R_TOO_MANY_TLVS, total
     return _R_OK, total
 
@@ -268,7 +268,7 @@ def _check_header(buf, s, d, cfg_i):
 def _judge_header(buf, s, end, st, cfg_i):
     """Classify the candidate at ``s``: (reason or _R_NEED/_R_OK, total, hypothesis)."""
     avail = end - s
-    d = cfg_i[_K_DIALECT_CFG]
+    d = cfg_i[_CFG_DIALECT]
     if d < 0:
         d = st[_S_LOCKED]
     if d >= 0:
@@ -295,32 +295,32 @@ def _judge_header(buf, s, end, st, cfg_i):
 @njit(cache=True)
 def _payload_kind(d, tlv_type):
     if d == _PC48:
-        return _K_COMPRESSED if (tlv_type == TLV_PC_POINT_CLOUD
-                                 or tlv_type == TLV_COMPRESSED_POINTS) else _K_OTHER
+        return _P_COMPRESSED if (tlv_type == TLV_PC_POINT_CLOUD
+                                 or tlv_type == TLV_COMPRESSED_POINTS) else _P_OTHER
     if d == _OH52:
-        return _K_LEGACY if tlv_type == TLV_PC_POINT_CLOUD else _K_OTHER
+        return _P_LEGACY if tlv_type == TLV_PC_POINT_CLOUD else _P_OTHER
     if tlv_type == TLV_DETECTED_POINTS:
-        return _K_Q if d == _SDK1 else _K_FLOAT
+        return _P_Q if d == _SDK1 else _P_FLOAT
     if tlv_type == TLV_SIDE_INFO:
-        return _K_SIDE
+        return _P_SIDE
     if tlv_type == TLV_COMPRESSED_POINTS and d != _SDK1:
-        return _K_COMPRESSED
-    return _K_OTHER
+        return _P_COMPRESSED
+    return _P_OTHER
 
 
 @njit(cache=True)
 def _point_count(buf, p0, plen, kind):
     """Points in a point-cloud payload of ``plen`` bytes, or -1 when it is malformed."""
-    if kind == _K_FLOAT:
+    if kind == _P_FLOAT:
         return plen // FLOAT_POINT_BYTES if plen % FLOAT_POINT_BYTES == 0 else -1
-    if kind == _K_Q:
+    if kind == _P_Q:
         if plen < Q_DESCRIPTOR_BYTES:
             return -1
         n = _u16(buf, p0)
         if plen != Q_DESCRIPTOR_BYTES + Q_POINT_BYTES * n or _u16(buf, p0 + 2) > _MAX_Q_FORMAT:
             return -1
         return n
-    if kind == _K_COMPRESSED:
+    if kind == _P_COMPRESSED:
         body = plen - COMPRESSED_UNITS_BYTES
         if body < 0 or body % COMPRESSED_POINT_BYTES != 0:
             return -1
@@ -342,12 +342,12 @@ def _spherical_to_xyz(points, i, r, az, el):
 @njit(cache=True)
 def _decode_points(buf, p0, kind, stored, vres_mps, points, snr, noise):
     """Decode the first ``stored`` points of a point-cloud payload into the slot."""
-    if kind == _K_FLOAT:
+    if kind == _P_FLOAT:
         raw = buf[p0:p0 + FLOAT_POINT_BYTES * stored].view(np.float32)
         for i in range(stored):
             for c in range(4):
                 points[i, c] = raw[4 * i + c]
-    elif kind == _K_Q:
+    elif kind == _P_Q:
         scale = 1.0 / (1 << _u16(buf, p0 + 2))
         for i in range(stored):
             q = p0 + Q_DESCRIPTOR_BYTES + Q_POINT_BYTES * i
@@ -355,7 +355,7 @@ def _decode_points(buf, p0, kind, stored, vres_mps, points, snr, noise):
             points[i, 1] = _i16(buf, q + 8) * scale
             points[i, 2] = _i16(buf, q + 10) * scale
             points[i, 3] = _i16(buf, q + 2) * vres_mps
-    elif kind == _K_COMPRESSED:
+    elif kind == _P_COMPRESSED:
         u_el = _f32(buf, p0)
         u_az = _f32(buf, p0 + 4)
         u_dop = _f32(buf, p0 + 8)
@@ -406,7 +406,7 @@ def _walk(buf, s, total, d, decode, vres_mps, hdr, points, snr, noise, tlvs):
     ntlv = _num_tlvs(buf, s, d)
     num_obj = _ABSENT if pc else _u32(buf, s + 28)
     pos = s + _HDR_LEN[d]
-    point_kind = _K_OTHER
+    point_kind = _P_OTHER
     n_raw = 0
     pt_pos = -1
     side_pos = -1
@@ -424,14 +424,14 @@ def _walk(buf, s, total, d, decode, vres_mps, hdr, points, snr, noise, tlvs):
         if length > stop - p0:
             return _R_TLV_OVERRUN, pos, -1
         kind = _payload_kind(d, tlv_type)
-        if kind == _K_SIDE:
+        if kind == _P_SIDE:
             if side_pos >= 0 or length % SIDE_INFO_BYTES != 0:
                 return _R_BAD_PAYLOAD, pos, -1
             side_pos = p0
             side_n = length // SIDE_INFO_BYTES
-        elif kind != _K_OTHER:
+        elif kind != _P_OTHER:
             n = _point_count(buf, p0, length, kind)
-            if point_kind != _K_OTHER or n < 0:
+            if point_kind != _P_OTHER or n < 0:
                 return _R_BAD_PAYLOAD, pos, -1
             point_kind = kind
             n_raw = n
@@ -442,15 +442,15 @@ def _walk(buf, s, total, d, decode, vres_mps, hdr, points, snr, noise, tlvs):
     pad = stop - pos
     if (pc and pad != 0) or pad >= SEGMENT_BYTES:
         return _R_PADDING, pos, -1
-    if (point_kind == _K_FLOAT or point_kind == _K_Q) and n_raw != num_obj:
+    if (point_kind == _P_FLOAT or point_kind == _P_Q) and n_raw != num_obj:
         return _R_BAD_PAYLOAD, pos, -1
-    if side_pos >= 0 and side_n != (n_raw if point_kind != _K_OTHER else num_obj):
+    if side_pos >= 0 and side_n != (n_raw if point_kind != _P_OTHER else num_obj):
         return _R_BAD_PAYLOAD, pos, -1
-    n_cloud = n_raw if point_kind != _K_OTHER else -1
+    n_cloud = n_raw if point_kind != _P_OTHER else -1
     if not decode:
         return _R_OK, pos, n_cloud
     stored = min(n_raw, points.shape[0])
-    if point_kind != _K_OTHER:
+    if point_kind != _P_OTHER:
         _decode_points(buf, pt_pos, point_kind, stored, vres_mps, points, snr, noise)
     if side_pos >= 0:
         for i in range(stored):
@@ -460,8 +460,8 @@ def _walk(buf, s, total, d, decode, vres_mps, hdr, points, snr, noise, tlvs):
     hdr[_H_N_POINTS] = kept
     hdr[_H_NONFINITE] = stored - kept
     hdr[_H_OVERFLOW] = n_raw - stored
-    hdr[_H_HAS_SIDE] = 1 if (side_pos >= 0 or point_kind == _K_COMPRESSED
-                             or point_kind == _K_LEGACY) else 0
+    hdr[_H_HAS_SIDE] = 1 if (side_pos >= 0 or point_kind == _P_COMPRESSED
+                             or point_kind == _P_LEGACY) else 0
     hdr[_H_NUM_TLVS] = ntlv
     return _R_OK, pos, n_cloud
 
@@ -511,7 +511,7 @@ def _count_tlvs(tlvs, ntlv, table, ctr):
             continue
         table[row, 0] = tlv_type
         table[row, 1] += 1
-        if tlvs[i, 1] == _K_OTHER:
+        if tlvs[i, 1] == _P_OTHER:
             table[row, 2] += 1
 
 
@@ -644,7 +644,7 @@ def _parse(buf, st, cfg_i, vres_mps, hdr, points, snr, noise, ctr, tlvs, table):
         if end < stop:
             return _EV_NEED_DATA
         d = st[_S_HYP]
-        lock = cfg_i[_K_DIALECT_CFG] < 0 and st[_S_LOCKED] < 0
+        lock = cfg_i[_CFG_DIALECT] < 0 and st[_S_LOCKED] < 0
         if d == _SDK_FAMILY:
             d, consistent = _choose_sdk_header(buf, start, total, vres_mps, hdr, points, snr,
                                                noise, tlvs)
