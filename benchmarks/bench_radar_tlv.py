@@ -39,6 +39,7 @@ CORE_BUDGET = 0.05               # the brief: under 5 % of one core
 READ_CHUNKS = (64, 4096)         # small low-latency reads, and large buffered ones
 LATENCY_TAIL_BYTES = 256         # bytes in the read that completes a frame (~0.8 ms of UART)
 CAPTURE_FILES = ("iwr1843-sdk3.5-oob/session-a.bin", "iwr1843-sdk3.5-oob/clean-15-frames.bin")
+LOST_BYTE_EVERY = 9973           # damaged-stream test: one byte lost (UART overrun) per this many
 
 
 def find_captures(given: str | None) -> Path | None:
@@ -253,6 +254,13 @@ def main(argv: list[str]) -> None:
         lines.append("Peer: not available. Pass --peer-path DIR with a copy of TI's "
                      "Industrial Visualizer parser (parseFrame.py, parseTLVs.py, "
                      "gui_common.py) to compare in the same run.")
+    dmg = result["damaged_stream"] = damaged_stream(data, peer)
+    lines.append(f"Damaged stream (session-a, one byte lost every {LOST_BYTE_EVERY:,} B, "
+                 f"{dmg['bytes_lost']} lost, {dmg['frames_untouched']} of "
+                 f"{dmg['frames_clean']} frames untouched): ours {dmg['ours_right']} right, "
+                 f"{dmg['ours_wrong']} wrong" + (
+                     f"; TI {dmg['ti_right']} right, {dmg['ti_wrong']} wrong." if peer
+                     else "."))
     required = result["required_mb_per_s"]
     worst = min(e[k]["mb_per_s"] for e in result["captures"].values() for k in e
                 if k.startswith("ours_"))
@@ -261,6 +269,33 @@ def main(argv: list[str]) -> None:
                  f"3.125 Mbaud); slowest measured {worst:,.1f} MB/s: "
                  + ("met." if result["meets_budget"] else "NOT MET."))
     write_result("bench_radar_tlv", result, "\n".join(lines))
+
+
+def damaged_stream(data: bytes, peer: Callable[[bytes], dict[str, Any]] | None
+                   ) -> dict[str, Any]:
+    """Drop one byte every LOST_BYTE_EVERY bytes; count the frames each parser gets right.
+
+    Right: the frame number and point count of a frame of the clean stream (a byte
+    lost in a frame's padding leaves it right); every other frame returned is wrong.
+    A parser that keeps its sync returns at least the untouched frames.
+    """
+    clean = [(f.stream_offset, f.stream_offset + f.total_packet_len, f.frame_number,
+              f.n_points) for f in StreamParser().feed(data, 0)]
+    cuts = list(range(LOST_BYTE_EVERY, len(data), LOST_BYTE_EVERY))
+    damaged = b"".join(data[a + 1 if a else 0:b] for a, b in
+                       zip([0, *cuts], [*cuts, len(data)], strict=True))
+    untouched = sum(not any(a <= c < b for c in cuts) for a, b, _, _ in clean)
+    intact = {(num, n) for _, _, num, n in clean}
+    out: dict[str, Any] = {"bytes_lost": len(cuts), "frames_clean": len(clean),
+                           "frames_untouched": untouched}
+    ours = [(f.frame_number, f.n_points) for f in StreamParser().feed(damaged, 0)]
+    out["ours_right"] = sum(k in intact for k in ours)
+    out["ours_wrong"] = len(ours) - out["ours_right"]
+    if peer:
+        theirs = [(num, n) for _, num, n in peer_parse_all(damaged, peer)()]
+        out["ti_right"] = sum(k in intact for k in theirs)
+        out["ti_wrong"] = len(theirs) - out["ti_right"]
+    return out
 
 
 def _matching(peer_out: list[tuple[int, int, int]], data: bytes) -> int:
