@@ -611,3 +611,10 @@ def test_feed_takes_any_bytes_like_object() -> None:
         (f,) = StreamParser("sdk3").feed(data)
         assert f.frame_number == 9
     buffer.extend(b"\0")  # no view of the caller's buffer outlives the feed
+
+
+def test_the_config_offers_exactly_the_parsers_dialects() -> None:
+    import dataclasses
+
+    (field,) = [f for f in dataclasses.fields(RadarConfig) if f.name == "dialect"]
+    assert field.metadata["choices"] == ("auto", *DIALECTS)

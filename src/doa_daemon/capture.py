@@ -13,15 +13,15 @@ data port, or the wrong baud rate).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
 from pathlib import Path
 from typing import Any
 
-from doa_daemon.config import load_config
+from doa_daemon.config import RadarConfig, load_config
 from doa_daemon.errors import InputError
-from doa_daemon.radar_tlv import DIALECTS, HEADER_BYTES, MAGIC, StreamParser
 
 __all__ = ["add_parser", "format_summary", "run_inspect", "summarise"]
 
@@ -97,6 +97,8 @@ def summarise(path: str | Path, dialect: str | None = None, *,
     ``dialect`` overrides the configuration's ``radar.dialect`` (``auto`` detects it).
     Raises :class:`InputError` naming the file when it cannot be read.
     """
+    from doa_daemon.radar_tlv import HEADER_BYTES, MAGIC, StreamParser  # Numba: load late
+
     radar = load_config(config).radar
     path = Path(path)
     effective = radar.dialect if dialect is None else dialect
@@ -228,7 +230,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "skipped and frames dropped by reason.")
     p.add_argument("file", metavar="FILE", help="raw bytes read from the data port")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--dialect", choices=("auto", *DIALECTS), default=None,
+    dialects = next(f.metadata["choices"] for f in dataclasses.fields(RadarConfig)
+                    if f.name == "dialect")
+    p.add_argument("--dialect", choices=dialects, default=None,
                    help="header dialect (default: radar.dialect of the configuration)")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML configuration (default: the paper's values)")

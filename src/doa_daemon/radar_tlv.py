@@ -67,6 +67,12 @@ Synchronisation rules (no length field is ever trusted):
    The dialect locks on the first accepted frame; after that only the locked dialect is
    accepted, and every frame is still validated.
 
+Drop reasons (``ParserCounters.dropped``): ``truncated`` (rule 3), ``truncated_at_eof``
+(``flush`` with a frame still arriving), ``bad_length``, ``too_many_tlvs`` and
+``checksum`` (rule 2), ``tlv_overrun``, ``bad_payload`` and ``padding`` (rule 4),
+``no_dialect`` and ``ambiguous_dialect`` (rule 5), ``not_consumed`` (frames of a feed
+whose generator was left early).
+
 Non-finite points are dropped and counted; points beyond ``max_points`` are counted in
 ``Frame.points_overflow`` and the counters, never lost silently. The parser never
 raises on bad data: it counts (:class:`ParserCounters`). The hot path allocates no
