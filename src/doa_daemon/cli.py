@@ -90,8 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     _config_option(p)
     p.set_defaults(func=_cmd_config)
 
-    from doa_daemon import radar_cli
+    from doa_daemon import capture, radar_cli
 
+    capture.add_parser(sub)
     for p in radar_cli.add_parser(sub):
         _config_option(p)
         p.set_defaults(func=_with_config)
