@@ -137,8 +137,8 @@ class DetectionConfig:
     cluster_axes: str = param("xyz", "coordinates DBSCAN measures distance on",
                               choices=("xyz", "xy", "xz", "yz"))
     brute_force_max_points: int = param(
-        96, "below this many points DBSCAN searches neighbours by brute force, above it on "
-        "a grid", ge=1)
+        16, "up to this many points DBSCAN searches neighbours by brute force, above it "
+        "on a grid (the measured crossover, benchmarks/bench_detection.py)", ge=0)
     max_window_points: int = param(1024, "points held by the sliding window (buffer size)",
                                    ge=1)
     max_candidates: int = param(32, "obstacle candidates per frame (buffer size)", ge=1)
@@ -158,6 +158,10 @@ class DetectionConfig:
     cross_range_velocity_std_mps: float = param(
         10.0, "std given to the unobserved velocity components of a radial-only candidate",
         unit="m/s", gt=0)
+    max_independent_points: int = param(
+        1, "most points of a cluster counted as independent measurements when its "
+        "position and radial velocity are averaged (1: a cluster is one measurement, "
+        "its points share the target's error)", ge=1)
 
 
 # ------------------------------------------------------------------------- tracker
