@@ -400,7 +400,7 @@ def test_warm_up_leaves_no_trace_and_from_config() -> None:
 
 def test_the_kernels_allocate_nothing_per_frame() -> None:
     """Numba's runtime counts the arrays it allocates. Per frame it may only wrap
-    each array argument of the three stage kernels (one record each, freed on
+    each array argument of the four stage kernels (one record each, freed on
     return), however many points and clusters the frame has."""
     import inspect
 
@@ -408,8 +408,10 @@ def test_the_kernels_allocate_nothing_per_frame() -> None:
 
     from doa_daemon.pipeline import detection
 
+    from doa_daemon.pipeline.dbscan import dbscan
+
     wrapped = sum(p.annotation == "np.ndarray"
-                  for k in (detection.cluster_stage, detection.candidates_stage,
+                  for k in (detection.window_stage, dbscan, detection.candidates_stage,
                             detection.boxes_stage)
                   for p in inspect.signature(k.py_func).parameters.values())
     rng = np.random.default_rng(2)

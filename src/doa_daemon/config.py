@@ -137,7 +137,7 @@ class DetectionConfig:
     cluster_axes: str = param("xyz", "coordinates DBSCAN measures distance on",
                               choices=("xyz", "xy", "xz", "yz"))
     brute_force_max_points: int = param(
-        16, "up to this many points DBSCAN searches neighbours by brute force, above it "
+        24, "up to this many points DBSCAN searches neighbours by brute force, above it "
         "on a grid (the measured crossover, benchmarks/bench_detection.py)", ge=0)
     max_window_points: int = param(1024, "points held by the sliding window (buffer size)",
                                    ge=1)

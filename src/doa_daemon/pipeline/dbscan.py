@@ -40,6 +40,8 @@ import math
 import numba
 import numpy as np
 
+from doa_daemon.config import DetectionConfig
+
 __all__ = [
     "ADJACENCY_PER_POINT",
     "GRID_CELLS_PER_POINT",
@@ -51,7 +53,7 @@ __all__ = [
 
 #: Grid cells the workspace holds per point of capacity (bounds the memory the
 #: counting sort zeroes; a sparser cloud gets cells larger than eps).
-GRID_CELLS_PER_POINT = 4
+GRID_CELLS_PER_POINT = 16
 
 #: Cell side is eps * (1 + this), so that two points within eps always land in
 #: adjacent cells despite the rounding of (x - x_min) / h.
@@ -62,7 +64,7 @@ GRID_CELL_MARGIN = 1e-9
 ADJACENCY_PER_POINT = 32
 
 #: Factor by which the cell side grows while the grid needs too many cells.
-GRID_GROWTH = 2.0
+GRID_GROWTH = 1.25
 
 NOISE = -1
 
@@ -93,6 +95,9 @@ class DbscanWorkspace:
     def run(self, pts: np.ndarray, n: int, eps: float, min_points: int,
             brute_force_max_points: int) -> int:
         """:func:`dbscan` on this workspace; returns the number of clusters."""
+        if not 0 <= n <= min(self.capacity, pts.shape[0]):
+            raise ValueError(f"n = {n} points, but the workspace holds {self.capacity} "
+                             f"and the array {pts.shape[0]}")
         return dbscan(pts, n, eps, min_points, brute_force_max_points, self.labels,
                       self.core, self.count, self.stack, self.neighbours, self.adjacency,
                       self.adjacency_start, self.cell_of, self.cell_order, self.cell_start)
@@ -211,6 +216,8 @@ def dbscan(pts: np.ndarray, n: int, eps: float, min_points: int,
     room; pass 2 expands the clusters from those lists, searching again only for
     points whose list did not fit (a crowded cloud).
     """
+    if n > pts.shape[0] or n > labels.shape[0]:
+        raise ValueError("dbscan: n exceeds the points or the workspace")
     eps2 = eps * eps
     max_cells = 1  # brute force: every point in one cell
     if n > brute_force_max_points:
@@ -272,13 +279,16 @@ def dbscan(pts: np.ndarray, n: int, eps: float, min_points: int,
 
 
 def dbscan_labels(points: np.ndarray, eps: float, min_points: int,
-                  method: str = "auto", brute_force_max_points: int = 96) -> np.ndarray:
+                  method: str = "auto",
+                  brute_force_max_points: int | None = None) -> np.ndarray:
     """Labels of an (n, 2) or (n, 3) cloud: a convenience that allocates its workspace.
 
     ``method``: "brute", "grid" or "auto" (brute force up to
-    ``brute_force_max_points`` points). For tests and offline use; the detector
-    calls :func:`dbscan` on its own buffers.
+    ``brute_force_max_points`` points, default the configuration's). For tests
+    and offline use; the detector calls :func:`dbscan` on its own buffers.
     """
+    if brute_force_max_points is None:
+        brute_force_max_points = DetectionConfig().brute_force_max_points
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise ValueError(f"points must be (n, 2) or (n, 3), got shape {pts.shape}")

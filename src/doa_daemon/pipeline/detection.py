@@ -3,18 +3,19 @@
 The letter's detection model (section IV-B, after Mandaokar and Rinner, WiDroIT
 2025) keeps the points whose radial velocity shows motion, aggregates the last W
 frames, clusters them with DBSCAN (eps 0.5 m, minPts 2) and turns each cluster
-into a box and a candidate state (x, y, z, vx, vy, vz). Here, one kernel call per
-stage of the paper's timing table (section V, Table IV):
+into a box and a candidate state (x, y, z, vx, vy, vz). Here, the stages of the
+paper's timing table (section V, Table IV):
 
 ``clustering``
-    the frame's points enter: finite check, range gate, radar -> NED
-    (:mod:`~doa_daemon.pipeline.frames`), ego compensation
-    v_c = v_r + u_L . v_ego and the dynamic test |v_c| >= ``dynamic_threshold_mps``;
-    the dynamic points go into the window's newest slot, the window is gathered
-    (newest frame first) and clustered by :func:`~doa_daemon.pipeline.dbscan.dbscan`
+    :func:`window_stage`: the frame's points enter (finite check, range gate,
+    radar -> NED by :mod:`~doa_daemon.pipeline.frames`, ego compensation
+    v_c = v_r + u_L . v_ego and the dynamic test |v_c| >= ``dynamic_threshold_mps``),
+    the dynamic points fill the window's newest slot and the window is gathered,
+    newest frame first; then :func:`~doa_daemon.pipeline.dbscan.dbscan` labels it
     on ``cluster_axes`` of the NED coordinates. The paper counts acquisition into
     this stage ("DBSCAN applied to the raw pointcloud, including acquisition"),
-    so everything up to the labels is timed here.
+    so everything up to the labels is timed here. (Two kernel calls: compiled
+    into one, the DBSCAN ran 30 % slower at 2,000 points.)
 ``candidates``
     per cluster (nearest ``max_candidates`` first): centroid, point count, mean
     SNR, the measurement z = (x, y, z, vx, vy, vz) and its covariance R.
@@ -111,7 +112,7 @@ __all__ = [
     "Detector",
     "boxes_stage",
     "candidates_stage",
-    "cluster_stage",
+    "window_stage",
     "converted_position",
     "gather_window",
     "ingest_frame",
@@ -232,24 +233,19 @@ def gather_window(slots: np.ndarray, slot_count: np.ndarray, newest: int,
 
 
 @numba.njit(cache=True)
-def cluster_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
-                  ego: np.ndarray, rot_body_from_radar: np.ndarray,
-                  offset_body_m: np.ndarray, dynamic_threshold_mps: float,
-                  min_range_m: float, max_range_m: float, eps_m: float, min_points: int,
-                  brute_force_max_points: int, axis_mask: np.ndarray, rot: np.ndarray,
-                  origin: np.ndarray, slots: np.ndarray, slot_count: np.ndarray,
-                  state: np.ndarray, win: np.ndarray, xyz: np.ndarray, labels: np.ndarray,
-                  core: np.ndarray, count: np.ndarray, stack: np.ndarray,
-                  neighbours: np.ndarray, adjacency: np.ndarray,
-                  adjacency_start: np.ndarray, cell_of: np.ndarray,
-                  cell_order: np.ndarray, cell_start: np.ndarray,
-                  counters: np.ndarray) -> int:
-    """The ``clustering`` stage: pose, dynamic filter, window, DBSCAN.
+def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
+                 ego: np.ndarray, rot_body_from_radar: np.ndarray,
+                 offset_body_m: np.ndarray, dynamic_threshold_mps: float,
+                 min_range_m: float, max_range_m: float, axis_mask: np.ndarray,
+                 rot: np.ndarray, origin: np.ndarray, slots: np.ndarray,
+                 slot_count: np.ndarray, state: np.ndarray, win: np.ndarray,
+                 xyz: np.ndarray, counters: np.ndarray) -> int:
+    """The ``clustering`` stage up to DBSCAN: pose, dynamic filter, window.
 
     ``ego`` = (p_ego (3), v_ego (3), q (4)) in NED. Advances the window by one
-    slot (``state[0]``, the newest slot), fills it, gathers the window
-    (``state[1]`` its point count) and labels it; returns the number of clusters,
-    or -1 when the ego state is unusable (the new slot stays empty).
+    slot (``state[0]``, the newest slot), fills it and gathers the window into
+    ``win`` and ``xyz``; returns its number of points (also ``state[1]``), or -1
+    when the ego state is unusable (the new slot stays empty).
     """
     counters[C_FRAMES] += 1
     newest = (state[0] + 1) % slots.shape[0]
@@ -271,11 +267,7 @@ def cluster_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                                       slots[newest], counters)
     n_win = gather_window(slots, slot_count, newest, axis_mask, win, xyz, counters)
     state[1] = n_win
-    n_clusters = _db.dbscan(xyz, n_win, eps_m, min_points, brute_force_max_points, labels,
-                            core, count, stack, neighbours, adjacency, adjacency_start,
-                            cell_of, cell_order, cell_start)
-    counters[C_CLUSTERS] += n_clusters
-    return n_clusters
+    return n_win
 
 
 # ----------------------------------------------------------------------- candidates
@@ -803,14 +795,18 @@ class Detector:
             pts, n_in, snr, has_snr = self._points_f32, 0, self._no_snr, False
         ws = self._dbscan
         c = self.cfg
-        n_clusters = cluster_stage(
+        n_win = window_stage(
             pts, n_in, snr, has_snr, ego, self._rot_br, self._offset_b,
-            c.dynamic_threshold_mps, c.min_range_m, c.max_range_m, c.eps_m,
-            c.min_points, c.brute_force_max_points, self._axis_mask,
+            c.dynamic_threshold_mps, c.min_range_m, c.max_range_m, self._axis_mask,
             self.rot_ned_from_radar, self.origin_ned_m, self._slots, self._slot_count,
-            self._state, self.window, self._xyz, ws.labels, ws.core, ws.count,
-            ws.stack, ws.neighbours, ws.adjacency, ws.adjacency_start, ws.cell_of,
-            ws.cell_order, ws.cell_start, counters)
+            self._state, self.window, self._xyz, counters)
+        n_clusters = 0
+        if n_win > 0:
+            n_clusters = _db.dbscan(
+                self._xyz, n_win, c.eps_m, c.min_points, c.brute_force_max_points,
+                ws.labels, ws.core, ws.count, ws.stack, ws.neighbours, ws.adjacency,
+                ws.adjacency_start, ws.cell_of, ws.cell_order, ws.cell_start)
+            counters[C_CLUSTERS] += n_clusters
         t1 = time.perf_counter_ns()
         count = 0
         if n_clusters > 0:
