@@ -265,6 +265,27 @@ def test_float64_input_gives_the_float32_result() -> None:
     np.testing.assert_array_equal(a.candidates.snr_db, b.candidates.snr_db)
 
 
+def test_inputs_of_other_layouts_never_compile_a_kernel() -> None:
+    """Strided, Fortran-ordered and read-only arrays are copied, not compiled for."""
+    from doa_daemon.pipeline import detection
+
+    scene, pts = ball_frame()
+    ref = detector()
+    scene.run(ref, pts)
+    det = detector()
+    det.warm_up()
+    kernels = (detection.window_stage, detection.candidates_stage, detection.boxes_stage)
+    compiled = [len(k.signatures) for k in kernels]
+    wide = np.zeros((3, 6), dtype=np.float32)
+    wide[:, :4] = pts
+    frozen = pts.copy()
+    frozen.flags.writeable = False
+    for variant in (wide[:, :4], np.asfortranarray(pts), frozen, pts[::-1][::-1]):
+        assert scene.run(det, variant, wide[:, 4]) == 1
+        np.testing.assert_array_equal(det.candidates.meas[0], ref.candidates.meas[0])
+    assert [len(k.signatures) for k in kernels] == compiled
+
+
 def test_window_overflow_is_counted() -> None:
     scene, pts = ball_frame()
     det = detector(window_frames=3, max_window_points=5)

@@ -85,11 +85,13 @@ Measurement and covariance of a cluster of n points:
   sigma_e^2 (n / n_eff) A_c^-1 A A_c^-1 / (1 - sigma_a^2)^2, sigma_e^2 =
   sigma_p^2 + sigma_a^2 |v_cross|^2 (a direction error times the cross-range
   velocity).
-* Position and velocity errors are independent (range/angle against Doppler).
+* Position and velocity errors are taken as independent (range and angle
+  against Doppler; the direction error both see is left out of the cross terms).
 
 Bad input never raises: non-finite points are counted and dropped, points
 beyond the buffer counted and dropped, a frame with a non-finite ego state or a
-zero quaternion counted and skipped (it leaves an empty slot in the window).
+zero quaternion counted and skipped (it leaves an empty slot in the window), a
+point array of the wrong shape counted and taken as an empty frame.
 """
 
 from __future__ import annotations
@@ -625,6 +627,11 @@ def boxes_stage(win: np.ndarray, cluster_start: np.ndarray, order: np.ndarray,
 
 
 # ----------------------------------------------------------------------- the owner
+def _kernel_ready(a: np.ndarray, dtype: type) -> bool:
+    """Whether ``a`` has the type the kernels were compiled (warmed up) for."""
+    return a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable
+
+
 class Candidates:
     """Obstacle candidates of one frame, local NED, float64 (docs/architecture.md).
 
@@ -836,8 +843,9 @@ class Detector:
                 ) -> tuple[np.ndarray | None, int, np.ndarray, bool]:
         """The kernels' view of the inputs: (points, n, snr, has_snr), float32 arrays.
 
-        Other float dtypes are copied into the detector's own float32 buffers (the
-        kernels are compiled for float32 only); an array that is not (n, >= 4)
+        Arrays the kernels were not compiled for (another dtype, not C-contiguous,
+        read-only) are copied into the detector's own float32 buffers, so that no
+        frame ever triggers a compilation; an array that is not (n, >= 4) numbers
         gives None (the frame is rejected); an SNR array that is not (>= n,) is
         counted and the frame used without SNR.
         """
@@ -848,7 +856,7 @@ class Detector:
         if n < 0:
             return None, 0, self._no_snr, False
         m = min(n, self.max_points)  # the kernel counts the rest as overflow
-        if points.dtype != np.float32:
+        if not _kernel_ready(points, np.float32):
             self._points_f32[:m] = points[:m, :4]
             points = self._points_f32
         if snr is None:
@@ -857,7 +865,7 @@ class Detector:
                 or snr.dtype.kind not in "fiu"):
             self.counters.values[C_BAD_SNR] += 1
             return points, n, self._no_snr, False
-        if snr.dtype != np.float32:
+        if not _kernel_ready(snr, np.float32):
             self._snr_f32[:m] = snr[:m]
             snr = self._snr_f32
         return points, n, snr, True
