@@ -163,39 +163,52 @@ class DetectionConfig:
 # ------------------------------------------------------------------------- tracker
 @dataclass(frozen=True)
 class TrackerConfig:
-    """SAFE-IMM with CV/CA models and GNN association (paper IV-C; SAFE-IMM's code)."""
+    """SAFE-IMM with CV/CA models and GNN association (paper IV-C; SAFE-IMM's code).
+
+    Models, Q and the initial values follow the authors' public SAFE-IMM code
+    (notes/algorithms.md); the equations are in ``pipeline/kalman.py`` and
+    ``pipeline/imm.py``. A new track's position/velocity covariance is its first
+    candidate's R (the initial estimate is that measurement).
+    """
 
     max_tracks: int = param(16, "tracks held (buffer size)", ge=1, le=256)
-    q_cv: float = param(0.5, "CV white-acceleration spectral density q", unit="m^2/s^3", gt=0)
-    q_ca: float = param(0.2, "CA white-jerk spectral density q", unit="m^2/s^5", gt=0)
-    init_pos_var_m2: float = param(4.0, "initial position variance (x, y)", unit="m^2", gt=0)
-    init_vel_var_m2ps2: float = param(25.0, "initial velocity variance (x, y)",
-                                      unit="m^2/s^2", gt=0)
-    init_acc_var_m2ps4: float = param(25.0, "initial acceleration variance (CA, x, y)",
-                                      unit="m^2/s^4", gt=0)
-    init_z_var: tuple[float, ...] = param((9.0, 36.0, 36.0), "initial variances of z, vz, az",
-                                          gt=0, length=3)
+    q_cv: float = param(0.5, "CV process noise: variance of the piecewise-constant white "
+                        "acceleration, Q = q [dt^4/4, dt^3/2; dt^3/2, dt^2] per axis",
+                        unit="m^2/s^4", gt=0)
+    q_ca: float = param(0.2, "CA process noise: white-jerk power spectral density, "
+                        "Q = q [dt^5/20, dt^4/8, dt^3/6; ...; dt^3/6, dt^2/2, dt] per axis",
+                        unit="m^2/s^5", gt=0)
+    init_acc_var_m2ps4: tuple[float, ...] = param(
+        (25.0, 25.0, 36.0), "initial variance of the CA acceleration (N, E, D) of a new "
+        "track; the mean is zero", unit="m^2/s^4", gt=0, length=3)
     transition: tuple[tuple[float, ...], ...] = param(
-        ((0.992, 0.008), (0.015, 0.985)), "Markov mode transition matrix [CV, CA]",
-        ge=0, le=1, length=2)
+        ((0.992, 0.008), (0.015, 0.985)), "Markov mode transition matrix [CV, CA]: row i "
+        "holds P(mode j now | mode i before)", ge=0, le=1, length=2)
     initial_mode_prob: tuple[float, ...] = param((0.9, 0.1), "initial [CV, CA] probabilities",
                                                  ge=0, le=1, length=2)
-    model_gate_probability: float = param(0.999, "per-model NIS gate: chi-square quantile",
-                                          gt=0, lt=1)
-    association_gate_probability: float = param(0.999, "GNN gate: chi-square quantile of the "
-                                                "Mahalanobis cost", gt=0, lt=1)
-    safe_bound_m: float = param(0.5, "SAFE gate: output the winning model only while the "
-                                "drift bound B stays below this", unit="m", gt=0)
+    model_gate_probability: float = param(
+        0.999, "per-model gate: a model whose NIS exceeds this chi-square(6) quantile keeps "
+        "its prediction (unless it is the most probable model)", gt=0, lt=1)
+    association_gate_probability: float = param(
+        0.999, "GNN gate: chi-square(6) quantile of the Mahalanobis cost; also the cost of "
+        "leaving a track unassigned", gt=0, lt=1)
+    safe_bound_m: float = param(
+        0.5, "SAFE gate: output the winning model only while the drift bound B on the jump "
+        "of (x, y, z, vx, vy, vz) between mixture and winner stays at or below this; it "
+        "bounds the position jump in m and the velocity jump in m/s", unit="m, m/s", gt=0)
     safe_dominance: float = param(0.9, "SAFE gate: least probability of the winning model",
                                   gt=0.5, lt=1)
     ca_mixing_acc_var_m2ps4: float = param(
-        25.0, "variance given to the acceleration CV lacks when mixed into CA",
-        unit="m^2/s^4", gt=0)
+        25.0, "IMM mixing rule: the acceleration CV lacks enters CA as zero mean with this "
+        "variance", unit="m^2/s^4", gt=0)
     confirm_hits: int = param(1, "hits that confirm a track (paper: 1)", ge=1)
-    delete_misses: int = param(5, "consecutive misses that delete a track (paper: 5)", ge=1)
-    max_dt_s: float = param(0.5, "longest prediction step; a longer gap resets the track",
-                            unit="s", gt=0)
-    covariance_ridge: float = param(1e-9, "ridge added before a Cholesky factorisation", gt=0)
+    delete_misses: int = param(5, "consecutive missed frames that delete a track (paper: 5)",
+                               ge=1)
+    max_dt_s: float = param(0.5, "longest prediction step; a longer gap between frames "
+                            "deletes all tracks", unit="s", gt=0)
+    covariance_ridge: float = param(1e-9, "ridge added to the diagonal before every Cholesky "
+                                    "factorisation (R, S, P_bar, the output covariance)",
+                                    unit="m^2 (m^2/s^2 on velocity entries)", gt=0)
 
     def check(self) -> Iterator[tuple[str, str]]:
         for i, row in enumerate(self.transition):
