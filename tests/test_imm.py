@@ -51,8 +51,9 @@ def _model_states(rng: np.random.Generator):
     return xs, Ps
 
 
-def _mix_reference(xs, Ps, mu, trans, acc_var):
-    """The module's rule spelled out: augment, mix, truncate to each model's dimension."""
+def _mix_reference(xs, Ps, mu, trans):
+    """The module's rule spelled out: fill each component's missing coordinates from the
+    receiving model (mean and covariance block, no cross-covariance), mix, truncate."""
     c = trans.T @ mu
     x0 = np.zeros_like(xs)
     P0 = np.zeros_like(Ps)
@@ -60,7 +61,10 @@ def _mix_reference(xs, Ps, mu, trans, acc_var):
         w = trans[:, j] * mu / c[j]
         aug_x, aug_P = xs.copy(), Ps.copy()
         for i, ni in enumerate(DIMS):
-            aug_P[i, ni:, ni:] += acc_var * np.eye(N_STATE - ni)
+            aug_x[i, ni:] = xs[j, ni:]
+            aug_P[i, ni:, :] = 0.0
+            aug_P[i, :, ni:] = 0.0
+            aug_P[i, ni:, ni:] = Ps[j, ni:, ni:]
         mean = w @ aug_x
         cov = sum(w[i] * (aug_P[i] + np.outer(aug_x[i] - mean, aug_x[i] - mean))
                   for i in range(2))
@@ -70,38 +74,56 @@ def _mix_reference(xs, Ps, mu, trans, acc_var):
 
 
 @settings(max_examples=100, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), p_cv=st.floats(0.0, 1.0), acc_var=st.floats(0.0, 100.0))
-def test_mix_follows_the_stated_rule(seed: int, p_cv: float, acc_var: float) -> None:
+@given(seed=st.integers(0, 2**32 - 1), p_cv=st.floats(0.0, 1.0))
+def test_mix_follows_the_stated_rule(seed: int, p_cv: float) -> None:
     rng = np.random.default_rng(seed)
     xs, Ps = _model_states(rng)
     mu = np.array([p_cv, 1.0 - p_cv])
     c, x0, P0 = np.zeros(2), np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
-    mix(xs, Ps, mu, TRANS, DIMS, acc_var, c, x0, P0)
-    c_ref, x0_ref, P0_ref = _mix_reference(xs, Ps, mu, TRANS, acc_var)
+    mix(xs, Ps, mu, TRANS, DIMS, c, x0, P0)
+    c_ref, x0_ref, P0_ref = _mix_reference(xs, Ps, mu, TRANS)
     np.testing.assert_allclose(c, c_ref, rtol=1e-12)
     np.testing.assert_allclose(x0, x0_ref, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(P0, P0_ref, rtol=1e-10, atol=1e-12)
 
 
+def test_mixing_cv_into_ca_leaves_cas_acceleration_alone() -> None:
+    rng = np.random.default_rng(4)
+    xs, Ps = _model_states(rng)
+    xs[MODEL_CV, :6] = xs[MODEL_CA, :6]          # models agree on position and velocity
+    Ps[MODEL_CV, :6, :6] = Ps[MODEL_CA, :6, :6]
+    Ps[MODEL_CA, :6, 6:] = Ps[MODEL_CA, 6:, :6] = 0.0
+    c, x0, P0 = np.zeros(2), np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
+    mix(xs, Ps, np.array([0.99, 0.01]), TRANS, DIMS, c, x0, P0)
+    np.testing.assert_allclose(x0[MODEL_CA], xs[MODEL_CA], rtol=1e-12)
+    np.testing.assert_allclose(P0[MODEL_CA], Ps[MODEL_CA], rtol=1e-12, atol=1e-15)
+
+
 def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
-    """With acc_var = 0 (filterpy zero-pads CV), a run of IMM cycles matches IMMEstimator."""
+    """Interaction, prediction, update, mode probabilities and fusion match IMMEstimator.
+
+    filterpy needs equal state dimensions and zero-pads; to compare the machinery
+    rather than the padding rule, both models here have all nine coordinates
+    (a CA model with q = 0.5, a CA model with q = 0.2).
+    """
     filterpy_kalman = pytest.importorskip("filterpy.kalman")
     rng = np.random.default_rng(5)
     dt, q = (0.01, 0.5), (0.5, 0.2)
+    dims = np.array([CA_DIM, CA_DIM], dtype=np.int64)
     xs, Ps = np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
     z0 = rng.normal(size=N_MEAS)
     R = _spd(rng, N_MEAS, 0.05) + 0.01 * np.eye(N_MEAS)
     for m in range(2):
         xs[m, :N_MEAS] = z0
         Ps[m, :N_MEAS, :N_MEAS] = R
-    Ps[MODEL_CA, 6:, 6:] = 25.0 * np.eye(3)
+        Ps[m, 6:, 6:] = 25.0 * np.eye(3)
     mu = np.array([0.9, 0.1])
     filters = []
-    for m in (MODEL_CV, MODEL_CA):
+    for m in (0, 1):
         kf = filterpy_kalman.KalmanFilter(dim_x=N_STATE, dim_z=N_MEAS)
         kf.x, kf.P, kf.H, kf.R = xs[m].copy(), Ps[m].copy(), H, R
-        transition_matrix(m, dt[0], kf.F)
-        process_noise(m, dt[0], q[m], kf.Q)
+        transition_matrix(MODEL_CA, dt[0], kf.F)
+        process_noise(MODEL_CA, dt[0], q[m], kf.Q)
         filters.append(kf)
     imm = filterpy_kalman.IMMEstimator(filters, mu.copy(), TRANS)
     c, x0, P0 = np.zeros(2), np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
@@ -116,13 +138,13 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
         z = truth[:N_MEAS] + rng.multivariate_normal(np.zeros(N_MEAS), R)
         imm.predict()
         imm.update(z)
-        mix(xs, Ps, mu, TRANS, DIMS, 0.0, c, x0, P0)
+        mix(xs, Ps, mu, TRANS, dims, c, x0, P0)
         for m in range(2):
-            predict(m, x0[m], P0[m], dt[0], q[m])
+            predict(MODEL_CA, x0[m], P0[m], dt[0], q[m])
             ok, nis, log_det = innovation(x0[m], P0[m], z, R, 0.0, nu, S, L, y)
             assert ok
             log_lik[m] = -0.5 * (nis + log_det + N_MEAS * math.log(2 * math.pi))
-            joseph_update(x0[m], P0[m], nu, R, L, DIMS[m], K, KR, T)
+            joseph_update(x0[m], P0[m], nu, R, L, CA_DIM, K, KR, T)
         xs[:], Ps[:] = x0, P0
         assert mode_posterior(c, log_lik, mu)
         for m in range(2):

@@ -198,9 +198,6 @@ class TrackerConfig:
         "bounds the position jump in m and the velocity jump in m/s", unit="m, m/s", gt=0)
     safe_dominance: float = param(0.9, "SAFE gate: least probability of the winning model",
                                   gt=0.5, lt=1)
-    ca_mixing_acc_var_m2ps4: float = param(
-        25.0, "IMM mixing rule: the acceleration CV lacks enters CA as zero mean with this "
-        "variance", unit="m^2/s^4", gt=0)
     confirm_hits: int = param(1, "hits that confirm a track (paper: 1)", ge=1)
     delete_misses: int = param(5, "consecutive missed frames that delete a track (paper: 5)",
                                ge=1)

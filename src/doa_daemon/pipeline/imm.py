@@ -14,13 +14,18 @@ section 11.6.6)::
     P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)^T)
 
 The models do not have the same dimension: CV lacks the acceleration. The rule
-used here, stated once: *when a model that lacks coordinates is mixed into one
-that has them, the missing coordinates enter as zero mean (the lacking model's
-hypothesis, "no acceleration") with variance ``acc_var`` on the diagonal and no
-correlation* (``tracker.ca_mixing_acc_var_m2ps4``). Mixing into a smaller
-model simply drops the coordinates it lacks. Zero padding (variance 0, what
-filterpy's IMMEstimator does with a zero-padded CV) would state that CV knows
-the acceleration to be exactly zero; the variance states that it does not.
+used here, stated once: *when model i lacks coordinates that the receiving
+model j has, those coordinates of component i are taken from model j itself*
+(its mean and its covariance block, uncorrelated with i's other coordinates),
+the "unbiased mixing" of Granstrom, Willett and Bar-Shalom, "Systematic
+approach to IMM mixing for unequal dimension states", IEEE TAES 51(4), 2015.
+CV has no opinion on the acceleration, so mixing it into CA neither pulls CA's
+acceleration towards zero (zero padding, what filterpy's IMMEstimator does with
+a zero-padded CV, is biased and overconfident) nor inflates its variance (a
+fixed "N(0, sigma^2)" substitute injects sigma^2 w_ij of acceleration variance
+every frame, on top of Q: with sigma^2 = 25 m^2/s^4 and 100 Hz that is ten times
+CA's own white-jerk noise and made CA visibly underconfident). Mixing into a
+smaller model simply drops the coordinates it lacks.
 
 Mode update in the log domain (no underflow for far-off models)::
 
@@ -49,14 +54,29 @@ __all__ = [
 
 
 @numba.njit(cache=True)
+def _component(xs: np.ndarray, Ps: np.ndarray, dims: np.ndarray, i: int, j: int, r: int,
+               col: int) -> tuple[float, float, float]:
+    """Model i's (x_r, x_col, P_rc) as seen by model j under the mixing rule."""
+    ni = dims[i]
+    x_r = xs[i, r] if r < ni else xs[j, r]
+    x_c = xs[i, col] if col < ni else xs[j, col]
+    if r < ni and col < ni:
+        p = Ps[i, r, col]
+    elif r >= ni and col >= ni:
+        p = Ps[j, r, col]
+    else:
+        p = 0.0
+    return x_r, x_c, p
+
+
+@numba.njit(cache=True)
 def mix(xs: np.ndarray, Ps: np.ndarray, mu: np.ndarray, trans: np.ndarray,
-        dims: np.ndarray, acc_var: float, c: np.ndarray, x0: np.ndarray,
-        P0: np.ndarray) -> None:
+        dims: np.ndarray, c: np.ndarray, x0: np.ndarray, P0: np.ndarray) -> None:
     """IMM interaction: c (M,), mixed x0 (M, 9), P0 (M, 9, 9) from xs, Ps, mu.
 
-    ``dims[i]`` is model i's number of leading coordinates; entries beyond it are
-    zero in xs and Ps and enter a larger model as N(0, acc_var) (module rule).
-    If c_j = 0 (a transition matrix with a zero column), model j keeps its state.
+    ``dims[i]`` is model i's number of leading coordinates; the coordinates a
+    model lacks are taken from the receiving model (module rule). If c_j = 0 (a
+    transition matrix with a zero column), model j keeps its state.
     """
     m_models = mu.shape[0]
     n_state = xs.shape[1]
@@ -78,17 +98,15 @@ def mix(xs: np.ndarray, Ps: np.ndarray, mu: np.ndarray, trans: np.ndarray,
         for i in range(m_models):
             w = trans[i, j] * mu[i] / c[j]
             for r in range(nj):
-                x0[j, r] += w * xs[i, r]
+                x0[j, r] += w * (xs[i, r] if r < dims[i] else xs[j, r])
         for i in range(m_models):
             w = trans[i, j] * mu[i] / c[j]
             if w == 0.0:
                 continue
             for r in range(nj):
-                dr = xs[i, r] - x0[j, r]
                 for col in range(r, nj):
-                    P0[j, r, col] += w * (Ps[i, r, col] + dr * (xs[i, col] - x0[j, col]))
-                if r >= dims[i]:
-                    P0[j, r, r] += w * acc_var
+                    x_r, x_c, p = _component(xs, Ps, dims, i, j, r, col)
+                    P0[j, r, col] += w * (p + (x_r - x0[j, r]) * (x_c - x0[j, col]))
         for r in range(nj):
             for col in range(r + 1, nj):
                 P0[j, col, r] = P0[j, r, col]

@@ -23,12 +23,17 @@ kernel over the preallocated track arrays:
   the pos/vel covariance is the candidate's R (the initial estimate *is* the
   measurement), CA's acceleration starts at zero with ``init_acc_var_m2ps4``.
 
-Then the output: the mixture of the model-conditioned posteriors, or, when the
-SAFE gate passes (winner probability >= ``safe_dominance`` and the drift bound
-B of :func:`~doa_daemon.pipeline.imm.safe_bound` on (x, y, z, vx, vy, vz) <=
-``safe_bound_m``), the winning model's state. The reported covariance is the
-second moment about the reported mean under the mixture, so it includes the
-spread of the model means either way.
+Then the output, through the SAFE gate: when the winner's probability is at
+least ``safe_dominance`` and the drift bound B of
+:func:`~doa_daemon.pipeline.imm.safe_bound` on (x, y, z, vx, vy, vz) is at most
+``safe_bound_m``, the winning model's posterior (mean and covariance, as the
+authors' winner-takes-all output); otherwise the moment-matched mixture, whose
+covariance includes the spread of the model means. The mixture is the right
+posterior while the models disagree; once one model dominates and B certifies
+that dropping the others moves the estimate by at most ``safe_bound_m``, the
+mixture's covariance would only add the rivals' share (a CA model kept at a few
+per cent by the transition prior made the output of a straight target ~20 %
+underconfident in the NEES test), so the winner's own covariance is the honest one.
 
 Time: dt = t_s - (previous frame's t_s). A frame with dt <= 0 (duplicate or out
 of order) or a non-finite t_s is counted and ignored; dt > ``max_dt_s`` deletes
@@ -123,10 +128,10 @@ C_FULL = _C["tracks_full"]
 C_SAFE_WINNER = _C["safe_winner_outputs"]
 
 # Float parameters (one array, filled once from TrackerConfig).
-P_Q_CV, P_Q_CA, P_ACC_MIX_VAR, P_ASSOC_GATE, P_MODEL_GATE = 0, 1, 2, 3, 4
-P_SAFE_BOUND, P_SAFE_DOMINANCE, P_MAX_DT, P_RIDGE = 5, 6, 7, 8
-P_INIT_ACC_VAR = 9          # 3 entries (N, E, D)
-P_INIT_MU = 12              # N_MODELS entries
+P_Q_CV, P_Q_CA, P_ASSOC_GATE, P_MODEL_GATE = 0, 1, 2, 3
+P_SAFE_BOUND, P_SAFE_DOMINANCE, P_MAX_DT, P_RIDGE = 4, 5, 6, 7
+P_INIT_ACC_VAR = 8          # 3 entries (N, E, D)
+P_INIT_MU = 11              # N_MODELS entries
 N_FPARAMS = P_INIT_MU + N_MODELS
 I_CONFIRM_HITS, I_DELETE_MISSES = 0, 1
 N_IPARAMS = 2
@@ -301,7 +306,7 @@ def _predictor(st, n_rows, dt):
     for a in range(n_rows):
         k = st.rows[a]
         xs, Ps, c = st.xs[k], st.Ps[k], st.c_pred[k]
-        mix(xs, Ps, st.mu[k], st.trans, st.dims, fp[P_ACC_MIX_VAR], c, x0, P0)
+        mix(xs, Ps, st.mu[k], st.trans, st.dims, c, x0, P0)
         for m in range(N_MODELS):
             predict(m, x0[m], P0[m], dt, fp[P_Q_CV] if m == MODEL_CV else fp[P_Q_CA])
             xs[m, :] = x0[m]
@@ -424,9 +429,10 @@ def _output(st, k) -> bool:
     use_winner = mu[w] >= fp[P_SAFE_DOMINANCE] and b <= fp[P_SAFE_BOUND]
     if use_winner:
         x_out[:] = xs[w]
+        cov[:, :] = Ps[w, :N_OUT, :N_OUT]
     else:
         mixture_mean(xs, mu, N_STATE, x_out)
-    second_moment(xs, Ps, mu, x_out, N_OUT, cov)
+        second_moment(xs, Ps, mu, x_out, N_OUT, cov)
     if not _all_finite(x_out) or not _all_finite(cov):
         return False
     if not cholesky(cov, N_OUT, fp[P_RIDGE], st.L):
@@ -561,7 +567,6 @@ class Tracker:
         fp = np.zeros(N_FPARAMS)
         fp[P_Q_CV] = cfg.q_cv
         fp[P_Q_CA] = cfg.q_ca
-        fp[P_ACC_MIX_VAR] = cfg.ca_mixing_acc_var_m2ps4
         fp[P_ASSOC_GATE] = self.association_gate
         fp[P_MODEL_GATE] = self.model_gate
         fp[P_SAFE_BOUND] = cfg.safe_bound_m
