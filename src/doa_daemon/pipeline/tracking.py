@@ -270,21 +270,20 @@ def _free_track(st, k):
 
 @numba.njit(cache=True)
 def _accept_candidates(st, meas, cov, n) -> int:
-    """Boundary check: finite z and a symmetric positive definite R; returns the valid count.
+    """Boundary check: finite z and a positive definite R (no ridge); returns the valid count.
 
     The symmetrised R of the m-th accepted candidate goes to st.R[m], its row to
     st.valid[m]; a rejected candidate is counted.
     """
     R, L = st.R, st.L
-    ridge = st.fparams[P_RIDGE]
     n_valid = 0
     for j in range(n):
         ok = _all_finite(meas[j]) and _all_finite(cov[j])
         if ok:
             for r in range(N_MEAS):
                 for c in range(N_MEAS):
-                    R[n_valid, r, c] = 0.5 * (cov[j, r, c] + cov[j, c, r])
-            ok = cholesky(R[n_valid], N_MEAS, ridge, L)
+                    R[n_valid, r, c] = 0.5 * cov[j, r, c] + 0.5 * cov[j, c, r]
+            ok = cholesky(R[n_valid], N_MEAS, 0.0, L)   # strictly positive definite
         if ok:
             st.valid[n_valid] = j
             n_valid += 1
