@@ -108,7 +108,7 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
     """
     filterpy_kalman = pytest.importorskip("filterpy.kalman")
     rng = np.random.default_rng(5)
-    dt, q = (0.01, 0.5), (0.5, 0.2)
+    dt, q = 0.01, (0.5, 0.2)
     dims = np.array([CA_DIM, CA_DIM], dtype=np.int64)
     xs, Ps = np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
     z0 = rng.normal(size=N_MEAS)
@@ -122,8 +122,8 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
     for m in (0, 1):
         kf = filterpy_kalman.KalmanFilter(dim_x=N_STATE, dim_z=N_MEAS)
         kf.x, kf.P, kf.H, kf.R = xs[m].copy(), Ps[m].copy(), H, R
-        transition_matrix(MODEL_CA, dt[0], kf.F)
-        process_noise(MODEL_CA, dt[0], q[m], kf.Q)
+        transition_matrix(MODEL_CA, dt, kf.F)
+        process_noise(MODEL_CA, dt, q[m], kf.Q)
         filters.append(kf)
     imm = filterpy_kalman.IMMEstimator(filters, mu.copy(), TRANS)
     c, x0, P0 = np.zeros(2), np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
@@ -132,7 +132,7 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
     log_lik = np.zeros(2)
     truth = np.concatenate([z0, [0.0, 3.0, -2.0]])
     F_ca = np.zeros((9, 9))
-    transition_matrix(MODEL_CA, dt[0], F_ca)
+    transition_matrix(MODEL_CA, dt, F_ca)
     for _ in range(60):
         truth = F_ca @ truth
         z = truth[:N_MEAS] + rng.multivariate_normal(np.zeros(N_MEAS), R)
@@ -140,7 +140,7 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
         imm.update(z)
         mix(xs, Ps, mu, TRANS, dims, c, x0, P0)
         for m in range(2):
-            predict(MODEL_CA, x0[m], P0[m], dt[0], q[m])
+            predict(MODEL_CA, x0[m], P0[m], dt, q[m])
             ok, nis, log_det = innovation(x0[m], P0[m], z, R, 0.0, nu, S, L, y)
             assert ok
             log_lik[m] = -0.5 * (nis + log_det + N_MEAS * math.log(2 * math.pi))

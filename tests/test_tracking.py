@@ -358,7 +358,7 @@ def test_wrong_candidate_arrays_are_named() -> None:
     tracker = Tracker(TrackerConfig())
     cands = Candidates()
     cands.meas = cands.meas.astype(np.float32)
-    with pytest.raises(TypeError, match="meas must be float64"):
+    with pytest.raises(TypeError, match="meas must be C-contiguous float64"):
         tracker.step(0.0, cands)
 
 

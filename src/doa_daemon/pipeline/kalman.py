@@ -45,6 +45,7 @@ import numpy as np
 __all__ = [
     "CA_DIM",
     "CV_DIM",
+    "LOG_2PI",
     "MODEL_CA",
     "MODEL_CV",
     "MODEL_DIMS",

@@ -31,9 +31,9 @@ authors' winner-takes-all output); otherwise the moment-matched mixture, whose
 covariance includes the spread of the model means. The mixture is the right
 posterior while the models disagree; once one model dominates and B certifies
 that dropping the others moves the estimate by at most ``safe_bound_m``, the
-mixture's covariance would only add the rivals' share (a CA model kept at a few
-per cent by the transition prior made the output of a straight target ~20 %
-underconfident in the NEES test), so the winner's own covariance is the honest one.
+mixture's covariance would only add the rivals' share and spread (a CA model
+kept at 5-15 % by the transition prior made a straight target's output 10-20 %
+underconfident in the NEES test), so the winner's own covariance is reported.
 
 Time: dt = t_s - (previous frame's t_s). A frame with dt <= 0 (duplicate or out
 of order) or a non-finite t_s is counted and ignored; dt > ``max_dt_s`` deletes
@@ -631,10 +631,9 @@ class Tracker:
         """Process one frame at ``t_s`` [s, monotonic] with its Candidates; returns the Tracks."""
         t0 = time.perf_counter_ns()
         meas, cov = cands.meas, cands.cov
-        if meas.dtype != np.float64 or cov.dtype != np.float64 or meas.ndim != 2 \
-                or cov.ndim != 3 or meas.shape[1:] != (N_MEAS,) or cov.shape[1:] != (N_MEAS, N_MEAS):
-            raise TypeError("Candidates contract: meas must be float64 (K, 6) and cov "
-                            f"float64 (K, 6, 6); got meas {meas.dtype}{meas.shape}, "
+        if not (_is_contract_array(meas, (N_MEAS,)) and _is_contract_array(cov, (N_MEAS, N_MEAS))):
+            raise TypeError("Candidates contract: meas must be C-contiguous float64 (K, 6) "
+                            f"and cov float64 (K, 6, 6); got meas {meas.dtype}{meas.shape}, "
                             f"cov {cov.dtype}{cov.shape}")
         _tracker_step(float(t_s), meas, cov, int(cands.count), self._state)
         if stage_times is not None:
@@ -671,6 +670,13 @@ class Tracker:
             scratch.step(0.01 * (i + 1), cands)
             cands.meas[0, 0] -= 0.03
         scratch.coast(0.05)
+
+
+def _is_contract_array(a: np.ndarray, row_shape: tuple[int, ...]) -> bool:
+    """float64, C-contiguous, rows of ``row_shape``: anything else would make Numba
+    compile a second specialisation in the middle of a flight."""
+    return (a.dtype == np.float64 and a.ndim == 1 + len(row_shape)
+            and a.shape[1:] == row_shape and a.flags.c_contiguous)
 
 
 class _Candidates:
