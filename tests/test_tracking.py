@@ -235,7 +235,10 @@ def _single_target(tracker: Tracker, cands: Candidates, frames, *, t0: float = 0
         t = t0 + k * DT_S
         x = np.array([5.0 - 3.0 * t, 1.0 * t, -1.5, -3.0, 1.0, 0.0])
         z = x + rng.multivariate_normal(np.zeros(6), R)
-        tracker.step(t, cands.set([z], [R]) if present(k) else cands.set([], []))
+        if present(k):
+            tracker.step(t, cands.set([z], [R]))
+        else:
+            tracker.coast(t)
     return t0 + frames[-1] * DT_S
 
 
@@ -492,3 +495,29 @@ def test_no_nan_ever_leaves_the_tracker(frame_list) -> None:
 @given(st.lists(frames(), min_size=1, max_size=200))
 def test_no_nan_ever_leaves_the_tracker_soak(frame_list) -> None:
     _fuzz(frame_list)
+
+
+def test_a_model_beyond_its_gate_keeps_its_prediction(warm) -> None:
+    """The per-model gate: CA, pushed far off, coasts; CV (the most probable) updates."""
+    from doa_daemon.pipeline.imm import mix
+    from doa_daemon.pipeline.kalman import predict
+
+    tracker = Tracker(TrackerConfig())
+    cands = Candidates()
+    _single_target(tracker, cands, range(20))
+    xs, Ps, mu = tracker.model_states
+    i = int(np.flatnonzero(tracker.tracks.status)[0])
+    xs[i, MODEL_CA, 3] += 1.5                  # CA's vx off by 1.5 m/s: NIS >> 22.5
+    mu[i] = (0.5, 0.5)                         # so that mixing hardly pulls CA back
+    expected_x = np.zeros((2, 9))
+    expected_P = np.zeros((2, 9, 9))
+    mix(xs[i], Ps[i], mu[i], np.array(tracker.cfg.transition), np.array([6, 9]), np.zeros(2),
+        expected_x, expected_P)
+    t = 20 * DT_S
+    predict(MODEL_CA, expected_x[MODEL_CA], expected_P[MODEL_CA], DT_S, tracker.cfg.q_ca)
+    z = np.array([5.0 - 3.0 * t, t, -1.5, -3.0, 1.0, 0.0])
+    tracker.step(t, cands.set([z], [R_TEST]))
+    np.testing.assert_allclose(xs[i, MODEL_CA], expected_x[MODEL_CA], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Ps[i, MODEL_CA], expected_P[MODEL_CA], rtol=1e-12, atol=1e-15)
+    assert mu[i, MODEL_CA] < 1e-6               # its likelihood still counted
+    assert xs[i, MODEL_CV, 0] == pytest.approx(z[0], abs=0.05)

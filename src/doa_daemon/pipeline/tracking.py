@@ -650,7 +650,7 @@ class Tracker:
         return self._xs, self._Ps, self._mu
 
     def reset(self) -> None:
-        """Forget every track and the frame clock (ids keep increasing)."""
+        """Forget every track and the frame clock; ids keep increasing, counters keep counting."""
         for arr in self.tracks.arrays():
             arr.fill(0)
         self._xs.fill(0.0)
