@@ -17,15 +17,16 @@ The models do not have the same dimension: CV lacks the acceleration. The rule
 used here, stated once: *when model i lacks coordinates that the receiving
 model j has, those coordinates of component i are taken from model j itself*
 (its mean and its covariance block, uncorrelated with i's other coordinates),
-the "unbiased mixing" of Granstrom, Willett and Bar-Shalom, "Systematic
-approach to IMM mixing for unequal dimension states", IEEE TAES 51(4), 2015.
-CV has no opinion on the acceleration, so mixing it into CA neither pulls CA's
-acceleration towards zero (zero padding, what filterpy's IMMEstimator does with
-a zero-padded CV, is biased and overconfident) nor inflates its variance (a
-fixed "N(0, sigma^2)" substitute injects sigma^2 w_ij of acceleration variance
-every frame, on top of Q: with sigma^2 = 25 m^2/s^4 and 100 Hz that is ten times
-CA's own white-jerk noise and made CA visibly underconfident). Mixing into a
-smaller model simply drops the coordinates it lacks.
+following the "unbiased mixing" of Granstrom, Willett and Bar-Shalom,
+"Systematic approach to IMM mixing for unequal dimension states", IEEE TAES
+51(4), 2015. CV has no opinion on the acceleration, so mixing it into CA neither
+pulls CA's acceleration towards zero (zero padding, what filterpy's
+IMMEstimator does with a zero-padded CV, is biased towards zero acceleration)
+nor inflates its variance (a fixed "N(0, sigma^2)" substitute injects
+w_ij sigma^2 of acceleration variance every frame on top of Q; with sigma^2 =
+25 m^2/s^4 at 100 Hz that was about ten times CA's own white-jerk noise on an
+accelerating target and made CA visibly underconfident in the NEES test).
+Mixing into a smaller model simply drops the coordinates it lacks.
 
 Mode update in the log domain (no underflow for far-off models)::
 
