@@ -521,3 +521,38 @@ def test_a_model_beyond_its_gate_keeps_its_prediction(warm) -> None:
     np.testing.assert_allclose(Ps[i, MODEL_CA], expected_P[MODEL_CA], rtol=1e-12, atol=1e-15)
     assert mu[i, MODEL_CA] < 1e-6               # its likelihood still counted
     assert xs[i, MODEL_CV, 0] == pytest.approx(z[0], abs=0.05)
+
+
+def test_a_frame_allocates_nothing_beyond_numbas_argument_wrappers(warm) -> None:
+    """NRT allocation counts of 100 busy frames equal those of 100 calls of an empty kernel
+    with the same arguments (the dispatcher wraps each array argument in a MemInfo)."""
+    import numba
+    from numba.core.runtime import _nrt_python, rtsys
+
+    @numba.njit
+    def empty_kernel(t_s, meas, cov, n, st):
+        return n
+
+    tracker = Tracker(TrackerConfig())
+    cands = Candidates()
+    zs = [np.array([5.0 + 3.0 * i, 0.0, -1.5, -3.0, 0.0, 0.0]) for i in range(5)]
+    cands.set(zs, [R_TEST] * 5)
+    tracker.step(0.0, cands)
+    empty_kernel(0.0, cands.meas, cands.cov, 5, tracker._state)
+    was_enabled = _nrt_python.memsys_stats_enabled()
+    _nrt_python.memsys_enable_stats()
+    try:
+        before = rtsys.get_allocation_stats().alloc
+        for k in range(1, 101):
+            cands.meas[:5, 0] -= 0.03
+            tracker.step(k * DT_S, cands)
+        busy = rtsys.get_allocation_stats().alloc - before
+        before = rtsys.get_allocation_stats().alloc
+        for k in range(100):
+            empty_kernel(k * DT_S, cands.meas, cands.cov, 5, tracker._state)
+        baseline = rtsys.get_allocation_stats().alloc - before
+    finally:
+        if not was_enabled:
+            _nrt_python.memsys_disable_stats()
+    assert int((tracker.tracks.status != STATUS_FREE).sum()) == 5
+    assert busy == baseline, f"{busy} NRT allocations in 100 frames, {baseline} for the arguments"
