@@ -1,0 +1,227 @@
+"""Quadrotor response to acceleration setpoints: double integrator, dead time, tilt lag.
+
+PX4 in offboard acceleration mode has no position or velocity feedback
+(notes/px4-offboard.md). The vehicle follows an acceleration setpoint after a
+dead time, and horizontally only as fast as it can tilt. Model in local NED:
+
+* dead time T_d: the setpoint acts T_d after it is issued (a delay line);
+* horizontal: the thrust tilt vector theta (N, E; |theta| = tilt angle) moves
+  towards theta* = atan(|a_h| / g) a_h / |a_h| as a first-order lag with time
+  constant T_tilt, its rate limited to omega_max. The horizontal acceleration is
+  a_h = g tan(|theta|) theta / |theta|, and |a_h| <= a_max;
+* vertical: a first-order lag T_z on the vertical setpoint (thrust);
+* p'' = a (the double integrator), integrated exactly per step for constant a.
+
+T_tilt = 0 with omega_max = inf and T_z = 0 is the pure double integrator with
+dead time, the model of the avoidance acceptance test. :data:`PX4_SITL` is fitted
+to the SITL step response in px4-offboard.md: a +5 m/s^2 lateral step from
+hover shows > 0.5 m/s^2 after about 100 ms, > 2.5 m/s^2 after about 250 ms and
+> 20 deg tilt after about 330 ms. That is a tilt ramp of about 76 deg/s
+starting about 62 ms after the setpoint; tests/test_sim_vehicle.py checks the fit.
+
+The integration kernel is Numba (nopython); a :class:`Vehicle` owns its state and
+delay line. :func:`time_to_displace_s` and :func:`effective_lag_s` summarise a
+model's evasive capability for the avoider's ``actuation_lag_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+__all__ = [
+    "DOUBLE_INTEGRATOR",
+    "GRAVITY_MPS2",
+    "PX4_SITL",
+    "Vehicle",
+    "VehicleParams",
+    "effective_lag_s",
+    "time_to_displace_s",
+]
+
+#: standard gravity [m/s^2]
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Response model parameters (module docstring)."""
+
+    a_max_mps2: float = 15.0          # |a_h| and |a_z| limit [m/s^2]
+    dead_time_s: float = 0.08         # T_d [s]
+    tilt_time_constant_s: float = 0.0  # T_tilt [s], 0: tilt follows at once (rate-limited)
+    tilt_rate_max_rps: float = math.inf  # omega_max [rad/s]
+    vertical_time_constant_s: float = 0.0  # T_z [s]
+    step_s: float = 0.001             # integration step [s]
+
+    def __post_init__(self) -> None:
+        for name in ("a_max_mps2", "step_s", "tilt_rate_max_rps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"VehicleParams.{name} must be positive")
+        for name in ("dead_time_s", "tilt_time_constant_s", "vertical_time_constant_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"VehicleParams.{name} must be non-negative")
+
+    def with_dead_time(self, dead_time_s: float) -> VehicleParams:
+        return VehicleParams(self.a_max_mps2, dead_time_s, self.tilt_time_constant_s,
+                             self.tilt_rate_max_rps, self.vertical_time_constant_s,
+                             self.step_s)
+
+
+#: pure double integrator with the paper's mid dead time (acceptance-test model)
+DOUBLE_INTEGRATOR = VehicleParams()
+#: fitted to the PX4 SIH step response of notes/px4-offboard.md
+PX4_SITL = VehicleParams(dead_time_s=0.062, tilt_time_constant_s=0.1,
+                         tilt_rate_max_rps=math.radians(76.0),
+                         vertical_time_constant_s=0.05)
+
+
+@numba.njit(cache=True)
+def _advance(state: np.ndarray, delay: np.ndarray, head: np.ndarray, a_cmd: np.ndarray,
+             n_steps: int, dt: float, a_max: float, t_tilt: float, w_max: float,
+             t_z: float, g: float) -> None:
+    """Integrate n_steps of dt. state: pos(3) vel(3) acc(3) theta(2) a_z_lag(1).
+
+    delay (L, 3): ring buffer of issued setpoints; head[0]: next write index. The
+    setpoint applied at a step is the one issued L - 1 steps earlier.
+    """
+    n_buf = delay.shape[0]
+    for _ in range(n_steps):
+        k = head[0]
+        delay[k, 0] = a_cmd[0]
+        delay[k, 1] = a_cmd[1]
+        delay[k, 2] = a_cmd[2]
+        k_out = (k + 1) % n_buf
+        head[0] = k_out
+        ax = delay[k_out, 0]
+        ay = delay[k_out, 1]
+        az = delay[k_out, 2]
+        # horizontal: tilt target, lag, rate limit
+        ah = math.sqrt(ax * ax + ay * ay)
+        if ah > a_max:
+            ax *= a_max / ah
+            ay *= a_max / ah
+            ah = a_max
+        th_t = math.atan(ah / g)
+        tx = th_t * ax / ah if ah > 0.0 else 0.0
+        ty = th_t * ay / ah if ah > 0.0 else 0.0
+        if t_tilt > 0.0:
+            rx = (tx - state[9]) / t_tilt
+            ry = (ty - state[10]) / t_tilt
+        else:
+            rx = (tx - state[9]) / dt
+            ry = (ty - state[10]) / dt
+        rn = math.sqrt(rx * rx + ry * ry)
+        if rn > w_max:
+            rx *= w_max / rn
+            ry *= w_max / rn
+        if t_tilt > 0.0 and dt > t_tilt:     # never overshoot the target in one step
+            state[9] = tx
+            state[10] = ty
+        else:
+            state[9] += rx * dt
+            state[10] += ry * dt
+        th = math.sqrt(state[9] ** 2 + state[10] ** 2)
+        if th > 0.0:
+            a_h = g * math.tan(th)
+            if a_h > a_max:
+                a_h = a_max
+            acc_x = a_h * state[9] / th
+            acc_y = a_h * state[10] / th
+        else:
+            acc_x = 0.0
+            acc_y = 0.0
+        # vertical
+        if az > a_max:
+            az = a_max
+        elif az < -a_max:
+            az = -a_max
+        if t_z > 0.0:
+            alpha = dt / t_z if dt < t_z else 1.0
+            state[11] += alpha * (az - state[11])
+        else:
+            state[11] = az
+        acc_z = state[11]
+        state[6] = acc_x
+        state[7] = acc_y
+        state[8] = acc_z
+        for i in range(3):
+            a = state[6 + i]
+            state[i] += state[3 + i] * dt + 0.5 * a * dt * dt
+            state[3 + i] += a * dt
+
+
+class Vehicle:
+    """A simulated quadrotor: issue setpoints with :meth:`command`, then :meth:`advance`."""
+
+    def __init__(self, params: VehicleParams, pos_ned_m=(0.0, 0.0, 0.0),
+                 vel_ned_mps=(0.0, 0.0, 0.0)) -> None:
+        self.params = params
+        n_delay = int(round(params.dead_time_s / params.step_s))
+        self._delay = np.zeros((n_delay + 1, 3))
+        self._head = np.zeros(1, dtype=np.int64)
+        self._state = np.zeros(12)
+        self._state[0:3] = pos_ned_m
+        self._state[3:6] = vel_ned_mps
+        self._cmd = np.zeros(3)
+        self.t_s = 0.0
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self._state[0:3]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self._state[3:6]
+
+    @property
+    def acc(self) -> np.ndarray:
+        """The acceleration the vehicle has now [m/s^2]."""
+        return self._state[6:9]
+
+    @property
+    def tilt_rad(self) -> float:
+        return float(math.hypot(self._state[9], self._state[10]))
+
+    def command(self, a_ned_mps2) -> None:
+        """Issue a setpoint; it acts from ``dead_time_s`` later and is held."""
+        self._cmd[:] = a_ned_mps2
+
+    def advance(self, duration_s: float) -> None:
+        """Integrate ``duration_s`` (rounded to whole steps)."""
+        p = self.params
+        n = int(round(duration_s / p.step_s))
+        if n <= 0:
+            return
+        _advance(self._state, self._delay, self._head, self._cmd, n, p.step_s,
+                 p.a_max_mps2, p.tilt_time_constant_s, p.tilt_rate_max_rps,
+                 p.vertical_time_constant_s, GRAVITY_MPS2)
+        self.t_s += n * p.step_s
+
+
+def time_to_displace_s(params: VehicleParams, accel_mps2: float, displacement_m: float,
+                       limit_s: float = 5.0) -> float:
+    """Time from a lateral step setpoint ``accel_mps2`` (from hover) to ``displacement_m``."""
+    v = Vehicle(params)
+    v.command((0.0, accel_mps2, 0.0))
+    t = 0.0
+    while t < limit_s:
+        v.advance(params.step_s)
+        t += params.step_s
+        if v.pos[1] >= displacement_m:
+            return t
+    return math.inf
+
+
+def effective_lag_s(params: VehicleParams, accel_mps2: float, displacement_m: float) -> float:
+    """Time lost to the lag: time_to_displace - dead time - sqrt(2 D / a)  [s].
+
+    The avoider's ``actuation_lag_s`` for this vehicle at the displacement that
+    matters (R_sum): with it, the trigger's t_need = t_act + sqrt(2 D / a_max)
+    matches the vehicle's response.
+    """
+    t = time_to_displace_s(params, accel_mps2, displacement_m)
+    return t - params.dead_time_s - math.sqrt(2.0 * displacement_m / accel_mps2)
