@@ -210,41 +210,63 @@ class TrackerConfig:
 # ----------------------------------------------------------------------- avoidance
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """DR-ACBF: DR-CVaR trigger, acceleration barrier and projection (paper IV-D, V)."""
+    """DR-ACBF: DR-CVaR trigger, acceleration barrier and projection (paper IV-D, V).
 
-    horizon_s: float = param(1.0, "prediction horizon H", unit="s", gt=0)
+    The roles of H, tau and Delta, and the formulation they enter, are documented
+    in :mod:`doa_daemon.pipeline.avoidance`.
+    """
+
+    horizon_s: float = param(1.0, "prediction horizon H: the barrier constrains an obstacle "
+                             "while its closest approach is within H", unit="s", gt=0)
     r_ego_m: float = param(0.5, "radius of the UAV", unit="m", gt=0)
     r_obstacle_m: float = param(0.3, "radius of the obstacle", unit="m", gt=0)
-    a_max_mps2: float = param(15.0, "maximum UAV acceleration a (actuator box |a| <= a_max)",
-                              unit="m/s^2", gt=0)
-    v_max_mps: float = param(7.0, "maximum ego velocity", unit="m/s", gt=0)
-    alpha_total: float = param(0.15, "total risk budget, split over the obstacles", gt=0, lt=1)
-    cvar_alpha: float = param(0.01, "CVaR risk sensitivity alpha", gt=0, lt=1)
-    wasserstein_radius: float = param(0.05, "Wasserstein ambiguity radius epsilon_wass",
-                                      unit="m", ge=0)
-    clearance_offset_m: float = param(1.0, "lateral clearance offset d_cl", unit="m", ge=0)
-    smd_lipschitz: float = param(1.5, "sliding-mode differentiator gamma (Lipschitz bound)",
-                                 gt=0)
+    a_max_mps2: float = param(15.0, "maximum UAV acceleration a (actuator box |a_i| <= a_max "
+                              "per NED axis)", unit="m/s^2", gt=0)
+    v_max_mps: float = param(7.0, "maximum ego velocity (speed barrier)", unit="m/s", gt=0)
+    alpha_total: float = param(0.15, "total risk budget, split equally over the constrained "
+                               "obstacles (Cantelli tightening)", gt=0, lt=1)
+    cvar_alpha: float = param(0.01, "CVaR risk sensitivity alpha of the trigger (tail "
+                              "probability)", gt=0, lt=1)
+    wasserstein_radius: float = param(0.05, "Wasserstein (W2) ambiguity radius epsilon_wass "
+                                      "around the tracker's Gaussian", unit="m", ge=0)
+    clearance_offset_m: float = param(1.0, "lateral clearance offset d_cl the barrier adds "
+                                      "to R_sum", unit="m", ge=0)
+    smd_lipschitz: float = param(1.5, "sliding-mode differentiator gamma (Lipschitz bound of "
+                                 "the obstacle's jerk)", unit="m/s^3", gt=0)
     smd_gains: tuple[float, ...] = param((4.0, 3.0, 2.0), "sliding-mode differentiator "
-                                         "gains (L0, L1, L2)", gt=0, length=3)
+                                         "gains (L0, L1, L2) of the position, velocity and "
+                                         "acceleration corrections", gt=0, length=3)
     smd_regularisation: float = param(1e-2, "alpha_smd: epsilon of the smoothed sign "
-                                      "s / (|s| + eps)", gt=0)
+                                      "s / (|s| + eps)", unit="m", gt=0)
+    smd_max_gap_s: float = param(0.05, "a track update gap longer than this restarts its "
+                                 "differentiator", unit="s", gt=0)
     projection_iterations: int = param(15, "Gauss-Southwell iteration budget", ge=1, le=1000)
     projection_relaxation: float = param(1.0, "Gauss-Southwell relaxation factor", gt=0, lt=2)
     projection_tolerance: float = param(1e-9, "projection feasibility tolerance epsilon_proj",
-                                        gt=0)
-    lateral_only: bool = param(True, "evade in the plane normal to the line of sight only "
-                               "(paper: space constraints)")
+                                        unit="m/s^2", gt=0)
+    lateral_only: bool = param(True, "restrict the evasive correction to the horizontal "
+                               "plane; vertical keeps the nominal altitude hold (paper: "
+                               "space constraints)")
     hold_min_s: float = param(0.3, "shortest manoeuvre hold t_min", unit="s", gt=0)
     hold_max_s: float = param(2.0, "longest manoeuvre hold t_max", unit="s", gt=0)
-    reaction_latency_s: float = param(1.5, "tau: reaction latency used to predict the "
-                                      "obstacle for the DR-CVaR trigger", unit="s", ge=0)
-    prediction_step_s: float = param(0.1, "Delta: step of the trigger's prediction",
+    reaction_latency_s: float = param(1.5, "tau: span over which the trigger predicts the "
+                                      "obstacle (grid 0, Delta, ..., tau)", unit="s", gt=0)
+    prediction_step_s: float = param(0.1, "Delta: step of the trigger's prediction grid",
                                      unit="s", gt=0)
-    actuation_delay_s: float = param(0.08, "vehicle dead time folded into the effective "
-                                     "clearance (paper t_r: 60-100 ms)", unit="s", ge=0)
-    cbf_k0: float = param(4.0, "second-order CBF gain k0 (h term)", unit="1/s^2", gt=0)
-    cbf_k1: float = param(4.0, "second-order CBF gain k1 (h-dot term)", unit="1/s", gt=0)
+    actuation_delay_s: float = param(0.1, "vehicle dead time from command to first motion "
+                                     "(paper t_r: 60-100 ms; the upper end)", unit="s", ge=0)
+    actuation_lag_s: float = param(0.0, "extra effective lag of the vehicle's acceleration "
+                                   "response after the dead time (0: double integrator; "
+                                   "see doa_daemon.sim.vehicle.effective_lag_s)", unit="s",
+                                   ge=0)
+    decision_latency_s: float = param(0.025, "time until the next decision can act: one "
+                                      "radar frame (10 ms) plus t_end (15 ms)", unit="s",
+                                      ge=0)
+    speed_barrier_gain: float = param(10.0, "k_v of the speed barrier "
+                                      "v . a <= k_v (v_max^2 - |v|^2) / 2", unit="1/s", gt=0)
+    barrier_authority: float = param(0.999, "fraction of the actuator's remaining capability "
+                                     "along a barrier normal that one barrier may demand",
+                                     gt=0, le=1)
 
     @property
     def r_sum_m(self) -> float:
@@ -254,6 +276,9 @@ class AvoidanceConfig:
     def check(self) -> Iterator[tuple[str, str]]:
         if self.hold_min_s > self.hold_max_s:
             yield "hold_min_s", f"{self.hold_min_s} exceeds hold_max_s {self.hold_max_s}"
+        if self.prediction_step_s > self.reaction_latency_s:
+            yield "prediction_step_s", (f"{self.prediction_step_s} exceeds reaction_latency_s "
+                                        f"{self.reaction_latency_s}")
 
 
 @dataclass(frozen=True)

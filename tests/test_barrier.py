@@ -1,0 +1,223 @@
+"""Acceleration barrier: the half-space's meaning, lateral mode, latching, hold, risk split."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from doa_daemon.config import Config
+from doa_daemon.pipeline import barrier as B
+from doa_daemon.pipeline import trigger as T
+from doa_daemon.pipeline.avoidance import Avoider, TrackArrays
+
+CFG = Config().avoidance
+Z = np.zeros(3)
+
+
+def _avoider(n: int = 4, **changes) -> Avoider:
+    return Avoider(dataclasses.replace(CFG, **changes), n)
+
+
+def _tracks(n: int = 4) -> TrackArrays:
+    tr = TrackArrays(n)
+    for i in range(n):
+        tr.track_id[i] = i + 1
+        tr.cov[i] = np.diag([0.01] * 3 + [0.04] * 3)
+    return tr
+
+
+def _put(tr: TrackArrays, i: int, pos, vel) -> None:
+    tr.status[i] = 2
+    tr.pos[i] = pos
+    tr.vel[i] = vel
+
+
+def _rows(av: Avoider):
+    m = int(av._bout[B.O_ROWS])
+    return av._g[:m], av._h[:m], av._row_slot[:m], av._row_dir[:m]
+
+
+def _trigger(av: Avoider, tr: TrackArrays, t0: float = 0.0, frames: int = 200,
+             speed_e: float = 0.0):
+    """Step the tracks' straight motion until the trigger fires; return its time."""
+    start = tr.pos.copy()
+    for k in range(frames):
+        t = t0 + 0.01 * k
+        tr.pos[:] = start + tr.vel * (t - t0)
+        cmd = av.step(t, Z, (0.0, speed_e, 0.0), Z, tr)
+        if cmd.triggered:
+            return t, cmd
+    raise AssertionError("the trigger never fired")
+
+
+def test_the_half_space_reaches_the_effective_clearance_at_closest_approach() -> None:
+    """n . a >= n . a_nom + 2 (R_eff - n . m) / T^2, T = t_ca - t_act (zero-effort miss)."""
+    av = _avoider(clearance_offset_m=0.0, actuation_delay_s=0.05)
+    tr = _tracks()
+    _put(tr, 0, (6.0, 0.6, 0.0), (-4.0, 0.0, 0.0))
+    t, cmd = _trigger(av, tr)
+    g, h, slot, direction = _rows(av)
+    assert slot[0] == 0
+    n = direction[0]
+    demand = h[0]
+    row = av.obstacles[0]
+    assert demand < CFG.barrier_authority * CFG.a_max_mps2    # not capped in this scene
+    # apply exactly the demanded correction along n after the delay
+    r = -tr.pos[0].copy()
+    v = -tr.vel[0].copy()
+    t_ca = row[T.C_TCA]
+    t_go = t_ca - 0.05
+    m_final = r + v * t_ca + 0.5 * demand * n * t_go ** 2
+    sigma = math.sqrt(n @ av._miss_cov[0] @ n)
+    c_alpha = T.gaussian_cvar_coefficient(CFG.cvar_alpha)
+    widen = max(T.cantelli_kappa(CFG.alpha_total) * sigma,
+                c_alpha * sigma + CFG.wasserstein_radius / math.sqrt(CFG.cvar_alpha))
+    assert n @ m_final == pytest.approx(CFG.r_sum_m + widen, abs=1e-9)
+    assert cmd.widening_m == pytest.approx(widen)
+    # and the command is that correction: exactly on the half-space
+    assert cmd.accel_ned_mps2 == pytest.approx(demand * n, abs=1e-9)
+
+
+def test_lateral_mode_moves_horizontally_perpendicular_to_the_approach() -> None:
+    av = _avoider()
+    tr = _tracks()
+    # coming from the north-east and from above, slightly to the right
+    vel = np.array([-4.0, -4.0, 1.0])
+    _put(tr, 0, -vel * 1.2 + np.array([0.1, -0.1, 0.3]), vel)
+    a_nom = np.array([0.3, -0.2, -0.7])
+    cmd = None
+    start = tr.pos.copy()
+    for k in range(150):
+        t = 0.01 * k
+        tr.pos[:] = start + tr.vel * t
+        cmd = av.step(t, Z, Z, a_nom, tr)
+        if cmd.active:
+            break
+    assert cmd is not None and cmd.active
+    corr = cmd.accel_ned_mps2 - a_nom
+    assert corr[2] == 0.0                                   # vertical keeps the nominal
+    assert abs(corr[:2] @ vel[:2]) < 1e-9 * np.linalg.norm(corr)   # perpendicular
+    assert np.linalg.norm(corr) > 1.0
+
+
+def test_full_mode_uses_all_three_axes() -> None:
+    av = _avoider(lateral_only=False)
+    tr = _tracks()
+    _put(tr, 0, (4.0, 0.0, -0.3), (-6.0, 0.0, 0.0))       # slightly above
+    _, cmd = _trigger(av, tr)
+    g, h, slot, _ = _rows(av)
+    assert g.shape[1] == 3 and np.count_nonzero(slot == B.ROW_BOX) == 6
+    assert cmd.accel_ned_mps2[2] > 1.0                      # dodges downwards
+
+
+def test_the_side_is_latched_when_the_estimate_flips() -> None:
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (5.0, 0.05, 0.0), (-7.0, 0.0, 0.0))        # passes 5 cm east: go west
+    t, cmd = _trigger(av, tr)
+    side = np.sign(cmd.accel_ned_mps2[1])
+    assert side == -1.0
+    # the estimate jumps to 5 cm west of the ego: the manoeuvre keeps its side
+    for k in range(1, 10):
+        tr.pos[0] = (5.0 - 7.0 * (t + 0.01 * k), -0.05, 0.0)
+        cmd = av.step(t + 0.01 * k, Z, Z, Z, tr)
+        assert cmd.active and np.sign(cmd.accel_ned_mps2[1]) == side
+
+
+def test_hold_lasts_at_least_t_min_and_at_most_t_max() -> None:
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (5.0, 0.0, 0.0), (-7.0, 0.0, 0.0))
+    t0, _ = _trigger(av, tr)
+    tr.status[0] = 0                                          # the track disappears
+    t = t0
+    while True:
+        t += 0.01
+        cmd = av.step(t, Z, Z, Z, tr)
+        if not cmd.active:
+            break
+    assert t - t0 == pytest.approx(CFG.hold_min_s, abs=0.011)
+    # an obstacle that keeps closing: the hold ends at t_max
+    av = _avoider(hold_max_s=0.5)
+    tr = _tracks()
+    # near and slow: t_hit = 0.1 s, closest approach 0.9 s ahead (inside H); it is
+    # held in place, so it keeps closing
+    _put(tr, 0, (0.9, 0.0, 0.0), (-1.0, 0.0, 0.0))
+    t0, _ = _trigger(av, tr, frames=1)
+    t = t0
+    while av.step(t, Z, Z, Z, tr).active and t < t0 + 2.0:
+        t += 0.01
+    assert t - t0 == pytest.approx(0.5, abs=0.011)
+    assert av.counters["hold_max_reached"] == 1
+
+
+def test_demand_never_exceeds_full_authority() -> None:
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (2.5, 0.0, 0.0), (-8.0, 0.0, 0.0))          # far too late to clear
+    cmd = av.step(0.0, Z, Z, np.array([1.0, 2.0, 0.0]), tr)
+    assert cmd.active
+    g, h, slot, _ = _rows(av)
+    assert h[0] <= CFG.barrier_authority * CFG.a_max_mps2 + 1e-12
+    assert np.all(np.abs(cmd.accel_ned_mps2) <= CFG.a_max_mps2)
+    assert not cmd.fallback
+
+
+def test_risk_is_split_over_the_constrained_obstacles() -> None:
+    # two obstacles: eps_i = alpha_total / 2; with a large sigma Cantelli dominates
+    av = _avoider(cvar_alpha=0.4, wasserstein_radius=0.0)
+    tr = _tracks()
+    _put(tr, 0, (5.0, 0.0, 0.0), (-8.0, 0.0, 0.0))
+    _put(tr, 1, (0.0, 5.0, 0.0), (0.0, -8.0, 0.0))
+    _trigger(av, tr)
+    g, h, slot, direction = _rows(av)
+    assert sorted(slot[slot >= 0]) == [0, 1]
+    kappa2 = T.cantelli_kappa(CFG.alpha_total / 2)
+    n = direction[0]
+    sigma = math.sqrt(n @ av._miss_cov[0] @ n)
+    c_alpha = T.gaussian_cvar_coefficient(0.4)
+    assert kappa2 * sigma > c_alpha * sigma                  # Cantelli is the larger
+    assert av.command.widening_m == pytest.approx(kappa2 * sigma)
+
+
+def test_speed_barrier_row_and_its_priority() -> None:
+    """v . a <= k_v (v_max^2 - |v|^2) / 2 is a row; it yields to an obstacle barrier."""
+    av = _avoider()
+    tr = _tracks()
+    v_e = np.array([0.0, 6.9, 0.0])                          # almost v_max, moving east
+    a_nom = np.array([0.5, -1.0, 0.2])
+    # head-on relative to the ego, passing 5 cm west of it: the dodge is eastwards
+    _put(tr, 0, (4.0, -0.05, 0.0), (-8.0, 6.9, 0.0))
+    cmd = av.step(0.0, Z, v_e, a_nom, tr)
+    assert cmd.active
+    g, h, slot, _ = _rows(av)
+    k = int(np.flatnonzero(slot == B.ROW_SPEED)[0])
+    bound = 0.5 * CFG.speed_barrier_gain * (CFG.v_max_mps ** 2 - v_e @ v_e)
+    assert g[k, :2] == pytest.approx(-v_e[:2]) and h[k] == pytest.approx(v_e @ a_nom - bound)
+    # the dodge needs more than the speed barrier allows: collision avoidance wins,
+    # the fallback is full authority along the obstacle normal
+    assert cmd.fallback
+    assert cmd.accel_ned_mps2 == pytest.approx([a_nom[0], CFG.a_max_mps2, a_nom[2]], abs=0.5)
+    assert cmd.accel_ned_mps2[1] == pytest.approx(CFG.a_max_mps2)
+
+
+def test_the_threat_firing_again_does_not_re_latch_the_side() -> None:
+    """Regression: a noisy first frame fires, the flag drops, then rises again with the
+    estimate on the other side; the manoeuvre keeps its side and counts one trigger."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (3.6, 0.0, 0.0), (-7.0, 0.0, 0.0))         # first frame: 1.4 m short
+    cmd = av.step(0.0, Z, Z, Z, tr)
+    assert cmd.triggered
+    side = np.sign(cmd.accel_ned_mps2[1])
+    tr.pos[0] = (4.9, 0.05 * side, 0.0)                      # the range is corrected: no fire
+    cmd = av.step(0.01, Z, Z, Z, tr)
+    assert av.obstacles[0, T.C_FIRE] == 0.0 and cmd.active
+    tr.pos[0] = (3.9, 0.05 * side, 0.0)                      # fires again, other side
+    cmd = av.step(0.02, Z, Z, Z, tr)
+    assert av.obstacles[0, T.C_FIRE] == 1.0
+    assert not cmd.triggered and np.sign(cmd.accel_ned_mps2[1]) == side
+    assert av.counters["triggers"] == 1
