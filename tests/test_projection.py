@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from doa_daemon.pipeline.projection import (
+    LAMBDA_RESET,
     STATUS_CONVERGED,
     STATUS_FEASIBLE,
     STATUS_INFEASIBLE,
@@ -183,13 +184,48 @@ def test_project_command_falls_back_along_the_most_violated_obstacle() -> None:
             m += 1
     out = np.zeros(3)
     stats = np.zeros(3)
-    status = project_command(a_nom, g, h, m, 2, row_slot, row_dir, ITERATIONS, 1.0, TOL,
-                             A_MAX, np.zeros(3), np.zeros(3), np.zeros(8), np.zeros(8),
-                             stats, out)
+    key = np.arange(8)
+    store = np.zeros(8)
+    status = project_command(a_nom, g, h, m, 2, row_slot, row_dir, key, store, ITERATIONS,
+                             1.0, TOL, A_MAX, np.zeros(3), np.zeros(3), np.zeros(8),
+                             np.zeros(8), stats, out)
     assert status == STATUS_INFEASIBLE and stats[1] > 1.0
+    assert np.all(np.isfinite(store)) and np.all(store >= 0.0)
+    # the dual ascent continues across frames; on this infeasible QP it grows until
+    # the guard drops it, and the command stays the fallback
+    for _ in range(200):
+        status = project_command(a_nom, g, h, m, 2, row_slot, row_dir, key, store,
+                                 ITERATIONS, 1.0, TOL, A_MAX, np.zeros(3), np.zeros(3),
+                                 np.zeros(8), np.zeros(8), stats, out)
+        assert status == STATUS_INFEASIBLE and np.all(store <= LAMBDA_RESET)
     assert abs(out[1]) == pytest.approx(A_MAX) and out[2] == 1.0 and out[0] == 0.0
     # no rows: the nominal passes through
-    status = project_command(a_nom, g, h, 0, 2, row_slot, row_dir, ITERATIONS, 1.0, TOL,
-                             A_MAX, np.zeros(3), np.zeros(3), np.zeros(8), np.zeros(8),
-                             stats, out)
+    status = project_command(a_nom, g, h, 0, 2, row_slot, row_dir, key, store, ITERATIONS,
+                             1.0, TOL, A_MAX, np.zeros(3), np.zeros(3), np.zeros(8),
+                             np.zeros(8), stats, out)
     assert status == -1 and np.array_equal(out, a_nom)
+
+
+def test_warm_start_reaches_the_same_optimum_within_the_budget() -> None:
+    """A QP that needs hundreds of cold steps converges in a few frames when warm."""
+    rng = np.random.default_rng(13)
+    gains = []
+    for _ in range(300):
+        x0, g, h = random_feasible_qp(rng, 5)
+        m = len(h)
+        cold, x_cold, _ = gs(x0, g, h)
+        if cold == STATUS_CONVERGED:
+            continue
+        ref, _ = osqp_project(x0, g, h)
+        lam = np.zeros(m)
+        x = np.zeros(3)
+        stats = np.zeros(3)
+        for frame in range(1, 200):             # the same QP, frame after frame
+            status = gauss_southwell(x0, g, h, m, ITERATIONS, 1.0, TOL, x, lam,
+                                     np.zeros(m), stats, True)
+            if status == STATUS_CONVERGED:
+                break
+        assert status == STATUS_CONVERGED
+        assert np.abs(x - ref).max() <= 1e-6
+        gains.append(frame)
+    assert gains and np.median(gains) <= 10, gains

@@ -188,6 +188,7 @@ class Avoider:
         self._h = np.zeros(rows)
         self._row_slot = np.zeros(rows, dtype=np.int64)
         self._row_dir = np.zeros((rows, 3))
+        self._row_key = np.zeros(rows, dtype=np.int64)
         self._work3 = np.zeros(3)
         self._bout = np.zeros(_b.N_OUT)
         self._bcount = np.zeros(_b.N_BCOUNTERS, dtype=np.int64)
@@ -195,6 +196,7 @@ class Avoider:
         self._x0 = np.zeros(3)
         self._x = np.zeros(3)
         self._lam = np.zeros(rows)
+        self._lam_store = np.zeros(rows)
         self._gnorm2 = np.zeros(rows)
         self._stats = np.zeros(3)
         self._count = np.zeros(len(_COUNTER_NAMES), dtype=np.int64)
@@ -219,6 +221,7 @@ class Avoider:
         self._state.fill(0.0)
         self._state[_b.S_THREAT_SLOT] = -1.0
         self._fired_prev.fill(0)
+        self._lam_store.fill(0.0)
         self._tcount.fill(0)
         self._bcount.fill(0)
         self._count.fill(0)
@@ -282,11 +285,14 @@ class Avoider:
         t1 = time.perf_counter_ns()
         m = _b.barrier_kernel(t_s, self._ego_vel, a_nom, obs, self._miss_cov,
                               self._fired_prev, self._q, self._state, self._g,
-                              self._h, self._row_slot, self._row_dir, self._work3,
-                              self._bout, self._bcount)
+                              self._h, self._row_slot, self._row_dir, self._row_key,
+                              self._work3, self._bout, self._bcount)
         t2 = time.perf_counter_ns()
+        if self._bout[_b.O_TRIGGERED] > 0.5:
+            self._lam_store.fill(0.0)          # a new threat: a cold start
         status = project_command(a_nom, self._g, self._h, m, self._dim, self._row_slot,
-                                 self._row_dir, cfg.projection_iterations,
+                                 self._row_dir, self._row_key, self._lam_store,
+                                 cfg.projection_iterations,
                                  cfg.projection_relaxation, cfg.projection_tolerance,
                                  a_max, self._x0, self._x, self._lam, self._gnorm2,
                                  self._stats, cmd.accel_ned_mps2)

@@ -204,14 +204,17 @@ def _constrained(obs: np.ndarray, i: int, horizon: float, is_threat: bool) -> bo
 
 @numba.njit(cache=True)
 def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.ndarray,
-                   miss_cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray, state: np.ndarray, g: np.ndarray, h: np.ndarray,
-                   row_slot: np.ndarray, row_dir: np.ndarray, work3: np.ndarray,
-                   out: np.ndarray, counters: np.ndarray) -> int:
+                   miss_cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray,
+                   state: np.ndarray, g: np.ndarray, h: np.ndarray,
+                   row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
+                   work3: np.ndarray, out: np.ndarray, counters: np.ndarray) -> int:
     """Hold logic and the projection's rows (module docstring); returns the row count.
 
     ``a_nom`` must be finite and inside the box. g (M, 3), h (M,), row_slot (M,),
     row_dir (M, 3): the rows, in the subspace coordinates (first d columns of g),
-    with the a-space direction of each obstacle row in row_dir. work3 (3,) scratch.
+    with the a-space direction of each obstacle row in row_dir. row_key (M,): a
+    stable identity per row for warm starts (obstacle: its slot; box face j, side s:
+    T + 2 j + s; speed barrier: T + 6), T the slot count. work3 (3,) scratch.
     """
     n_slots = obs.shape[0]
     lateral = q[Q_LATERAL] > 0.5
@@ -331,6 +334,7 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
             row_dir[m, j] = work3[j]
         h[m] = demand
         row_slot[m] = i
+        row_key[m] = i
         if i == threat or out[O_THREAT_ID] < 0.0:
             out[O_THREAT_ID] = obs[i, C_ID]
             out[O_WIDEN] = widen
@@ -343,12 +347,14 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
     out[O_ACTIVE] = 1.0
     # ---- actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
     for j in range(d):
-        for sgn in (1.0, -1.0):
+        for side in range(2):
+            sgn = 1.0 if side == 0 else -1.0
             for k in range(3):
                 g[m, k] = sgn if k == j else 0.0
                 row_dir[m, k] = 0.0
             h[m] = -a_max - sgn * a_nom[j]
             row_slot[m] = ROW_BOX
+            row_key[m] = n_slots + 2 * j + side
             m += 1
     # ---- speed barrier: -v[:d] . u >= v . a_nom - k_v (v_max^2 - |v|^2) / 2
     vv = ego_vel[0] ** 2 + ego_vel[1] ** 2 + ego_vel[2] ** 2
@@ -362,6 +368,7 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
             row_dir[m, k] = 0.0
         h[m] = va - 0.5 * q[Q_SPEED_GAIN] * (q[Q_V_MAX] ** 2 - vv)
         row_slot[m] = ROW_SPEED
+        row_key[m] = n_slots + 6
         m += 1
     out[O_ROWS] = m
     return m

@@ -46,6 +46,7 @@ import numba
 import numpy as np
 
 __all__ = [
+    "LAMBDA_RESET",
     "STATUS_CONVERGED",
     "STATUS_FEASIBLE",
     "STATUS_INFEASIBLE",
@@ -62,6 +63,9 @@ STATUS_FEASIBLE = 1
 STATUS_INFEASIBLE = 2
 
 _TINY_NORM2 = 1e-300   # rows with ||g||^2 below this carry no direction (skipped)
+#: warm-start guard: on an infeasible QP the multipliers grow frame after frame
+#: (the dual is unbounded); past this they are dropped (a cold start)
+LAMBDA_RESET = 1e9
 
 
 @numba.njit(cache=True)
@@ -73,11 +77,13 @@ def _clip(v: float, a_max: float) -> float:
 def gauss_southwell(x0: np.ndarray, g: np.ndarray, h: np.ndarray, m: int,
                     iterations: int, omega: float, tol: float,
                     x: np.ndarray, lam: np.ndarray, gnorm2: np.ndarray,
-                    out_stats: np.ndarray) -> int:
+                    out_stats: np.ndarray, warm: bool = False) -> int:
     """Project ``x0`` onto {x : g[j] . x >= h[j], j < m} (module docstring).
 
     x0 (d,), g (>= m, d), h (>= m,): the QP. x (d,), lam (>= m,), gnorm2 (>= m,):
-    work and output arrays, written. out_stats (3,) receives
+    work and output arrays, written. With ``warm`` the multipliers start from
+    lam (negative entries are taken as 0), else from zero; the optimum and its
+    certificate do not depend on the start. out_stats (3,) receives
     [iterations used, residual, largest remaining coordinate step]. Returns a
     STATUS_* code. Rows with (near) zero normal are skipped; such a row is
     infeasible only when h_j > tol, and then it counts in the residual.
@@ -86,11 +92,15 @@ def gauss_southwell(x0: np.ndarray, g: np.ndarray, h: np.ndarray, m: int,
     for i in range(d):
         x[i] = x0[i]
     for j in range(m):
-        lam[j] = 0.0
         s = 0.0
         for i in range(d):
             s += g[j, i] * g[j, i]
         gnorm2[j] = s
+        if not warm or not (lam[j] > 0.0) or s < _TINY_NORM2:
+            lam[j] = 0.0
+        else:
+            for i in range(d):
+                x[i] += lam[j] * g[j, i]
     used = 0
     best = 0.0
     for it in range(iterations + 1):
@@ -182,14 +192,21 @@ def fallback_along(a_nom: np.ndarray, direction: np.ndarray, a_max: float,
 
 @numba.njit(cache=True)
 def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: int,
-                    row_slot: np.ndarray, row_dir: np.ndarray, iterations: int,
-                    omega: float, tol: float, a_max: float, x0: np.ndarray,
-                    x: np.ndarray, lam: np.ndarray, gnorm2: np.ndarray,
-                    stats: np.ndarray, a_out: np.ndarray) -> int:
+                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
+                    lam_store: np.ndarray, iterations: int, omega: float, tol: float,
+                    a_max: float, x0: np.ndarray, x: np.ndarray, lam: np.ndarray,
+                    gnorm2: np.ndarray, stats: np.ndarray, a_out: np.ndarray) -> int:
     """The command: a_nom + B u* when the projection succeeds, else the fallback.
 
     The rows are in the coordinates u of the first ``d`` NED axes (the barrier's
-    subspace), so that a = a_nom + (u, 0). x0 (>= d,) must be zero. Returns the
+    subspace), so that a = a_nom + (u, 0). x0 (>= d,) must be zero. The
+    multipliers are warm-started from ``lam_store[row_key[j]]`` (the previous
+    frame's multiplier of the same row: obstacle slot, box face, speed barrier),
+    which are then replaced by this frame's, whatever the status. Successive
+    frames pose nearly the same QP, so the dual ascent continues across frames
+    and the fixed budget goes much further than from zero. Zero ``lam_store``
+    for a cold start (the owner does at every new trigger). Multipliers above
+    LAMBDA_RESET (an infeasible QP) are dropped. Returns the
     STATUS_* of :func:`gauss_southwell`, or -1 when there are no rows (then
     a_out = a_nom). On STATUS_INFEASIBLE the command is
     :func:`fallback_along` the a-space direction of the most violated obstacle
@@ -204,8 +221,18 @@ def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: 
         stats[1] = 0.0
         stats[2] = 0.0
         return -1
+    for j in range(m):
+        lam[j] = lam_store[row_key[j]]
     status = gauss_southwell(x0[:d], g, h, m, iterations, omega, tol, x[:d], lam,
-                             gnorm2, stats)
+                             gnorm2, stats, True)
+    for k in range(lam_store.shape[0]):
+        lam_store[k] = 0.0
+    for j in range(m):
+        if not (lam[j] <= LAMBDA_RESET):        # also catches NaN
+            for k in range(lam_store.shape[0]):
+                lam_store[k] = 0.0
+            break
+        lam_store[row_key[j]] = lam[j]
     if status != STATUS_INFEASIBLE:
         for i in range(3):
             a_out[i] = _clip(a_nom[i] + (x[i] if i < d else 0.0), a_max)
