@@ -64,13 +64,13 @@ def test_minimum_range_is_where_d_crit_meets_r(a: float, t_end: float, r_sum: fl
         assert excess(r_min * factor) < 0.0
 
 
-def test_d_crit_kernel_matches_eq_2() -> None:
-    for v, a in ((3.0, 15.0), (8.4, 15.0), (7.43, 15.0)):
-        t_ev = bounds.t_evade_s(0.8, a)
-        assert bounds.d_crit_kernel(v, 0.01365, 0.8, a) == pytest.approx(
-            bounds.d_crit_m(v, 0.01365, t_ev))
-    # the letter's safety analysis: v_rel 7.43 m/s, t_end 13.65 ms -> d_crit ~ 2.53 m
-    assert bounds.d_crit_kernel(7.43, 0.01365, 0.8, 15.0) == pytest.approx(2.53, abs=0.01)
+def test_d_crit_reproduces_the_safety_analysis() -> None:
+    # section V-D: t_end 13.65 ms, R_sum 0.8 m, a 15 m/s^2; v_rel 3 m/s -> ~1.02 m,
+    # v_rel 7.43 m/s -> ~2.53 m; 1.5 m at 6 m/s is short of d_crit = 2.04 m
+    t_ev = bounds.t_evade_s(0.8, 15.0)
+    assert bounds.d_crit_m(3.0, 0.01365, t_ev) == pytest.approx(1.02, abs=0.01)
+    assert bounds.d_crit_m(7.43, 0.01365, t_ev) == pytest.approx(2.53, abs=0.01)
+    assert bounds.d_crit_m(6.0, 0.01365, t_ev) == pytest.approx(2.04, abs=0.01)
 
 
 def test_v_max_is_zero_when_latency_dominates() -> None:

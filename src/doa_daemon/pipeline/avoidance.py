@@ -20,9 +20,10 @@ carry the letter's stage names (Table IV):
   in lateral-only mode, restricts the correction to the horizontal plane.
 * ``projection`` (:mod:`.projection`): the fixed-budget Gauss-Southwell
   (Hildreth) projection of the nominal acceleration onto the half-spaces, the
-  actuator box and the speed barrier. When the budget ends with a constraint
-  still violated, the fallback is full authority along the most violated
-  obstacle normal.
+  actuator box and the speed barrier. The multipliers are warm-started from the
+  previous frame, cold at each new trigger. When the budget ends with a
+  constraint still violated, the fallback is full authority along the most
+  violated obstacle normal.
 
 Roles of the letter's parameters: H (``horizon_s``) bounds the closest-approach
 times the barrier constrains; tau (``reaction_latency_s``) and Delta
@@ -57,7 +58,7 @@ import numpy as np
 from doa_daemon.config import AvoidanceConfig, Config
 from doa_daemon.pipeline import barrier as _b
 from doa_daemon.pipeline import trigger as _t
-from doa_daemon.pipeline.bounds import d_crit_kernel
+from doa_daemon.pipeline.bounds import d_crit_m, t_evade_s
 from doa_daemon.pipeline.latency import StageTimes
 from doa_daemon.pipeline.projection import (
     STATUS_CONVERGED,
@@ -273,10 +274,13 @@ class Avoider:
             cmd.triggered = False
             return cmd                  # an active manoeuvre keeps its last command
         n = tracks.status.shape[0]
-        if n > self.capacity:
+        if n == self.capacity:
+            obs = self._obs
+        elif n < self.capacity:
+            obs = self._obs[:n]
+        else:
             raise ValueError(f"tracks hold {n} slots, the avoider was sized for "
                              f"{self.capacity}")
-        obs = self._obs[:n]
         t0 = time.perf_counter_ns()
         _t.trigger_kernel(t_s, self._ego_pos, self._ego_vel, a_nom, tracks.status,
                           tracks.track_id, tracks.pos, tracks.vel, tracks.acc, tracks.cov,
@@ -323,8 +327,8 @@ class Avoider:
                 measured = (stage_times.t_det_ns + (t3 - t0)) * 1e-9
                 t_end = max(t_end, measured)
             cmd.d_t_m = float(bout[_b.O_D_T])
-            cmd.d_crit_m = float(d_crit_kernel(bout[_b.O_VREL_T], t_end, cfg.r_sum_m,
-                                               a_max))
+            cmd.d_crit_m = d_crit_m(float(bout[_b.O_VREL_T]), t_end,
+                                    t_evade_s(cfg.r_sum_m, a_max))
         cmd.obstacle_id = int(bout[_b.O_THREAT_ID]) if cmd.active else -1
         cmd.widening_m = float(bout[_b.O_WIDEN]) if cmd.active else 0.0
         return cmd

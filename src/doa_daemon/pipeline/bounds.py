@@ -17,8 +17,9 @@ whose larger root s+ gives the *minimum sensing range* R_min = s+^2. Above it,
 d_crit <= R for every R (3.3 m at a = 10 to 3.7 m at a = 200 m/s^2 in the letter).
 Below the smaller root v_max is nearly zero, and that region has no practical use.
 
-The table functions use plain ``math`` because they are not in the hot path.
-:func:`d_crit_kernel` is the Numba version that the avoider calls on every trigger.
+Plain ``math``, no Numba: the avoider evaluates d_crit only when its trigger
+fires (once per manoeuvre, in its owner), and ``doa-daemon bounds`` stays quick to
+start.
 
 CLI: ``doa-daemon bounds [--ranges ...] [--accelerations ...] [--t-end S]
 [--r-sum M] [--json]`` (see :func:`add_parser`).
@@ -34,14 +35,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from decimal import ROUND_HALF_UP, Decimal
 
-import numba
-
 __all__ = [
     "BoundsCell",
     "BoundsTable",
     "add_parser",
     "bounds_table",
-    "d_crit_kernel",
     "d_crit_m",
     "format_table",
     "min_sensing_range_m",
@@ -65,13 +63,6 @@ def t_evade_s(r_sum_m: float, accel_mps2: float) -> float:
 def d_crit_m(v_rel_mps: float, t_end_s: float, t_evade: float) -> float:
     """Critical distance d_crit = v_rel (t_end + t_evade)  [m] (eq. 2)."""
     return v_rel_mps * (t_end_s + t_evade)
-
-
-@numba.njit(cache=True)
-def d_crit_kernel(v_rel_mps: float, t_end_s: float, r_sum_m: float,
-                  accel_mps2: float) -> float:
-    """d_crit = v_rel (t_end + sqrt(2 R_sum / a)) for the hot path  [m] (eq. 2)."""
-    return v_rel_mps * (t_end_s + math.sqrt(2.0 * r_sum_m / accel_mps2))
 
 
 def min_sensing_range_m(accel_mps2: float, t_end_s: float, r_sum_m: float) -> float:

@@ -3,8 +3,11 @@
 Notation, in local NED and per confirmed track i: r = p_ego - p_i and
 v = v_ego - v_i are the relative position and velocity. Sigma_i is the tracker's
 (x, y, z, vx, vy, vz) covariance, R_sum = r_ego + r_obstacle, and abar_i is the
-obstacle's acceleration envelope from the sliding-mode differentiator. The ego
-state is taken as exact, so the relative covariance is the obstacle's.
+obstacle's acceleration envelope from the sliding-mode differentiator. The
+differentiator runs on the track's filtered position at every call, starting
+from the track's pos, vel and acc; a new track_id in the slot, a gap beyond
+``smd_max_gap_s`` or time going back restarts it. The ego state is taken as
+exact, so the relative covariance is the obstacle's.
 
 1. Prediction over the grid t_k = k Delta, k = 0..floor(tau / Delta), plus the
    closest-approach time t_ca. The relative motion is predicted at constant
