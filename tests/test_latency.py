@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from doa_daemon.pipeline.latency import STAGES, LatencyHistogram, StageTimes
+from doa_daemon.pipeline.latency import STAGES, HistogramBank, StageTimes
 
 
 def test_stage_sums_follow_the_paper() -> None:
@@ -23,11 +23,15 @@ def test_stage_sums_follow_the_paper() -> None:
 @given(st.lists(st.integers(1, 10**9), min_size=1, max_size=300),
        st.floats(0.01, 1.0))
 def test_quantile_is_never_optimistic_by_more_than_a_bin(values, q) -> None:
-    h = LatencyHistogram()
+    bank = HistogramBank(3)
+    row = np.full(3, -1, dtype=np.int64)
     for v in values:
-        h.record(v)
+        row[1] = v
+        bank.record(row)
     exact = float(np.quantile(np.array(values), q, method="inverted_cdf"))
-    got = h.quantile_ns(q)
-    assert got >= min(exact, h.edges_ns[0]) * 0.999
-    assert got <= max(exact * 10 ** (1 / 20) * 1.0001, h.edges_ns[0])
-    assert h.total == len(values) and h.max_ns == max(values)
+    got = bank.quantile_ns(1, q)
+    assert got >= exact * (1 - 1e-12)
+    assert got <= max(exact * 10 ** (1 / 20) * 1.0001, bank.edges_ns[0])
+    assert bank.count(1) == len(values) and bank.max_ns(1) == max(values)
+    assert bank.count(0) == bank.count(2) == 0
+

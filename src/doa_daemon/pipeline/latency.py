@@ -8,21 +8,23 @@ into seven stages::
 
 Kernels never read a clock (replay must be deterministic); the Python layer around
 each kernel call writes the stage's duration, in nanoseconds, into
-:class:`StageTimes`. The daemon folds each frame's times into one
-:class:`LatencyHistogram` per quantity, which allocates nothing per sample.
+:class:`StageTimes`. The daemon folds each frame's times into a
+:class:`HistogramBank` (one log-binned histogram per quantity, recorded together in
+one kernel call, which allocates nothing).
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 __all__ = [
     "AVOID_STAGES",
     "DETECTION_STAGES",
     "STAGES",
-    "LatencyHistogram",
+    "HistogramBank",
     "StageTimes",
 ]
 
@@ -65,62 +67,89 @@ class StageTimes:
         return self.t_det_ns + self.t_avoid_ns
 
 
-class LatencyHistogram:
-    """Counts of durations in fixed, logarithmically spaced bins.
+@numba.njit(cache=True)
+def _bank_record(log_lo: float, bins_per_decade: float, n_bins: int, counts: np.ndarray,
+                 stats: np.ndarray, values_ns: np.ndarray) -> None:
+    """Add one sample per row of ``values_ns`` (negative: no sample) to the bank.
 
-    Bin edges run from ``lo_ns`` to ``hi_ns`` with ``bins_per_decade`` bins per
-    factor of ten; values below ``lo_ns`` land in bin 0, above ``hi_ns`` in the
-    last bin. Quantiles are read as the upper edge of the bin that holds them, so
-    a reported p99 is never optimistic by more than one bin width (about 12 % at
-    20 bins per decade).
+    Bin of v: 0 below lo, 1 + floor((log10 v - log10 lo) * bins_per_decade) inside,
+    n_bins + 1 above hi. ``stats[row]`` = (count, sum_ns, max_ns).
+    """
+    for q in range(values_ns.shape[0]):
+        v = values_ns[q]
+        if v < 0:
+            continue
+        if v <= 0:
+            i = 0
+        else:
+            x = (math.log10(v) - log_lo) * bins_per_decade
+            if x < 0.0:
+                i = 0
+            elif x >= n_bins:
+                i = n_bins + 1
+            else:
+                i = 1 + int(x)
+        counts[q, i] += 1
+        stats[q, 0] += 1
+        stats[q, 1] += v
+        if v > stats[q, 2]:
+            stats[q, 2] = v
+
+
+class HistogramBank:
+    """Q latency histograms with the same log bins, recorded together in one kernel call.
+
+    The per-frame path records every stage of a frame at once (:meth:`record`,
+    no allocation); quantiles and summaries are read off-line (:meth:`quantile_ns`).
+    Bin edges run from ``lo_ns`` to ``hi_ns`` with ``bins_per_decade`` bins per factor
+    of ten, plus an underflow and an overflow bin. A quantile is read as the upper
+    edge of the bin that holds it (capped by the largest sample), so a reported p99
+    is never optimistic by more than one bin width (about 12 % at 20 bins a decade).
     """
 
-    def __init__(self, lo_ns: int = 100, hi_ns: int = 1_000_000_000,
+    def __init__(self, rows: int, lo_ns: int = 100, hi_ns: int = 1_000_000_000,
                  bins_per_decade: int = 20) -> None:
-        if not 0 < lo_ns < hi_ns:
-            raise ValueError("need 0 < lo_ns < hi_ns")
-        decades = math.log10(hi_ns / lo_ns)
-        n = int(math.ceil(decades * bins_per_decade))
-        self.edges_ns = np.logspace(math.log10(lo_ns), math.log10(hi_ns), n + 1)
-        self.counts = np.zeros(n + 2, dtype=np.int64)  # [underflow, bins..., overflow]
-        self.total = 0
-        self.sum_ns = 0
-        self.max_ns = 0
+        self.log_lo = math.log10(lo_ns)
+        self.bins_per_decade = float(bins_per_decade)
+        self.n_bins = int(math.ceil(math.log10(hi_ns / lo_ns) * bins_per_decade))
+        self.edges_ns = 10.0 ** (self.log_lo + np.arange(self.n_bins + 1) / bins_per_decade)
+        self.counts = np.zeros((rows, self.n_bins + 2), dtype=np.int64)
+        self.stats = np.zeros((rows, 3), dtype=np.int64)   # count, sum, max
 
-    def record(self, duration_ns: int) -> None:
-        i = int(np.searchsorted(self.edges_ns, duration_ns, side="right"))
-        self.counts[i] += 1
-        self.total += 1
-        self.sum_ns += duration_ns
-        if duration_ns > self.max_ns:
-            self.max_ns = duration_ns
-
-    def merge(self, other: LatencyHistogram) -> None:
-        if other.counts.shape != self.counts.shape:
-            raise ValueError("histograms with different bins")
-        self.counts += other.counts
-        self.total += other.total
-        self.sum_ns += other.sum_ns
-        self.max_ns = max(self.max_ns, other.max_ns)
+    def record(self, values_ns: np.ndarray) -> None:
+        """One sample per row (int64, negative = none for that row)."""
+        _bank_record(self.log_lo, self.bins_per_decade, self.n_bins, self.counts,
+                     self.stats, values_ns)
 
     def reset(self) -> None:
         self.counts.fill(0)
-        self.total = 0
-        self.sum_ns = 0
-        self.max_ns = 0
+        self.stats.fill(0)
 
-    def quantile_ns(self, q: float) -> float:
-        """Upper edge of the bin holding quantile ``q`` (NaN when empty)."""
-        if self.total == 0:
+    def copy_from(self, other: HistogramBank) -> None:
+        """Take ``other``'s counts (same shape), in place."""
+        self.counts[:] = other.counts
+        self.stats[:] = other.stats
+
+    def count(self, row: int) -> int:
+        return int(self.stats[row, 0])
+
+    def max_ns(self, row: int) -> int:
+        return int(self.stats[row, 2])
+
+    def mean_ns(self, row: int) -> float:
+        n = self.stats[row, 0]
+        return float(self.stats[row, 1]) / n if n else math.nan
+
+    def quantile_ns(self, row: int, q: float) -> float:
+        """Upper edge of the bin holding quantile ``q`` of ``row`` (NaN when empty)."""
+        total = int(self.stats[row, 0])
+        if total == 0:
             return math.nan
-        rank = max(1, int(math.ceil(q * self.total)))
-        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        rank = max(1, int(math.ceil(q * total)))
+        i = int(np.searchsorted(np.cumsum(self.counts[row]), rank))
+        top = float(self.stats[row, 2])
         if i == 0:
-            return float(self.edges_ns[0])
-        if i >= len(self.edges_ns):
-            return float(self.max_ns)
-        return float(min(self.edges_ns[i], self.max_ns))
-
-    @property
-    def mean_ns(self) -> float:
-        return self.sum_ns / self.total if self.total else math.nan
+            return float(min(self.edges_ns[0], top))
+        if i > self.n_bins:
+            return top
+        return float(min(self.edges_ns[i], top))
