@@ -6,4 +6,7 @@ filter, DBSCAN, boxes) -> SAFE-IMM tracking -> DR-ACBF avoidance (DR-CVaR trigge
 acceleration barrier, Gauss-Southwell projection) -> PX4 acceleration setpoints.
 """
 
+from doa_daemon import _numba_cache
+
 __version__ = "0.1.0"
+NUMBA_CACHE_DIR = _numba_cache.configure()
