@@ -74,9 +74,13 @@ def test_radar_profile_command_prints_the_letters_numbers(capsys) -> None:
     for figure in ("0.23 m", "29.3 m", "0.295 m/s", "+-16.2 m/s", "10 ms",
                    "range 15 dB, Doppler 15 dB", "3 x 4 (TDM-MIMO)"):
         assert figure in out, figure
-    # Default point budget radar.max_points = 256 does not fit 10 ms at 3.125 Mbaud.
-    assert "256 points: 5184 B/frame" in out and "DOES NOT FIT" in out
+    # The default point budget radar.max_points = 152 just fits 10 ms at 3.125 Mbaud...
+    assert "152 points: 3104 B/frame" in out and "fits" in out
     assert "at most 152 points fit" in out
+    # ...and 256 points would not.
+    assert _run(["radar-profile", str(PAPER_CFG), "--points", "256"]) == 0
+    out = capsys.readouterr().out
+    assert "256 points: 5184 B/frame" in out and "DOES NOT FIT" in out
 
 
 def test_radar_profile_options_and_json(capsys) -> None:

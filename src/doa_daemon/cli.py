@@ -91,8 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_config)
 
     from doa_daemon import capture, radar_cli
+    from doa_daemon.pipeline import bounds
 
     capture.add_parser(sub)
+    bounds.add_parser(sub)
     for p in radar_cli.add_parser(sub):
         _config_option(p)
         p.set_defaults(func=_with_config)

@@ -403,10 +403,14 @@ class DaemonConfig:
                                         unit="s", gt=0)
     reopen_backoff_max_s: float = param(5.0, "longest delay between reopen attempts",
                                         unit="s", gt=0)
-    tick_spin_s: float = param(0.0003, "the 200 Hz timer wakes this early and spins to its "
-                               "deadline (hides the platform's wake-up jitter; costs "
-                               "tick_spin / period of a core; 0 turns it off)", unit="s",
-                               ge=0, lt=0.004)
+    tick_spin_s: float = param(0.0003, "without busy_poll: the 200 Hz timer wakes this early "
+                               "and spins to its deadline (hides the platform's wake-up "
+                               "jitter; costs tick_spin / period of a core; 0: off)",
+                               unit="s", ge=0, lt=0.004)
+    busy_poll: bool = param(True, "never sleep in the event loop: poll the radar and MAVLink "
+                            "without blocking. Costs one core at 100 %; removes the wake-up "
+                            "latency of an idle CPU (here 0.5 -> 0.15 ms median, 1.5 -> "
+                            "0.3 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)")
     replay_hover_ned_m: tuple[float, ...] = param(
         (0.0, 0.0, -1.5), "ego position assumed when replaying raw TLV captures (hover; "
         "paper V-D: ~1.5 m)", unit="m", length=3)

@@ -1,0 +1,200 @@
+"""The frame path shared by the service and by replay.
+
+Bytes in (with their arrival time) -> streaming parser -> :class:`Chain` -> an
+evasive setpoint out *at once* when a manoeuvre is in force, and the decision to
+whoever observes it (recorder, replay printer, telemetry). The :class:`Core`
+knows no sockets and no event loop: the service feeds it from the serial port's
+reader callback and its 200 Hz tick, replay feeds it from a file. Everything it
+does per frame is synchronous, in the callback that delivered the frame's last
+byte.
+
+The output side is a :class:`CommandSink`; the core only decides *what* to send
+and *when* (immediately on a new evasive command, or when a manoeuvre ends).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from doa_daemon.config import Config
+from doa_daemon.pipeline.avoidance import AvoidanceCommand
+from doa_daemon.pipeline.chain import Chain
+from doa_daemon.pipeline.ego import EgoState
+from doa_daemon.px4.nominal import NominalController
+from doa_daemon.radar_tlv import Frame, StreamParser
+from doa_daemon.recording import Recorder
+from doa_daemon.telemetry import LatencyStats
+
+__all__ = ["CommandSink", "Core", "FrameObserver"]
+
+CONFIRMED = 2
+
+
+class CommandSink(Protocol):
+    def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
+        """Send an acceleration-only setpoint now; True when it went out."""
+
+    def manoeuvre_ended(self) -> None:
+        """The manoeuvre is over: go back to the nominal path at once."""
+
+
+class FrameObserver(Protocol):
+    def on_decision(self, core: Core, frame: Frame | None, cmd: AvoidanceCommand,
+                    t_ns: int) -> None:
+        """Called after every processed frame (``frame`` None for a coast step)."""
+
+
+class Core:
+    """Parser + chain + nominal path + statistics + optional recording."""
+
+    def __init__(self, cfg: Config, *, sink: CommandSink | None = None,
+                 recorder: Recorder | None = None, observer: FrameObserver | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 live_clock: bool = True) -> None:
+        self.cfg = cfg
+        self.parser = StreamParser.from_config(cfg.radar)
+        self.chain = Chain(cfg)
+        self.ego = EgoState()
+        self.nominal = NominalController(cfg.px4)
+        self.stats = LatencyStats()
+        self.sink = sink
+        self.recorder = recorder
+        self.observer = observer
+        self.clock_ns = clock_ns
+        self.live_clock = live_clock  # arrival times are on clock_ns (not virtual)
+        # The command in force: an evasive acceleration while `evasive_active`.
+        self.evasive_active = False
+        self.evasive_accel = np.zeros(3)
+        self.evasive_stamp_ns = 0
+        self.last_frame_ns = 0
+        self.last_step_ns = 0
+        self._bytes_fed = 0
+        # wire time of one byte at the data baud (8N1), in ns x 1000 (integer maths)
+        self._wire_ns_per_byte_x1000 = 10 * 10**12 // cfg.radar.data_baud
+        self.frames = 0
+        self.coasts = 0
+        self.triggers = 0
+        self.commands_sent = 0
+
+    # -- set-up ---------------------------------------------------------------------
+    def warm_up(self) -> float:
+        """JIT-compile or cache-load every kernel; returns the seconds it took."""
+        t0 = time.perf_counter()
+        self.parser.warm_up()
+        self.chain.warm_up()
+        return time.perf_counter() - t0
+
+    def anchor(self, t_ns: int) -> None:
+        """Start the nominal path at the current ego state (recorded for replay)."""
+        self.nominal.anchor(self.ego, t_ns * 1e-9)
+        if self.recorder is not None:
+            self.recorder.anchor(t_ns)
+
+    def ego_updated(self, t_ns: int) -> None:
+        """The ego state changed (PX4 sample); record it in arrival order."""
+        if self.recorder is not None:
+            self.recorder.ego(t_ns, self.ego.pos_ned_m, self.ego.vel_ned_mps,
+                              self.ego.q_ned_from_body)
+
+    def set_ego(self, t_ns: int, pos, vel, q) -> None:
+        """A complete ego state (recording or configured hover), taken verbatim."""
+        self.ego.assign(pos, vel, q, t_ns)
+        self.ego_updated(t_ns)
+
+    # -- input ----------------------------------------------------------------------
+    def feed(self, data: bytes, t_ns: int) -> int:
+        """Bytes from the data port, read at ``t_ns``; returns the frames processed.
+
+        A read can hold several frames (the loop was busy, or the USB bridge
+        batched them). Each frame is timed by its own last byte: the read's time
+        minus the wire time of the bytes that followed it in this read,
+
+            t_k = t_read - (bytes fed - end_k) * 10 / baud        (8N1: 10 bits a byte),
+
+        kept strictly increasing. So frames that arrive together keep their true
+        spacing (the tracker needs a real dt), and the times do not depend on how
+        the kernel happened to chunk the bytes.
+        """
+        if self.recorder is not None:
+            self.recorder.raw(t_ns, data)
+        self._bytes_fed += len(data)
+        n = 0
+        for frame in self.parser.feed(data, t_ns):
+            behind = self._bytes_fed - (frame.stream_offset + frame.total_packet_len)
+            t_frame = t_ns - max(0, behind) * self._wire_ns_per_byte_x1000 // 1000
+            frame.arrival_ns = max(t_frame, self.last_frame_ns + 1)
+            self._step(frame, frame.arrival_ns)
+            n += 1
+        return n
+
+    def coast(self, t_ns: int) -> None:
+        """A frame period passed without a frame (radar silent): tracks coast."""
+        if self.recorder is not None:
+            self.recorder.coast(t_ns)
+        self.coasts += 1
+        self._step(None, t_ns)
+
+    # -- the frame path -------------------------------------------------------------
+    def _step(self, frame: Frame | None, t_ns: int) -> None:
+        start_ns = self.clock_ns()
+        t_s = t_ns * 1e-9
+        if not self.nominal.anchored:
+            self.anchor(t_ns)
+        self.nominal.update(self.ego, t_s)
+        a_nom = self.nominal.accel_nominal_ned_mps2
+        if frame is not None:
+            snr = frame.snr_db if frame.has_side_info else None
+            cmd = self.chain.run_frame(frame.points, snr, self.ego, a_nom, t_s,
+                                       n_points=frame.n_points)
+            self.frames += 1
+            self.last_frame_ns = t_ns
+        else:
+            cmd = self.chain.run_empty(self.ego, a_nom, t_s)
+        self.last_step_ns = t_ns
+        if cmd.triggered:
+            self.triggers += 1
+        was_active = self.evasive_active
+        self.evasive_active = bool(cmd.active)
+        sent = False
+        if cmd.active:
+            self.evasive_accel[:] = cmd.accel_ned_mps2
+            self.evasive_stamp_ns = t_ns
+            if self.sink is not None:
+                sent = self.sink.evasive(self.evasive_accel, t_ns)
+        elif was_active and self.sink is not None:
+            self.sink.manoeuvre_ended()
+        done_ns = self.clock_ns()
+        frame_age = start_ns - t_ns if (self.live_clock and frame is not None) else -1
+        self.stats.record_frame(self.chain.stage_times, frame_age)
+        t_cm = done_ns - t_ns if self.live_clock else -1
+        if sent:
+            self.commands_sent += 1
+            if t_cm >= 0:
+                self.stats.record_command(t_cm)
+        if self.recorder is not None:
+            self._record(frame, cmd, t_ns, t_cm)
+        if self.observer is not None:
+            self.observer.on_decision(self, frame, cmd, t_ns)
+
+    def _record(self, frame: Frame | None, cmd: AvoidanceCommand, t_ns: int,
+                t_cm: int) -> None:
+        rec = self.recorder
+        rec.decision(t_ns, frame.frame_number if frame is not None else -1,
+                     cmd.accel_ned_mps2, cmd.active, cmd.triggered,
+                     _finite(cmd.d_t_m), _finite(cmd.d_crit_m), cmd.fallback,
+                     cmd.obstacle_id)
+        tr = self.chain.tracks
+        rows = [[int(tr.track_id[i]), *map(float, tr.pos[i]), *map(float, tr.vel[i])]
+                for i in np.flatnonzero(tr.status == CONFIRMED)]
+        if rows:
+            rec.tracks(t_ns, rows)
+        rec.latency(t_ns, [int(v) for v in self.chain.stage_times.ns], t_cm)
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(x) else -1.0

@@ -1,0 +1,78 @@
+"""The frame path: evasive setpoints go out in the callback that completed the frame."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+import numpy as np
+
+from doa_daemon.config import Config
+from doa_daemon.core import Core
+from doa_daemon.sim.sample import SAMPLE_PATH
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.sent: list[tuple[int, np.ndarray]] = []
+        self.ended = 0
+
+    def evasive(self, accel, stamp_ns) -> bool:
+        self.sent.append((stamp_ns, accel.copy()))
+        return True
+
+    def manoeuvre_ended(self) -> None:
+        self.ended += 1
+
+
+# A 500 kbaud line: 20 us a byte, so the sample's 200 frames span about 2.2 s.
+CFG = dataclasses.replace(Config(), radar=dataclasses.replace(Config().radar, data_baud=500_000))
+NS_PER_BYTE = 20_000
+
+
+def _feed_sample(chunking: int, seed: int = 0):
+    sink = _Sink()
+    core = Core(CFG, sink=sink, live_clock=False)
+    core.set_ego(1, (0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    data = SAMPLE_PATH.read_bytes()
+    rng = random.Random(seed)
+    # Each read at the time the line delivered its last byte.
+    i, t0 = 0, 1_000_000_000
+    while i < len(data):
+        n = rng.randint(1, chunking)
+        core.feed(data[i:i + n], t0 + (i + n) * NS_PER_BYTE)
+        i += n
+    return core, sink
+
+
+def test_every_active_frame_sends_its_command_at_once_with_its_stamp() -> None:
+    core, sink = _feed_sample(chunking=4096)
+    assert core.frames == 200 and core.triggers >= 1
+    assert len(sink.sent) == core.commands_sent > 10
+    stamps = [s for s, _ in sink.sent]
+    assert stamps == sorted(set(stamps))  # one command per frame, stamped by its arrival
+    assert sink.ended >= 1
+
+
+def test_chunking_does_not_change_the_commands() -> None:
+    """Frames that arrive together keep their spacing: dt never collapses to 0."""
+    a_core, a = _feed_sample(chunking=7, seed=1)
+    b_core, b = _feed_sample(chunking=30_000, seed=2)   # several frames per read
+    assert a_core.frames == b_core.frames == 200
+    assert a_core.chain.tracker.counters.as_dict() == b_core.chain.tracker.counters.as_dict()
+    assert [s for s, _ in a.sent] == [s for s, _ in b.sent]
+    for (_, x), (_, y) in zip(a.sent, b.sent):
+        assert x.tobytes() == y.tobytes()
+
+
+def test_coasting_without_frames_expires_the_tracks() -> None:
+    sink = _Sink()
+    core = Core(Config(), sink=sink, live_clock=False)
+    core.set_ego(1, (0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    data = SAMPLE_PATH.read_bytes()
+    core.feed(data[: len(data) // 3], 1_000_000_000)  # up to mid-flight
+    confirmed = int((core.chain.tracks.status == 2).sum())
+    for k in range(Config().tracker.delete_misses + 1):
+        core.coast(2_000_000_000 + k * 10_000_000)
+    assert confirmed >= 0 and int((core.chain.tracks.status > 0).sum()) == 0
+    assert core.coasts == Config().tracker.delete_misses + 1
