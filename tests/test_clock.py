@@ -21,7 +21,8 @@ def _run(early_ns: int, busy_ms: float = 0.0, seconds: float = 0.3):
 
     async def main() -> PeriodicTimer:
         timer = PeriodicTimer(5_000_000, tick, early_ns=early_ns)
-        timer.start()
+        timer.first_ns = time.monotonic_ns() + 5_000_000
+        timer.start(timer.first_ns)
         await asyncio.sleep(seconds)
         timer.stop()
         return timer
@@ -33,8 +34,11 @@ def test_deadlines_are_on_a_fixed_grid_and_never_early() -> None:
     timer, deadlines, wakes = _run(early_ns=300_000)
     assert timer.uses_timerfd
     assert len(deadlines) >= 40
-    steps = {b - a for a, b in zip(deadlines, deadlines[1:])}
-    assert steps == {5_000_000}
+    steps = [b - a for a, b in zip(deadlines, deadlines[1:])]
+    assert all(step % 5_000_000 == 0 and step > 0 for step in steps)
+    # a step of k periods means k - 1 ticks were overrun, and each was counted
+    skipped_first = (deadlines[0] - timer.first_ns) // 5_000_000
+    assert skipped_first + sum(step // 5_000_000 - 1 for step in steps) == timer.overruns
     assert all(w >= d for w, d in zip(wakes, deadlines))
 
 

@@ -1,0 +1,493 @@
+"""The service: one asyncio event loop between the radar's data UART and PX4.
+
+Start-up (``READY=1`` to systemd only at the end):
+
+1. the configuration is loaded and validated (the CLI did it);
+2. every Numba kernel is warmed up (compiled, or loaded from the on-disk cache);
+3. optionally the radar is configured over its CLI port (``radar.configure_on_start``);
+4. the data port is opened with pyserial at ``radar.data_baud`` and its file
+   descriptor registered with the loop: no reader thread. Each readable event reads
+   what the kernel has, feeds the streaming parser, and every frame completed by
+   those bytes runs detection -> tracker -> trigger -> ACBF -> projection at once,
+   in the same callback; an evasive setpoint goes out before the callback returns;
+5. the MAVLink link opens; a 200 Hz timer on absolute deadlines streams the nominal
+   setpoint (position) or re-sends the evasive one (acceleration), sends our
+   HEARTBEAT at 1 Hz and the latency histograms once a second.
+
+Faults never end the process: a vanished serial port is reopened with exponential
+backoff; a silent radar makes the tracks coast and expire and raises one warning;
+a vehicle whose heartbeat stops (``px4.heartbeat_timeout_s``) gets no evasive
+output until it is back; each such transition is logged once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import structlog
+
+from doa_daemon.clock import PeriodicTimer
+from doa_daemon.config import Config, to_toml
+from doa_daemon.core import Core
+from doa_daemon.px4 import messages
+from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
+from doa_daemon.px4.vehicle import VehicleMonitor
+from doa_daemon.recording import Recorder
+from doa_daemon.sdnotify import Notifier
+from doa_daemon.telemetry import QUANTITIES
+
+__all__ = ["Daemon", "RadarPort", "configure_logging", "run_service"]
+
+
+class _Guard:
+    """Runs a loop callback so that a bug in it is logged and counted, not fatal.
+
+    Bad input never raises (every stage counts it instead); an exception here is
+    a defect. It is logged with its traceback the first time it occurs at a call
+    site, counted every time, and the loop goes on: the 200 Hz stream and the
+    frame path must survive a defect in one frame.
+    """
+
+    def __init__(self, log) -> None:
+        self.log = log
+        self.errors: dict[str, int] = {}
+
+    def call(self, site: str, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - see the class docstring
+            n = self.errors.get(site, 0)
+            self.errors[site] = n + 1
+            if n == 0:
+                self.log.exception("internal_error", site=site)
+
+_EGO_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
+
+
+def configure_logging(level: str = "info", json: bool = True, stream=None) -> None:
+    """structlog as JSON lines (journald keeps them) or as console text."""
+    import logging
+    import sys
+
+    renderer = (structlog.processors.JSONRenderer() if json
+                else structlog.dev.ConsoleRenderer(colors=False))
+    structlog.configure(
+        processors=[structlog.processors.add_log_level,
+                    structlog.processors.TimeStamper(fmt="iso", utc=True),
+                    renderer],
+        wrapper_class=structlog.make_filtering_bound_logger(
+            getattr(logging, level.upper())),
+        logger_factory=structlog.PrintLoggerFactory(stream or sys.stdout),
+        cache_logger_on_first_use=False,
+    )
+
+
+class RadarPort:
+    """The radar's data UART as a loop reader, reopened with backoff when it fails."""
+
+    def __init__(self, device: str, baud: int, on_bytes, log, *, backoff_min_s: float,
+                 backoff_max_s: float, clock_ns=time.monotonic_ns) -> None:
+        self.device = device
+        self.baud = baud
+        self._on_bytes = on_bytes
+        self._log = log
+        self._backoff_min = backoff_min_s
+        self._backoff_max = backoff_max_s
+        self._backoff = backoff_min_s
+        self._clock_ns = clock_ns
+        self._serial = None
+        self._fd: int | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._retry: asyncio.TimerHandle | None = None
+        self._failing = False
+        self.is_open = False
+        self.opens = 0
+        self.losses = 0
+        self.bytes_in = 0
+
+    def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._try_open()
+
+    def _try_open(self) -> None:
+        import serial
+
+        self._retry = None
+        try:
+            self._serial = serial.Serial(self.device, self.baud, timeout=0, exclusive=True)
+        except (OSError, ValueError, serial.SerialException) as exc:
+            if not self._failing:
+                self._log.warning("radar_port_unavailable", device=self.device,
+                                  reason=str(exc), retry_s=self._backoff)
+                self._failing = True
+            self._retry = self._loop.call_later(self._backoff, self._try_open)
+            self._backoff = min(self._backoff * 2, self._backoff_max)
+            return
+        self._fd = self._serial.fileno()
+        os.set_blocking(self._fd, False)
+        self._loop.add_reader(self._fd, self._on_readable)
+        self.is_open = True
+        self.opens += 1
+        self._failing = False
+        self._backoff = self._backoff_min
+        self._log.info("radar_port_open", device=self.device, baud=self.baud)
+
+    def _on_readable(self) -> None:
+        try:
+            data = os.read(self._fd, 1 << 16)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self._lost(exc.strerror or str(exc))
+            return
+        if not data:
+            self._lost("end of file")
+            return
+        self.bytes_in += len(data)
+        self._on_bytes(data, self._clock_ns())
+
+    def _lost(self, reason: str) -> None:
+        self.losses += 1
+        self._log.warning("radar_port_lost", device=self.device, reason=reason,
+                          retry_s=self._backoff)
+        self._close()
+        self._failing = True
+        self._retry = self._loop.call_later(self._backoff, self._try_open)
+
+    def _close(self) -> None:
+        if self._fd is not None:
+            self._loop.remove_reader(self._fd)
+            self._fd = None
+        if self._serial is not None:
+            with contextlib.suppress(OSError):
+                self._serial.close()
+            self._serial = None
+        self.is_open = False
+
+    def stop(self) -> None:
+        if self._retry is not None:
+            self._retry.cancel()
+        self._close()
+
+
+class Daemon:
+    """Wires the radar port, the core, the PX4 link and the 200 Hz publisher."""
+
+    def __init__(self, cfg: Config, *, record_dir: str | None = None,
+                 notifier: Notifier | None = None, log=None) -> None:
+        self.cfg = cfg
+        self.log = log or structlog.get_logger("doa-daemon")
+        self.notifier = notifier or Notifier()
+        self.boot_ns = time.monotonic_ns()
+        record_dir = record_dir if record_dir is not None else cfg.daemon.record_dir
+        self.recorder = None
+        if record_dir:
+            stamp = time.strftime("%Y%m%dT%H%M%S")
+            self.recorder = Recorder(Path(record_dir) / f"doa-{stamp}.rec", to_toml(cfg))
+        self.core = Core(cfg, sink=self, recorder=self.recorder)
+        self.vehicle = VehicleMonitor(cfg.px4, self.core.ego)
+        self.codec = MavlinkCodec(cfg.px4.source_system, cfg.px4.source_component)
+        self.endpoint: MavlinkEndpoint | None = None
+        self.radar: RadarPort | None = None
+        self.timer: PeriodicTimer | None = None
+        self.period_ns = int(round(1e9 / cfg.px4.setpoint_rate_hz))
+        self.frame_period_ns = int(round(cfg.radar.frame_period_s * 1e9))
+        self._stop = asyncio.Event()
+        self._last_heartbeat_ns = 0
+        self._last_telemetry_ns = 0
+        self._tel_row = -1
+        self._tel_summary: dict[str, dict[str, float]] = {}
+        self._last_mode_request_ns = 0
+        self._last_watchdog_ns = 0
+        self._stream_start_ns = 0
+        self._radar_silent = False
+        self._ego_fresh = False
+        self._mavlink_retry: asyncio.TimerHandle | None = None
+        self._busy_task: asyncio.Task | None = None
+        self.setpoints_sent = 0
+        self.evasive_suppressed = 0
+        self.guard = _Guard(self.log)
+
+    # -- the command sink (called from the frame path) ------------------------------
+    def _output_allowed(self, now_ns: int) -> bool:
+        return (self.endpoint is not None and self.vehicle.status.link_up
+                and self.vehicle.ego_fresh(now_ns))
+
+    def _boot_ms(self, t_ns: int) -> int:
+        return (t_ns - self.boot_ns) // 1_000_000
+
+    def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
+        """Acceleration-only setpoint, stamped with its frame's arrival (ms since boot)."""
+        if not self._output_allowed(time.monotonic_ns()):
+            self.evasive_suppressed += 1
+            return False
+        px4 = self.cfg.px4
+        sent = self.endpoint.send(messages.acceleration_setpoint(
+            self._boot_ms(stamp_ns), px4.target_system, px4.target_component,
+            accel_ned_mps2))
+        self.setpoints_sent += sent
+        return sent
+
+    def manoeuvre_ended(self) -> None:
+        self.log.info("manoeuvre_ended", triggers=self.core.triggers)
+        self._send_nominal(time.monotonic_ns())
+
+    def _send_nominal(self, now_ns: int) -> None:
+        if self.endpoint is None:
+            return
+        core, px4 = self.core, self.cfg.px4
+        if not core.nominal.anchored:
+            if not self.vehicle.ego_fresh(now_ns):
+                return  # nowhere to hold yet
+            core.anchor(now_ns)
+        core.nominal.setpoint_at(now_ns * 1e-9)
+        self.setpoints_sent += self.endpoint.send(messages.position_setpoint(
+            self._boot_ms(now_ns), px4.target_system, px4.target_component,
+            core.nominal.pos_sp_ned_m, core.nominal.yaw_sp_rad))
+
+    # -- inputs -------------------------------------------------------------------------
+    def _on_radar_bytes(self, data: bytes, t_ns: int) -> None:
+        self.guard.call("frame_path", self.core.feed, data, t_ns)
+
+    def _on_mavlink(self, msg, t_ns: int) -> None:
+        self.guard.call("mavlink_input", self._handle_mavlink, msg, t_ns)
+
+    def _handle_mavlink(self, msg, t_ns: int) -> None:
+        event = self.vehicle.on_message(msg, t_ns)
+        if msg.get_type() in _EGO_MESSAGES and msg.get_srcSystem() == self.cfg.px4.target_system:
+            self.core.ego_updated(t_ns)
+        if event == "link_up":
+            st = self.vehicle.status
+            self.log.info("vehicle_link_up", system=msg.get_srcSystem(),
+                          armed=st.armed, offboard=st.offboard)
+            self._request_streams()
+        elif event == "mode":
+            self.log.info("vehicle_mode", custom_mode=self.vehicle.status.custom_mode,
+                          offboard=self.vehicle.status.offboard)
+
+    def _request_streams(self) -> None:
+        px4 = self.cfg.px4
+        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                       mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            self.endpoint.send(messages.request_message_interval(
+                px4.target_system, px4.target_component, msg_id, px4.ego_stream_rate_hz))
+
+    def _on_mavlink_error(self, reason: str) -> None:
+        self.log.warning("mavlink_port_lost", reason=reason)
+        self.endpoint = None
+        self._schedule_mavlink_open(self.cfg.daemon.reopen_backoff_min_s)
+
+    def _schedule_mavlink_open(self, delay_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        self._mavlink_retry = loop.call_later(
+            delay_s, lambda: asyncio.ensure_future(self._open_mavlink(delay_s)))
+
+    async def _open_mavlink(self, last_delay_s: float = 0.0) -> None:
+        spec = parse_connection(self.cfg.px4.connection)
+        endpoint = MavlinkEndpoint(spec, self.codec, self._on_mavlink, self._on_mavlink_error,
+                                   time.monotonic_ns)
+        try:
+            await endpoint.open()
+        except OSError as exc:
+            delay = min(max(last_delay_s * 2, self.cfg.daemon.reopen_backoff_min_s),
+                        self.cfg.daemon.reopen_backoff_max_s)
+            if last_delay_s == 0.0:
+                self.log.warning("mavlink_unavailable", connection=self.cfg.px4.connection,
+                                 reason=str(exc), retry_s=delay)
+            self._schedule_mavlink_open(delay)
+            return
+        self.endpoint = endpoint
+        self.log.info("mavlink_open", connection=self.cfg.px4.connection,
+                      local=endpoint.local_address)
+
+    # -- the 200 Hz tick --------------------------------------------------------------
+    def _tick(self, deadline_ns: int) -> None:
+        """One 200 Hz period; the nominal setpoint is evaluated at the tick's deadline."""
+        now = time.monotonic_ns()
+        core, px4 = self.core, self.cfg.px4
+        if self.vehicle.check_link(now) == "link_lost":
+            self.log.warning("vehicle_link_lost", timeout_s=px4.heartbeat_timeout_s,
+                             evasive_output="stopped")
+        fresh = self.vehicle.ego_fresh(now)
+        if fresh != self._ego_fresh:
+            self._ego_fresh = fresh
+            (self.log.info if fresh else self.log.warning)(
+                "ego_state_fresh" if fresh else "ego_state_stale", timeout_s=px4.ego_timeout_s)
+        self._check_radar(now)
+        if self.endpoint is not None:
+            if core.evasive_active and self._output_allowed(now):
+                self.setpoints_sent += self.endpoint.send(messages.acceleration_setpoint(
+                    self._boot_ms(core.evasive_stamp_ns), px4.target_system,
+                    px4.target_component, core.evasive_accel))
+            else:
+                self._send_nominal(deadline_ns)
+            if self._stream_start_ns == 0:
+                self._stream_start_ns = now
+            self._periodic(now)
+        if self.notifier.watchdog_interval_ns:
+            progressing = core.last_step_ns >= self._last_watchdog_ns or self._radar_silent
+            if progressing and now - self._last_watchdog_ns >= self.notifier.watchdog_interval_ns // 4:
+                self.notifier.watchdog()
+                self._last_watchdog_ns = now
+
+    def _check_radar(self, now: int) -> None:
+        core = self.core
+        silence_ns = int(self.cfg.daemon.radar_silence_s * 1e9)
+        reference = core.last_frame_ns or self.boot_ns
+        silent = now - reference > silence_ns
+        if silent and not self._radar_silent:
+            self._radar_silent = True
+            self.log.warning("radar_silent", silent_s=round((now - reference) / 1e9, 3),
+                             frames=core.frames, port_open=bool(self.radar and self.radar.is_open),
+                             bytes_in=self.radar.bytes_in if self.radar else 0,
+                             hint=self._silence_hint())
+        elif not silent and self._radar_silent:
+            self._radar_silent = False
+            self.log.info("radar_frames_resumed", frames=core.frames)
+        if self._radar_silent and now - core.last_step_ns >= self.frame_period_ns:
+            core.coast(now)
+
+    def _silence_hint(self) -> str:
+        p = self.core.parser.counters
+        if self.radar is not None and self.radar.bytes_in and not self.core.frames:
+            return ("bytes arrive but no frame parses: is radar.data_baud right and is "
+                    "this the data port, not the CLI port?")
+        if p.bytes_in == 0:
+            return "no bytes: is the radar powered, configured and sensorStart sent?"
+        return "frames stopped"
+
+    def _periodic(self, now: int) -> None:
+        px4 = self.cfg.px4
+        if now - self._last_heartbeat_ns >= 1_000_000_000:
+            self.endpoint.send(messages.heartbeat())
+            self._last_heartbeat_ns = now
+        self._publish_telemetry_step(now)
+        st = self.vehicle.status
+        if (px4.allow_mode_switch and st.link_up and not st.offboard
+                and now - self._stream_start_ns > 1_000_000_000
+                and now - self._last_mode_request_ns > 2_000_000_000):
+            self.endpoint.send(messages.set_offboard_mode(px4.target_system,
+                                                          px4.target_component))
+            self._last_mode_request_ns = now
+            self.log.info("offboard_requested")
+
+    def _publish_telemetry_step(self, now: int) -> None:
+        """One step of the telemetry publication, spread over consecutive ticks.
+
+        Computing and encoding all twelve quantities at once takes about 1 ms: a
+        frame arriving meanwhile would wait. So the window is frozen once per
+        period, one quantity (three NAMED_VALUE_FLOAT) goes out per tick, and the
+        JSON log line follows the last one.
+        """
+        stats = self.core.stats
+        if self._tel_row < 0:
+            if now - self._last_telemetry_ns < int(self.cfg.px4.telemetry_period_s * 1e9):
+                return
+            self._last_telemetry_ns = now
+            stats.start_publication()
+            self._tel_row = 0
+            self._tel_summary = {}
+            return
+        if self._tel_row < len(QUANTITIES):
+            name, figures = stats.published_row(self._tel_row)
+            self._tel_row += 1
+            if figures is not None:
+                self._tel_summary[name] = figures
+                ms = self._boot_ms(now)
+                for key, value in stats.mavlink_values(name, figures):
+                    self.endpoint.send(messages.named_value(ms, key, value))
+            return
+        self._tel_row = -1
+        p, c = self.core.parser.counters, self.codec.counters
+        self.log.info("latency", window=self._tel_summary, frames=self.core.frames,
+                      coasts=self.core.coasts, triggers=self.core.triggers,
+                      setpoints=self.setpoints_sent, tick_overruns=self.timer.overruns,
+                      parser_dropped=dict(p.dropped), bytes_skipped=p.bytes_skipped,
+                      mavlink_bad_bytes=c.bad_bytes, internal_errors=dict(self.guard.errors),
+                      writes_dropped=c.writes_dropped)
+
+    # -- life cycle -------------------------------------------------------------------
+    async def start(self) -> None:
+        cfg = self.cfg
+        self.notifier.status("warming up")
+        seconds = self.core.warm_up()
+        self.log.info("warm_up_done", seconds=round(seconds, 3))
+        if cfg.radar.configure_on_start:
+            await self._configure_radar()
+        self.radar = RadarPort(cfg.radar.data_port, cfg.radar.data_baud, self._on_radar_bytes,
+                               self.log, backoff_min_s=cfg.daemon.reopen_backoff_min_s,
+                               backoff_max_s=cfg.daemon.reopen_backoff_max_s)
+        self.radar.start()
+        await self._open_mavlink()
+        self.timer = PeriodicTimer(self.period_ns,
+                                   lambda deadline: self.guard.call("tick", self._tick, deadline),
+                                   early_ns=0 if cfg.daemon.busy_poll
+                                   else int(cfg.daemon.tick_spin_s * 1e9))
+        self.timer.start()
+        if cfg.daemon.busy_poll:
+            self._busy_task = asyncio.get_running_loop().create_task(self._busy_poll())
+        self.notifier.ready(status="running")
+        self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
+                      timerfd=self.timer.uses_timerfd,
+                      recording=str(self.recorder.path) if self.recorder else None)
+
+    async def _busy_poll(self) -> None:
+        """Keep the loop from blocking: with a callback always ready, every select()
+        runs with a zero timeout, so fd events are seen the moment they occur."""
+        while not self._stop.is_set():
+            await asyncio.sleep(0)
+
+    async def _configure_radar(self) -> None:
+        from doa_daemon.radar_cli import configure_radar
+
+        r = self.cfg.radar
+        self.notifier.status("configuring radar")
+        await asyncio.to_thread(configure_radar, r.cli_port, r.profile_cfg,
+                                timeout_s=r.command_timeout_s, baud=r.cli_baud)
+        self.log.info("radar_configured", cfg=r.profile_cfg, port=r.cli_port)
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop)
+        await self.start()
+        try:
+            await self._stop.wait()
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        self.notifier.stopping()
+        if self._busy_task is not None:
+            self._busy_task.cancel()
+        if self.timer is not None:
+            self.timer.stop()
+        if self.endpoint is not None:
+            # Leave PX4 with a position hold, not a stale acceleration (it would keep
+            # pushing for COM_OF_LOSS_T before PX4's own failsafe).
+            self.core.evasive_active = False
+            self._send_nominal(time.monotonic_ns())
+            self.endpoint.close()
+        if self._mavlink_retry is not None:
+            self._mavlink_retry.cancel()
+        if self.radar is not None:
+            self.radar.stop()
+        if self.recorder is not None:
+            self.recorder.close()
+        self.log.info("stopped", frames=self.core.frames, triggers=self.core.triggers,
+                      setpoints=self.setpoints_sent)
+
+
+def run_service(cfg: Config, record_dir: str | None = None) -> int:
+    configure_logging(cfg.daemon.log_level)
+    asyncio.run(Daemon(cfg, record_dir=record_dir).run())
+    return 0

@@ -1,0 +1,299 @@
+"""Hardware stand-ins for running the real daemon process end to end.
+
+- :class:`FakeVehicle` plays PX4 on UDP loopback: HEARTBEAT, LOCAL_POSITION_NED and
+  ATTITUDE_QUATERNION out; every message the daemon sends is kept with its *kernel*
+  receive time (SO_TIMESTAMPNS, CLOCK_REALTIME), so the measurement does not include
+  this process's own scheduling delay.
+- :class:`RadarPty` is the radar's data UART: a pseudo-terminal behind a stable
+  symlink (the daemon opens the link, so a "replugged" radar is a new pty behind the
+  same name). A pty moves bytes instantly, so :meth:`RadarPty.write_paced` paces
+  them at the configured baud (10 bits per byte, 8N1) and returns the CLOCK_REALTIME
+  time at which the frame's last byte was written. For latency measurements
+  :meth:`RadarPty.play` writes a whole frame schedule from a forked child process:
+  a writer thread sharing a GIL with the vehicle's threads would take its
+  "last byte written" timestamp up to a GIL switch interval (5 ms) late.
+
+The vehicle runs in threads of the test or benchmark process; the daemon is a
+subprocess.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+
+from doa_daemon.px4.link import MavlinkCodec, mavlink
+
+__all__ = ["FakeVehicle", "PtyPlayback", "RadarPty", "ReceivedMessage", "free_udp_port"]
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class ReceivedMessage:
+    t_realtime_ns: int
+    msg: mavlink.MAVLink_message
+
+
+class FakeVehicle:
+    """A PX4 stand-in on UDP loopback, hovering (or moving) where it is told."""
+
+    def __init__(self, daemon_port: int, *, pos=(0.0, 0.0, -1.5), vel=(0.0, 0.0, 0.0),
+                 q=(1.0, 0.0, 0.0, 0.0), heartbeat_hz: float = 2.0,
+                 state_hz: float = 100.0, custom_mode: int = 6 << 16) -> None:
+        self.daemon_addr = ("127.0.0.1", daemon_port)
+        self.pos, self.vel, self.q = list(pos), list(vel), list(q)
+        self.heartbeat_hz, self.state_hz = heartbeat_hz, state_hz
+        self.custom_mode = custom_mode
+        self.codec = MavlinkCodec(1, 1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        self.sock.settimeout(0.05)
+        self.received: list[ReceivedMessage] = []
+        self.heartbeat_enabled = True
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._send_loop, daemon=True),
+                         threading.Thread(target=self._recv_loop, daemon=True)]
+
+    def start(self) -> FakeVehicle:
+        for t in self._threads:
+            t.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        self.sock.close()
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.daemon_addr)
+
+    def messages(self, kind: str | None = None) -> list[ReceivedMessage]:
+        with self._lock:
+            items = list(self.received)
+        return [r for r in items if kind is None or r.msg.get_type() == kind]
+
+    def _send(self, msg) -> None:
+        try:
+            self.sock.sendto(self.codec.encode(msg), self.daemon_addr)
+        except OSError:
+            pass  # the daemon is not listening (yet, or any more)
+
+    def _send_loop(self) -> None:
+        t0 = time.monotonic()
+        next_state = next_hb = t0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            boot_ms = int((now - t0) * 1000)
+            if now >= next_hb:
+                next_hb += 1.0 / self.heartbeat_hz
+                if self.heartbeat_enabled:
+                    self._send(mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                        mavlink.MAV_MODE_FLAG_SAFETY_ARMED | 1, self.custom_mode,
+                        mavlink.MAV_STATE_ACTIVE, 3))
+            if now >= next_state:
+                next_state += 1.0 / self.state_hz
+                self._send(mavlink.MAVLink_local_position_ned_message(
+                    boot_ms, *self.pos, *self.vel))
+                self._send(mavlink.MAVLink_attitude_quaternion_message(
+                    boot_ms, *self.q, 0.0, 0.0, 0.0))
+            time.sleep(max(0.0, min(next_hb, next_state) - time.monotonic()))
+
+    def _recv_loop(self) -> None:
+        ancillary = socket.CMSG_SPACE(16)
+        while not self._stop.is_set():
+            try:
+                data, anc, _flags, _addr = self.sock.recvmsg(4096, ancillary)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            t_ns = time.time_ns()
+            for level, kind, payload in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                    sec, nsec = struct.unpack("qq", payload[:16])
+                    t_ns = sec * 1_000_000_000 + nsec
+            msgs = self.codec.decode(data, datagram=True)
+            with self._lock:
+                self.received.extend(ReceivedMessage(t_ns, m) for m in msgs)
+
+
+class RadarPty:
+    """The radar's data port as a pty behind ``link`` (a path the daemon opens)."""
+
+    def __init__(self, link: str, baud: int) -> None:
+        self.link = link
+        self.baud = baud
+        self.master: int | None = None
+        self._slave: int | None = None
+        self.bytes_dropped = 0  # written while nobody read the pty (a UART overrun)
+
+    def plug(self) -> None:
+        """Create a fresh pty and point the link at it."""
+        self.master, self._slave = os.openpty()
+        os.set_blocking(self.master, False)
+        tmp = self.link + ".tmp"
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+        os.symlink(os.ttyname(self._slave), tmp)
+        os.replace(tmp, self.link)
+        # The daemon opens its own descriptor; ours only keeps the pty alive until then.
+        os.close(self._slave)
+        self._slave = None
+
+    def unplug(self) -> None:
+        """The radar vanishes: the daemon's reads fail with EIO."""
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
+
+    def write_paced(self, data: bytes, chunk: int = 256) -> int:
+        """Write ``data`` at the baud rate; returns the realtime of the last byte.
+
+        Bytes go out in ``chunk``-byte writes, each when the line would have
+        delivered its last byte (sleeping, not spinning, between writes). The time
+        returned is read just *before* the final write: the reader may preempt the
+        writer as soon as the bytes are in, so a time read after the write could
+        postdate the daemon's answer. (It overstates latency by one write call.)
+        """
+        bytes_per_s = self.baud / 10.0
+        t0 = time.monotonic()
+        offset = 0
+        t_last = 0
+        while offset < len(data):
+            piece = data[offset:offset + chunk]
+            delay = t0 + (offset + len(piece)) / bytes_per_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            t_last = time.time_ns()
+            try:
+                written = os.write(self.master, piece)
+            except BlockingIOError:        # the reader is gone: the bytes are lost
+                written = 0
+            self.bytes_dropped += len(piece) - written
+            offset += len(piece)
+        return t_last
+
+    def play(self, frames: list[tuple[float, bytes]]) -> PtyPlayback:
+        """Write ``frames`` ((t_s, bytes), t_s from now) from a forked child process."""
+        return PtyPlayback(self, frames)
+
+
+class PtyPlayback:
+    """A frame schedule written by a child process; :meth:`result` gives, per frame,
+    the CLOCK_REALTIME ns of its last byte (waits for the child)."""
+
+    def __init__(self, pty: RadarPty, frames: list[tuple[float, bytes]]) -> None:
+        ctx = multiprocessing.get_context("fork")
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_play, args=(pty, frames, send), daemon=True)
+        self._proc.start()
+        send.close()
+
+    def result(self, timeout_s: float = 120.0) -> list[int]:
+        if not self._recv.poll(timeout_s):
+            self._proc.kill()
+            raise TimeoutError("the pty writer did not finish")
+        times = self._recv.recv()
+        self._proc.join(timeout=5)
+        return times
+
+
+def _play(pty: RadarPty, frames: list[tuple[float, bytes]], send) -> None:
+    start = time.monotonic()
+    times = []
+    for t_s, data in frames:
+        delay = start + t_s - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        times.append(pty.write_paced(data))
+    send.send(times)
+    send.close()
+
+
+class DaemonProcess:
+    """The real ``doa-daemon`` service as a subprocess, with its JSON log collected.
+
+    ``overrides`` are TOML sections (dicts) merged over a test configuration that
+    points the radar data port at ``radar_link`` and PX4 at ``udpin:127.0.0.1:PORT``.
+    """
+
+    def __init__(self, workdir: str, radar_link: str, *, baud: int = 3_125_000,
+                 overrides: dict | None = None, prefix: tuple[str, ...] = (),
+                 env: dict[str, str] | None = None) -> None:
+        import subprocess
+        import sys
+
+        from doa_daemon.config import config_from_mapping, to_toml
+
+        self.port = free_udp_port()
+        sections: dict = {"radar": {"data_port": radar_link, "data_baud": baud},
+                          "px4": {"connection": f"udpin:127.0.0.1:{self.port}"}}
+        for name, values in (overrides or {}).items():
+            sections.setdefault(name, {}).update(values)
+        self.config = config_from_mapping(sections, "<hil>")
+        self.config_path = os.path.join(workdir, "doa.toml")
+        with open(self.config_path, "w") as f:
+            f.write(to_toml(self.config))
+        self.lines: list[dict] = []
+        self.raw_lines: list[str] = []
+        self.proc = subprocess.Popen(
+            [*prefix, sys.executable, "-m", "doa_daemon", "--config", self.config_path],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, **(env or {})})
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        import json
+
+        for line in self.proc.stdout:
+            self.raw_lines.append(line)
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(record, dict):
+                self.lines.append(record)
+
+    def events(self, name: str) -> list[dict]:
+        return [r for r in list(self.lines) if r.get("event") == name]
+
+    def wait_for(self, name: str, timeout_s: float, count: int = 1) -> list[dict]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            found = self.events(name)
+            if len(found) >= count:
+                return found
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        tail = "".join(self.raw_lines[-20:])
+        raise TimeoutError(f"no {count} x {name!r} within {timeout_s} s "
+                           f"(exit {self.proc.poll()}); log tail:\n{tail}")
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except Exception:  # noqa: BLE001 - a daemon that ignores SIGTERM is killed
+                self.proc.kill()
+                self.proc.wait(5)
+        self._reader.join(timeout=5)
+        return self.proc.returncode

@@ -1,0 +1,217 @@
+"""The real daemon process end to end: a pty radar paced at its baud, a fake PX4 on UDP.
+
+Each test starts ``python -m doa_daemon`` (the service itself) against
+:class:`~doa_daemon.sim.hil.RadarPty` and :class:`~doa_daemon.sim.hil.FakeVehicle`.
+Latency here is measured outside the daemon: from the frame's last byte written
+into the pty to the kernel receive time of the setpoint it caused.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from doa_daemon.config import Config
+from doa_daemon.core import Core
+from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
+from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.scene import ThrowScene, scene_frames
+
+READY_TIMEOUT_S = 240  # a cold Numba cache compiles everything first
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _warm_cache() -> None:
+    """Compile the kernels into the shared cache once, so each daemon starts fast."""
+    Core(Config()).warm_up()
+
+
+class Rig:
+    def __init__(self, tmp_path, overrides=None, env=None) -> None:
+        self.radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
+        self.radar.plug()
+        self.daemon = DaemonProcess(str(tmp_path), self.radar.link,
+                                    overrides=overrides or {}, env=env)
+        self.vehicle = FakeVehicle(self.daemon.port).start()
+        self.daemon.wait_for("ready", READY_TIMEOUT_S)
+        self.daemon.wait_for("vehicle_link_up", 10)
+
+    def close(self) -> None:
+        code = self.daemon.stop()
+        self.vehicle.stop()
+        self.radar.unplug()
+        assert code == 0, "".join(self.daemon.raw_lines[-20:])
+        assert not self.daemon.events("internal_error"), self.daemon.events("internal_error")
+
+    def setpoints(self, mask: int, since_ns: int = 0):
+        return [r for r in self.vehicle.messages("SET_POSITION_TARGET_LOCAL_NED")
+                if r.msg.type_mask == mask and r.t_realtime_ns >= since_ns]
+
+
+@pytest.fixture
+def rig(tmp_path):
+    made = []
+
+    def make(env=None, **overrides):
+        r = Rig(tmp_path, overrides, env)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def _throws(n: int, start_s: float = 0.0, **scene) -> list[tuple[float, bytes]]:
+    out = []
+    for j in range(n):
+        for t, data in scene_frames(ThrowScene(seed=j + 1, **scene)):
+            out.append((start_s + 2.0 * j + t, data))
+    return out
+
+
+def test_without_a_ball_only_nominal_setpoints_flow_at_200_hz(rig) -> None:
+    r = rig()
+    t0 = time.time_ns()
+    r.radar.play(_throws(2, ball=False)).result()
+    nominal = r.setpoints(TYPE_MASK_POSITION, t0)
+    assert not r.setpoints(TYPE_MASK_ACCELERATION), "evasion without an obstacle"
+    times_ms = np.array([m.t_realtime_ns for m in nominal]) / 1e6
+    periods = np.diff(times_ms)
+    assert len(nominal) >= 0.95 * 200 * (times_ms[-1] - times_ms[0]) / 1e3
+    deviation = np.abs(periods - 5.0)
+    p99 = float(np.percentile(deviation, 99))
+    assert p99 <= 0.5, f"200 Hz period deviates {p99:.3f} ms at p99 (max {deviation.max():.3f})"
+
+
+def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it_within_budget(rig) -> None:
+    r = rig()
+    written = r.radar.play(_throws(3)).result()
+    evasive = r.setpoints(TYPE_MASK_ACCELERATION)
+    assert len(evasive) > 50
+    # the ball passes on the vehicle's west side (-E): the evasion pushes east
+    first = evasive[0].msg
+    assert first.afy > 5.0 and abs(first.afz) < 1.0, (first.afx, first.afy, first.afz)
+    assert max(abs(m.msg.afx) for m in evasive) <= 15.0 + 1e-3
+    # latency: the first setpoint carrying a new stamp vs the frame written just before
+    first_of_stamp: dict[int, int] = {}
+    for m in evasive:
+        first_of_stamp.setdefault(m.msg.time_boot_ms, m.t_realtime_ns)
+    writes = np.array(written)
+    lat_us = []
+    for t in first_of_stamp.values():
+        k = int(np.searchsorted(writes, t)) - 1
+        lat_us.append((t - writes[k]) / 1e3)
+    lat = np.array(lat_us)
+    p99 = float(np.percentile(lat, 99))
+    assert len(lat) > 100
+    assert p99 < 1500, (f"last byte -> setpoint: p50 {np.median(lat):.0f} us, "
+                        f"p99 {p99:.0f} us, max {lat.max():.0f} us")
+    assert r.daemon.wait_for("manoeuvre_ended", 5)
+
+
+def test_garbage_on_the_mavlink_socket_is_counted_and_survived(rig) -> None:
+    r = rig()
+    before = len(r.setpoints(TYPE_MASK_POSITION))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        r.vehicle.send_raw(rng.integers(0, 256, int(rng.integers(1, 300)),
+                                        dtype=np.uint8).tobytes())
+    r.vehicle.send_raw(b"\xfd" * 280)  # false MAVLink starts
+    time.sleep(1.5)
+    latency = r.daemon.wait_for("latency", 5)[-1]
+    assert latency["mavlink_bad_bytes"] > 1000
+    assert len(r.setpoints(TYPE_MASK_POSITION)) > before + 200  # the stream went on
+    assert r.daemon.proc.poll() is None
+
+
+def test_a_silent_radar_is_reported_once_and_its_return_noticed(rig) -> None:
+    r = rig(daemon={"radar_silence_s": 0.2})
+    r.radar.play(_throws(1, duration_s=0.6)).result()
+    time.sleep(0.6)
+    silent = r.daemon.wait_for("radar_silent", 2)
+    time.sleep(0.5)
+    assert len(r.daemon.events("radar_silent")) == len(silent)  # once per transition
+    r.radar.play(_throws(1, duration_s=0.3)).result()
+    resumed = r.daemon.wait_for("radar_frames_resumed", 3, count=2)  # start + after silence
+    assert resumed
+
+
+def test_a_ball_during_radar_silence_tracks_coast_and_expire(rig) -> None:
+    r = rig(daemon={"radar_silence_s": 0.1})
+    # frames stop in mid-flight, with a confirmed track heading for the vehicle
+    r.radar.play(_throws(1, duration_s=0.45)).result()
+    ended = r.daemon.wait_for("manoeuvre_ended", 3)
+    assert ended and r.daemon.events("radar_silent")
+
+
+def test_killing_the_pty_mid_frame_then_replugging_recovers(rig) -> None:
+    r = rig(daemon={"reopen_backoff_min_s": 0.05})
+    frames = _throws(1, duration_s=0.3)
+    for _, data in frames[:10]:
+        r.radar.write_paced(data)
+    r.radar.write_paced(frames[10][1][:100])   # half a frame...
+    r.radar.unplug()                              # ...and the cable is pulled
+    r.daemon.wait_for("radar_port_lost", 3)
+    time.sleep(0.3)
+    r.radar.plug()                                # a new pty behind the same name
+    r.daemon.wait_for("radar_port_open", 5, count=2)
+    t0 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert r.setpoints(TYPE_MASK_ACCELERATION, t0), "no evasion after the radar came back"
+
+
+def test_a_lost_vehicle_link_stops_evasive_output_until_it_returns(rig) -> None:
+    r = rig(px4={"heartbeat_timeout_s": 0.8})
+    r.vehicle.heartbeat_enabled = False
+    r.daemon.wait_for("vehicle_link_lost", 3)
+    t0 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert not r.setpoints(TYPE_MASK_ACCELERATION, t0), "evasive output on a lost link"
+    r.vehicle.heartbeat_enabled = True
+    r.daemon.wait_for("vehicle_link_up", 3, count=2)
+    t1 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert r.setpoints(TYPE_MASK_ACCELERATION, t1)
+
+
+def test_sigterm_mid_manoeuvre_leaves_a_position_hold_not_an_acceleration(rig) -> None:
+    r = rig()
+    playback = r.radar.play(_throws(1))
+    deadline = time.monotonic() + 10
+    while not r.setpoints(TYPE_MASK_ACCELERATION) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert r.setpoints(TYPE_MASK_ACCELERATION), "no manoeuvre to interrupt"
+    assert r.daemon.stop() == 0                    # SIGTERM while evading
+    playback.result()
+    time.sleep(0.1)
+    last = r.vehicle.messages("SET_POSITION_TARGET_LOCAL_NED")[-1].msg
+    assert last.type_mask == TYPE_MASK_POSITION
+    assert r.daemon.events("stopped")
+
+
+def test_ready_after_warm_up_then_a_watchdog_fed_by_the_frame_path(rig, tmp_path) -> None:
+    import socket
+
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.settimeout(0.1)
+    r = rig(env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "400000"})
+    r.radar.play(_throws(1, duration_s=1.0)).result()
+    messages = []
+    while True:
+        try:
+            messages.append(server.recv(200).decode())
+        except TimeoutError:
+            break
+    server.close()
+    status = [m for m in messages if "READY=1" in m or "STATUS=" in m]
+    assert messages.index(next(m for m in messages if "READY=1" in m)) > 0
+    assert "STATUS=warming up" in messages[0]            # READY only after the warm-up
+    assert any("READY=1" in m for m in status)
+    pings = [m for m in messages if m == "WATCHDOG=1"]
+    assert len(pings) >= 1.0 / 0.1 * 0.8                 # every interval/4 = 0.1 s

@@ -1,0 +1,64 @@
+"""The systemd unit: systemd-analyze verify accepts it; its promises match the code."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+UNIT = Path(__file__).resolve().parents[1] / "systemd" / "doa-daemon.service"
+EXEC = "/opt/doa-daemon/venv/bin/doa-daemon"
+
+
+def _service() -> dict[str, list[str]]:
+    """The [Service] section's settings; a key may repeat (DeviceAllow, Environment)."""
+    settings: dict[str, list[str]] = {}
+    section = ""
+    for line in UNIT.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("["):
+            section = line
+        elif section == "[Service]" and line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            settings.setdefault(key, []).append(value)
+    return settings
+
+
+def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
+    if shutil.which("systemd-analyze") is None:
+        if os.environ.get("DOA_REQUIRE_SYSTEMD"):
+            pytest.fail("systemd-analyze is required here (DOA_REQUIRE_SYSTEMD) but missing")
+        pytest.skip("systemd-analyze not installed (apt install systemd)")
+    # The only change: ExecStart's binary, which verify requires to exist, is this
+    # environment's doa-daemon instead of the Pi's /opt/doa-daemon path.
+    binary = Path(sys.executable).with_name("doa-daemon")
+    if not binary.exists():
+        binary = Path("/bin/true")
+    text = UNIT.read_text()
+    assert text.count(EXEC) == 1
+    unit = tmp_path / "doa-daemon.service"
+    unit.write_text(text.replace(EXEC, str(binary)))
+    result = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
+                            text=True)
+    assert result.returncode == 0, result.stderr
+    assert "doa-daemon.service" not in result.stderr, result.stderr
+
+
+def test_unit_promises() -> None:
+    s = _service()
+    assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
+    assert s["WatchdogSec"] and s["Restart"] == ["always"]
+    assert s["User"] == ["doa"] and s["SupplementaryGroups"] == ["dialout"]
+    assert s["ProtectSystem"] == ["strict"] and s["DevicePolicy"] == ["closed"]
+    assert sorted(s["DeviceAllow"]) == ["/dev/ttyACM0 rw", "/dev/ttyACM1 rw",
+                                        "/dev/ttyAMA0 rw"]
+    assert "NUMBA_CACHE_DIR=/var/cache/doa-daemon/numba" in s["Environment"]
+    assert s["CacheDirectory"] == ["doa-daemon"]
+    # Numba writes machine code: W^X must not be enforced
+    assert s["MemoryDenyWriteExecute"] == ["no"]
+    sysusers = (UNIT.parent / "doa-daemon.sysusers.conf").read_text()
+    assert "u doa" in sysusers and "m doa dialout" in sysusers
