@@ -47,3 +47,14 @@ def test_child_processes_key_from_the_same_base(tmp_path) -> None:
     second = subprocess.run([sys.executable, "-c", code], env=env2, capture_output=True,
                             text=True, check=True).stdout.strip()
     assert second == first  # not nested
+
+
+def test_an_explicit_cache_dir_for_a_child_wins_over_the_inherited_base(tmp_path) -> None:
+    code = "import doa_daemon, os; print(os.environ['NUMBA_CACHE_DIR'])"
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "DOA_NUMBA_CACHE_BASE": str(tmp_path / "parent"),
+           "NUMBA_CACHE_DIR": str(tmp_path / "fresh")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert Path(out).parent == tmp_path / "fresh"

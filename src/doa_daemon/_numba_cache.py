@@ -46,16 +46,26 @@ def source_key() -> str:
 
 
 def configure() -> str:
-    """Point Numba at ``<base>/<source key>``; returns that directory."""
-    base = os.environ.get("DOA_NUMBA_CACHE_BASE") or os.environ.get("NUMBA_CACHE_DIR")
-    if not base:
+    """Point Numba at ``<base>/<source key>``; returns that directory.
+
+    The base is ``$NUMBA_CACHE_DIR``, unless that is already the keyed directory a
+    parent process set up (then its ``$DOA_NUMBA_CACHE_BASE``), else the user cache.
+    """
+    key = source_key()
+    inherited_base = os.environ.get("DOA_NUMBA_CACHE_BASE", "")
+    given = os.environ.get("NUMBA_CACHE_DIR", "")
+    if given and not (inherited_base and given == os.path.join(inherited_base, key)):
+        base = given
+    elif inherited_base:
+        base = inherited_base
+    else:
         xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"),
                                                                 ".cache")
         base = os.path.join(xdg, "doa-daemon", "numba")
     # Remember the base, so a child process (which inherits NUMBA_CACHE_DIR) keys
     # from the same base rather than nesting one key inside another.
     os.environ["DOA_NUMBA_CACHE_BASE"] = base
-    keyed = os.path.join(base, source_key())
+    keyed = os.path.join(base, key)
     os.environ["NUMBA_CACHE_DIR"] = keyed
     numba_config = sys.modules.get("numba.core.config")
     if numba_config is not None:  # numba imported first: its config was read already

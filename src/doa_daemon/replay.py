@@ -35,7 +35,7 @@ from doa_daemon.errors import InputError
 from doa_daemon.radar_tlv import MAGIC
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
 
-__all__ = ["ReplayResult", "replay"]
+__all__ = ["ReplayResult", "replay", "split_frames"]
 
 CONFIRMED = 2
 
@@ -103,7 +103,7 @@ class _Printer:
             print(f"{head}  {e}", file=self.out)
 
 
-def _split_frames(data: bytes) -> list[bytes]:
+def split_frames(data: bytes) -> list[bytes]:
     """Cut a raw capture before each magic word (bytes before the first stay with it)."""
     cuts = []
     i = data.find(MAGIC)
@@ -131,7 +131,7 @@ async def _replay_capture(core: Core, data: bytes, cfg: Config, speed: float,
     t0_ns = 1_000_000_000  # virtual clock starts at 1 s (0 means "never" for ego ages)
     core.set_ego(t0_ns, d.replay_hover_ned_m, (0.0, 0.0, 0.0), q)
     start = time.perf_counter()
-    for k, chunk in enumerate(_split_frames(data)):
+    for k, chunk in enumerate(split_frames(data)):
         t_ns = t0_ns + int(round((k + 1) * frame_period_s * 1e9))
         await _pace(start, (t_ns - t0_ns) / 1e9, speed)
         core.feed(chunk, t_ns)

@@ -1,0 +1,151 @@
+"""``doa-daemon bench``: the sensing-to-command compute, t_det and t_avoid, per stage.
+
+Runs the chain exactly as the service does (parser -> detection -> tracker ->
+trigger -> ACBF -> projection) on simulated throws at a hovering vehicle
+(:class:`~doa_daemon.sim.scene.ThrowScene`, different seeds), or on a capture
+given with ``--capture``, and reports every stage of the letter's Table IV with
+t_det = clustering + candidates + boxes + tracker and t_avoid = trigger + ACBF +
+projection. The letter's own figures (7.63 ms on an i7 laptop, 13.65 ms on a
+Pi 4B) are printed beside ours for scale; they are published numbers, not a run
+on this machine (``benchmarks/bench_chain.py`` runs the library peers in the
+same process for a same-run ratio).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from doa_daemon.config import Config
+
+# The pipeline (numpy, Numba) is imported inside the functions: registering the
+# command must not slow down `doa-daemon config`.
+
+__all__ = ["PAPER_TABLE_IV_MS", "add_parser", "chain_frames", "run_chain_bench"]
+
+#: The letter's Table IV: mean latency per stage [ms], laptop (N = 390) and Pi 4B (N = 20).
+PAPER_TABLE_IV_MS = {
+    "laptop": {"clustering": 5.97, "candidates": 0.38, "boxes": 0.08, "tracker": 0.58,
+               "trigger": 0.26, "acbf": 0.30, "projection": 0.06, "t_end": 7.63},
+    "pi4b": {"clustering": 6.00, "candidates": 2.50, "boxes": 0.71, "tracker": 3.13,
+             "trigger": 0.51, "acbf": 0.76, "projection": 0.04, "t_end": 13.65},
+}
+
+
+def chain_frames(throws: int, capture: str | None = None,
+                 frame_period_s: float = 0.01) -> list[tuple[float, bytes]]:
+    """(t_s, frame bytes): ``throws`` simulated throws of 2 s each, or a raw capture."""
+    from doa_daemon.sim.scene import ThrowScene, scene_frames
+
+    if capture is not None:
+        from doa_daemon.replay import split_frames
+
+        chunks = split_frames(Path(capture).read_bytes())
+        return [((k + 1) * frame_period_s, c) for k, c in enumerate(chunks)]
+    frames = []
+    for j in range(throws):
+        scene = ThrowScene(seed=j + 1)
+        for t, data in scene_frames(scene):
+            frames.append((j * scene.duration_s + t, data))
+    return frames
+
+
+def run_chain_bench(cfg: Config, frames: list[tuple[float, bytes]], repeats: int = 3,
+                    on_frame=None) -> dict[str, Any]:
+    """Run the chain ``repeats`` times over ``frames``; return the stage statistics.
+
+    ``on_frame(chain, frame, t_s)``, if given, is called after each frame of the
+    last repetition (the same-run peer comparison hooks in there).
+    """
+    import numpy as np
+
+    from doa_daemon.pipeline.chain import Chain
+    from doa_daemon.pipeline.ego import EgoState
+    from doa_daemon.radar_tlv import StreamParser
+    from doa_daemon.telemetry import LatencyStats
+
+    stats = LatencyStats()
+    t0 = time.perf_counter()
+    warm = Chain(cfg)
+    warm.warm_up()
+    warm_up_s = time.perf_counter() - t0
+    triggers = frames_run = 0
+    for rep in range(repeats):
+        parser = StreamParser.from_config(cfg.radar)
+        chain = Chain(cfg)
+        ego = EgoState()
+        ego.assign((0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 1)
+        a_nom = np.zeros(3)
+        for t_s, data in frames:
+            for frame in parser.feed(data, int(t_s * 1e9)):
+                snr = frame.snr_db if frame.has_side_info else None
+                cmd = chain.run_frame(frame.points, snr, ego, a_nom, t_s,
+                                      n_points=frame.n_points)
+                stats.record_frame(chain.stage_times, -1)
+                if rep == repeats - 1:
+                    frames_run += 1
+                    triggers += bool(cmd.triggered)
+                    if on_frame is not None:
+                        on_frame(chain, frame, t_s)
+    summary = stats.summary(window=False)
+    return {"frames": frames_run, "repeats": repeats, "triggers": triggers,
+            "warm_up_s": warm_up_s, "stages": summary}
+
+
+def format_report(result: dict[str, Any]) -> str:
+    from doa_daemon.pipeline.latency import STAGES
+
+    s = result["stages"]
+    lines = [f"{'stage':<12}{'mean us':>10}{'p50 us':>10}{'p99 us':>10}{'max us':>10}"
+             f"{'letter laptop ms':>18}{'letter Pi ms':>14}"]
+    for name in (*STAGES, "t_det", "t_avoid", "t_end"):
+        if name not in s:
+            continue
+        v = s[name]
+        lap = PAPER_TABLE_IV_MS["laptop"].get(name)
+        pi = PAPER_TABLE_IV_MS["pi4b"].get(name)
+        lines.append(f"{name:<12}{v['mean_ms'] * 1e3:>10.1f}{v['p50_ms'] * 1e3:>10.1f}"
+                     f"{v['p99_ms'] * 1e3:>10.1f}{v['max_ms'] * 1e3:>10.1f}"
+                     f"{'' if lap is None else f'{lap:.2f}':>18}"
+                     f"{'' if pi is None else f'{pi:.2f}':>14}")
+    t_end = s["t_end"]["mean_ms"]
+    lines.append(f"t_end mean {t_end * 1e3:.1f} us: {PAPER_TABLE_IV_MS['laptop']['t_end'] / t_end:.0f}x "
+                 f"below the letter's laptop, {PAPER_TABLE_IV_MS['pi4b']['t_end'] / t_end:.0f}x "
+                 f"below its Pi 4B (published figures, other machines)")
+    lines.append(f"{result['frames']} frames x {result['repeats']} repeats, "
+                 f"{result['triggers']} triggers; warm-up {result['warm_up_s']:.2f} s; "
+                 f"{platform.machine()}, Python {platform.python_version()}")
+    return "\n".join(lines)
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "bench", help="t_det and t_avoid per stage on simulated throws (or a capture)",
+        description=__doc__.split("\n\n")[1])
+    p.add_argument("--throws", type=int, default=5, help="simulated throws (2 s each)")
+    p.add_argument("--capture", metavar="FILE", help="use a raw TLV capture instead")
+    p.add_argument("--frame-period", type=float, default=None, metavar="S",
+                   help="the capture's frame period (default: radar.frame_period_s)")
+    p.add_argument("--repeats", type=int, default=3, help="passes over the frames")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="TOML configuration (default: the paper's values)")
+    p.set_defaults(handler=run_bench_command)
+    return p
+
+
+def run_bench_command(args: argparse.Namespace, cfg: Config) -> int:
+    period = args.frame_period if args.frame_period else cfg.radar.frame_period_s
+    frames = chain_frames(max(1, args.throws), args.capture, period)
+    result = run_chain_bench(cfg, frames, repeats=max(1, args.repeats))
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_report(result))
+    return 0
