@@ -17,7 +17,7 @@ import pytest
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
-from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.hil import DaemonProcess, FakeRadarCli, FakeVehicle, RadarPty, cli_done
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 READY_TIMEOUT_S = 240  # a cold Numba cache compiles everything first
@@ -215,3 +215,42 @@ def test_ready_after_warm_up_then_a_watchdog_fed_by_the_frame_path(rig, tmp_path
     assert any("READY=1" in m for m in status)
     pings = [m for m in messages if m == "WATCHDOG=1"]
     assert len(pings) >= 1.0 / 0.1 * 0.8                 # every interval/4 = 0.1 s
+
+
+PAPER_CFG = os.path.join(os.path.dirname(__file__), "..", "configs", "awr2944_paper.cfg")
+
+
+def test_the_daemon_configures_the_radar_before_it_reports_ready(rig) -> None:
+    cli = FakeRadarCli()
+    try:
+        r = rig(radar={"configure_on_start": True, "profile_cfg": PAPER_CFG,
+                       "cli_port": cli.path, "command_timeout_s": 1.0})
+        assert r.daemon.events("radar_configured")
+        assert cli.received[0] == "sensorStop" and cli.received[-1] == "sensorStart"
+        assert not r.daemon.events("radar_profile_mismatch")  # defaults = the cfg
+    finally:
+        cli.close()
+
+
+def test_a_radar_that_refuses_its_cfg_stops_the_start_with_the_line_named(tmp_path) -> None:
+    def refuse_frame(line: str):
+        if line.startswith("frameCfg"):
+            return line.encode() + b"\r\nError: Invalid usage of the CLI command\r\n"
+        return cli_done(line)
+
+    cli = FakeRadarCli(refuse_frame)
+    radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
+    radar.plug()
+    try:
+        daemon = DaemonProcess(str(tmp_path), radar.link, overrides={"radar": {
+            "configure_on_start": True, "profile_cfg": PAPER_CFG, "cli_port": cli.path,
+            "command_timeout_s": 1.0}})
+        code = daemon.proc.wait(READY_TIMEOUT_S)
+        daemon.stop()
+        out = "".join(daemon.raw_lines)
+        assert code == 2, out
+        assert "awr2944_paper.cfg:" in out and "frameCfg" in out and "refused" in out
+        assert "Traceback" not in out
+    finally:
+        cli.close()
+        radar.unplug()

@@ -12,11 +12,7 @@ import argparse
 import csv
 import dataclasses
 import json
-import os
-import select
-import threading
 import time
-import tty
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -25,6 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from doa_daemon import radar_cli as rc
+from doa_daemon.sim.hil import FakeRadarCli as FakeRadar
+from doa_daemon.sim.hil import cli_done as done
 from doa_daemon.config import Config
 from doa_daemon.errors import DoaError, InputError
 
@@ -427,52 +425,6 @@ PROMPT = rc.CLI_PROMPT.encode()
 Reply = bytes | list[bytes] | None
 
 
-def done(line: str) -> bytes:
-    return line.encode() + b"\r\nDone\r\n" + PROMPT
-
-
-class FakeRadar:
-    """A TI demo CLI on a pseudo-terminal: echoes each line, answers per ``script``."""
-
-    def __init__(self, script: Callable[[str], Reply] = done, banner: bytes = b"") -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.path = os.ttyname(self.slave)
-        self.script = script
-        self.received: list[str] = []
-        self._stop = threading.Event()
-        if banner:
-            os.write(self.master, banner)
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-
-    def _serve(self) -> None:
-        pending = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.master], [], [], 0.01)
-            if not ready:
-                continue
-            try:
-                pending += os.read(self.master, 4096)
-            except OSError:
-                return
-            while b"\n" in pending:
-                raw, pending = pending.split(b"\n", 1)
-                line = raw.decode("ascii").strip()
-                self.received.append(line)
-                reply = self.script(line)
-                for chunk in [reply] if isinstance(reply, bytes) else reply or []:
-                    os.write(self.master, chunk)
-                    if isinstance(reply, list):
-                        time.sleep(0.002)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        os.close(self.master)
-        os.close(self.slave)
-
-
 @pytest.fixture
 def radar_factory() -> Iterator[Callable[..., FakeRadar]]:
     made: list[FakeRadar] = []
@@ -588,3 +540,21 @@ def test_configure_radar_command_uses_config_defaults(radar_factory, small_cfg,
     out = capsys.readouterr().out
     assert "   2  sensorStop" in out and "   6  guiMonitor -1 1 0 0 0 0 0" in out
     assert out.endswith(f"radar configured: 4 commands acknowledged on {radar.path}\n")
+
+
+def test_config_mismatches_name_the_key_and_both_values() -> None:
+    import dataclasses
+
+    from doa_daemon.config import Config
+    from doa_daemon.radar_cli import config_mismatches, load_profile
+
+    profile = load_profile(PAPER_CFG)
+    assert config_mismatches(profile, Config()) == []   # the defaults describe the paper
+    cfg = Config()
+    cfg = dataclasses.replace(
+        cfg, detection=dataclasses.replace(cfg.detection, range_resolution_m=0.044),
+        radar=dataclasses.replace(cfg.radar, max_points=400))
+    found = config_mismatches(profile, cfg)
+    assert any(m.startswith("detection.range_resolution_m = 0.044 m") and "0.2287" in m
+               for m in found), found
+    assert any(m.startswith("radar.max_points = 400") and "at most 152" in m for m in found)

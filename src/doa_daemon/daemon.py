@@ -418,6 +418,7 @@ class Daemon:
         self.notifier.status("warming up")
         seconds = self.core.warm_up()
         self.log.info("warm_up_done", seconds=round(seconds, 3))
+        self._check_radar_profile()
         if cfg.radar.configure_on_start:
             await self._configure_radar()
         self.radar = RadarPort(cfg.radar.data_port, cfg.radar.data_baud, self._on_radar_bytes,
@@ -436,6 +437,19 @@ class Daemon:
         self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
                       timerfd=self.timer.uses_timerfd,
                       recording=str(self.recorder.path) if self.recorder else None)
+
+    def _check_radar_profile(self) -> None:
+        """Warn (once each) where the configuration does not describe the radar's cfg."""
+        path = self.cfg.radar.profile_cfg
+        if not path:
+            return
+        from doa_daemon.radar_cli import config_mismatches, load_profile
+
+        profile = load_profile(path)   # a malformed cfg is a DoaError: fail start-up
+        for problem in profile.problems:
+            self.log.warning("radar_profile_problem", cfg=path, problem=problem)
+        for mismatch in config_mismatches(profile, self.cfg):
+            self.log.warning("radar_profile_mismatch", cfg=path, mismatch=mismatch)
 
     async def _busy_poll(self) -> None:
         """Keep the loop from blocking: with a callback always ready, every select()

@@ -517,7 +517,6 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
         raise InputError(src, f"chirpCfg uses profile {profile_ids[0]}, which no profileCfg "
                          "defines", line=chirps[0].line)
     prof = profiles[-1]
-    pv = prof.values
     f_c = _positive(prof, "startFreq", src) * _GHZ
     slope = _positive(prof, "freqSlopeConst", src) * _MHZ_PER_US
     f_s = _positive(prof, "digOutSampleRate", src) * _KSPS
@@ -1015,3 +1014,39 @@ def configure_radar_command(args: argparse.Namespace, config: Config) -> int:
     count = configure_radar(port, args.file, timeout_s, baud=baud, progress=show)
     sys.stdout.write(f"radar configured: {count} commands acknowledged on {port}\n")
     return 0
+
+
+# ------------------------------------------------------- profile vs configuration
+#: Relative difference above which a config value no longer describes the radar.
+PROFILE_TOLERANCE = 0.05
+
+
+def config_mismatches(profile: RadarProfile, config: Config,
+                      tolerance: float = PROFILE_TOLERANCE) -> list[str]:
+    """Where the configuration's view of the radar disagrees with ``profile``.
+
+    Detection derives each candidate's covariance from ``detection.range_resolution_m``
+    and ``detection.velocity_resolution_mps``, and the daemon expects a frame every
+    ``radar.frame_period_s``: a radar configured otherwise makes those covariances
+    dishonest and the silence detection wrong. Also reports a point budget
+    (``radar.max_points``) that cannot leave the radar within one frame period at
+    ``radar.data_baud``. Each entry names the config key, both values and the cfg.
+    """
+    checks = (("detection.range_resolution_m", config.detection.range_resolution_m,
+               profile.range_resolution_m, "m"),
+              ("detection.velocity_resolution_mps", config.detection.velocity_resolution_mps,
+               profile.velocity_resolution_mps, "m/s"),
+              ("radar.frame_period_s", config.radar.frame_period_s, profile.frame_period_s,
+               "s"))
+    out = []
+    for key, configured, actual, unit in checks:
+        if actual > 0 and abs(configured - actual) > tolerance * actual:
+            out.append(f"{key} = {configured:g} {unit}, but {profile.source} gives "
+                       f"{actual:.4g} {unit}")
+    budget = uart_budget(profile, config.radar.max_points, config.radar.data_baud)
+    if not budget.fits:
+        out.append(f"radar.max_points = {config.radar.max_points} points take "
+                   f"{budget.transfer_s * 1e3:.2f} ms at radar.data_baud = "
+                   f"{config.radar.data_baud}, longer than the frame period "
+                   f"({profile.frame_period_s * 1e3:g} ms; at most {budget.max_points} fit)")
+    return out

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 from doa_daemon.px4.link import MavlinkCodec, mavlink
 
-__all__ = ["FakeVehicle", "PtyPlayback", "RadarPty", "ReceivedMessage", "free_udp_port"]
+__all__ = ["DaemonProcess", "FakeRadarCli", "FakeVehicle", "PtyPlayback", "RadarPty",
+           "ReceivedMessage", "cli_done", "free_udp_port"]
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
@@ -297,3 +298,61 @@ class DaemonProcess:
                 self.proc.wait(5)
         self._reader.join(timeout=5)
         return self.proc.returncode
+
+
+# ------------------------------------------------------------------ the CLI port
+def cli_done(line: str) -> bytes:
+    """What TI's demo CLI answers to an accepted line: echo, ``Done``, the prompt."""
+    from doa_daemon.radar_cli import CLI_PROMPT
+
+    return line.encode() + b"\r\nDone\r\n" + CLI_PROMPT.encode()
+
+
+class FakeRadarCli:
+    """A TI demo CLI on a pseudo-terminal: echoes each line, answers per ``script``.
+
+    ``script(line)`` returns the bytes to answer (one chunk, or a list of chunks sent
+    2 ms apart) or None for silence; ``received`` keeps every line in order.
+    """
+
+    def __init__(self, script=cli_done, banner: bytes = b"") -> None:
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.script = script
+        self.received: list[str] = []
+        self._stop = threading.Event()
+        if banner:
+            os.write(self.master, banner)
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        import select
+
+        pending = b""
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master], [], [], 0.01)
+            if not ready:
+                continue
+            try:
+                pending += os.read(self.master, 4096)
+            except OSError:
+                return
+            while b"\n" in pending:
+                raw, pending = pending.split(b"\n", 1)
+                line = raw.decode("ascii").strip()
+                self.received.append(line)
+                reply = self.script(line)
+                for chunk in [reply] if isinstance(reply, bytes) else reply or []:
+                    os.write(self.master, chunk)
+                    if isinstance(reply, list):
+                        time.sleep(0.002)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        os.close(self.master)
+        os.close(self.slave)
