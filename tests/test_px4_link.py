@@ -113,3 +113,31 @@ def test_serial_endpoint_reports_a_vanished_device() -> None:
         return errors
 
     assert asyncio.run(scenario())
+
+
+def test_loop_serial_reports_a_full_buffer_and_a_vanished_device() -> None:
+    from doa_daemon.serial_port import LoopSerial
+
+    async def scenario():
+        master, slave = os.openpty()
+        got, failed = [], []
+        port = LoopSerial(os.ttyname(slave), 921600, lambda d, t: got.append((d, t)),
+                          failed.append, time.monotonic_ns)
+        port.open(asyncio.get_running_loop())
+        os.write(master, b"abc")
+        await asyncio.sleep(0.02)
+        written = sum(port.write(b"x" * 4096) for _ in range(64))  # nobody reads master
+        os.close(master)
+        os.close(slave)
+        for _ in range(50):
+            await asyncio.sleep(0.01)
+            if failed:
+                break
+        return got, failed, written, port.is_open
+
+    got, failed, written, is_open = asyncio.run(scenario())
+    assert got and got[0][0] == b"abc"
+    assert written < 64 * 4096            # the buffer filled; write returned short, no block
+    assert failed and not is_open
+    with pytest.raises(OSError, match="/dev/absent"):
+        LoopSerial("/dev/absent", 9600, print, print, time.monotonic_ns).open(None)

@@ -23,8 +23,6 @@ output until it is back; each such transition is logged once.
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import os
 import signal
 import time
 from pathlib import Path
@@ -40,6 +38,7 @@ from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_co
 from doa_daemon.px4.vehicle import VehicleMonitor
 from doa_daemon.recording import Recorder
 from doa_daemon.sdnotify import Notifier
+from doa_daemon.serial_port import LoopSerial
 from doa_daemon.telemetry import QUANTITIES
 
 __all__ = ["Daemon", "RadarPort", "configure_logging", "run_service"]
@@ -89,91 +88,67 @@ def configure_logging(level: str = "info", json: bool = True, stream=None) -> No
 
 
 class RadarPort:
-    """The radar's data UART as a loop reader, reopened with backoff when it fails."""
+    """The radar's data UART as a loop reader, reopened with exponential backoff."""
 
     def __init__(self, device: str, baud: int, on_bytes, log, *, backoff_min_s: float,
                  backoff_max_s: float, clock_ns=time.monotonic_ns) -> None:
         self.device = device
-        self.baud = baud
+        self._port = LoopSerial(device, baud, self._bytes, self._lost, clock_ns)
         self._on_bytes = on_bytes
         self._log = log
         self._backoff_min = backoff_min_s
         self._backoff_max = backoff_max_s
         self._backoff = backoff_min_s
-        self._clock_ns = clock_ns
-        self._serial = None
-        self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._retry: asyncio.TimerHandle | None = None
         self._failing = False
-        self.is_open = False
         self.opens = 0
         self.losses = 0
         self.bytes_in = 0
+
+    @property
+    def is_open(self) -> bool:
+        return self._port.is_open
 
     def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._try_open()
 
     def _try_open(self) -> None:
-        import serial
-
         self._retry = None
         try:
-            self._serial = serial.Serial(self.device, self.baud, timeout=0, exclusive=True)
-        except (OSError, ValueError, serial.SerialException) as exc:
+            self._port.open(self._loop)
+        except OSError as exc:
             if not self._failing:
                 self._log.warning("radar_port_unavailable", device=self.device,
                                   reason=str(exc), retry_s=self._backoff)
                 self._failing = True
-            self._retry = self._loop.call_later(self._backoff, self._try_open)
-            self._backoff = min(self._backoff * 2, self._backoff_max)
+            self._schedule_retry()
             return
-        self._fd = self._serial.fileno()
-        os.set_blocking(self._fd, False)
-        self._loop.add_reader(self._fd, self._on_readable)
-        self.is_open = True
         self.opens += 1
         self._failing = False
         self._backoff = self._backoff_min
-        self._log.info("radar_port_open", device=self.device, baud=self.baud)
+        self._log.info("radar_port_open", device=self.device, baud=self._port.baud)
 
-    def _on_readable(self) -> None:
-        try:
-            data = os.read(self._fd, 1 << 16)
-        except BlockingIOError:
-            return
-        except OSError as exc:
-            self._lost(exc.strerror or str(exc))
-            return
-        if not data:
-            self._lost("end of file")
-            return
+    def _schedule_retry(self) -> None:
+        self._retry = self._loop.call_later(self._backoff, self._try_open)
+        self._backoff = min(self._backoff * 2, self._backoff_max)
+
+    def _bytes(self, data: bytes, t_ns: int) -> None:
         self.bytes_in += len(data)
-        self._on_bytes(data, self._clock_ns())
+        self._on_bytes(data, t_ns)
 
     def _lost(self, reason: str) -> None:
         self.losses += 1
         self._log.warning("radar_port_lost", device=self.device, reason=reason,
                           retry_s=self._backoff)
-        self._close()
         self._failing = True
-        self._retry = self._loop.call_later(self._backoff, self._try_open)
-
-    def _close(self) -> None:
-        if self._fd is not None:
-            self._loop.remove_reader(self._fd)
-            self._fd = None
-        if self._serial is not None:
-            with contextlib.suppress(OSError):
-                self._serial.close()
-            self._serial = None
-        self.is_open = False
+        self._schedule_retry()
 
     def stop(self) -> None:
         if self._retry is not None:
             self._retry.cancel()
-        self._close()
+        self._port.close()
 
 
 class Daemon:

@@ -17,17 +17,15 @@ that cannot complete at once is dropped and counted, never blocks the loop.
 from __future__ import annotations
 
 import asyncio
-import errno
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from doa_daemon.config import ConnectionSpec, parse_connection
+from doa_daemon.serial_port import LoopSerial
 
-__all__ = ["LinkCounters", "MavlinkCodec", "MavlinkEndpoint", "open_endpoint",
-           "parse_connection", "mavlink"]
+__all__ = ["LinkCounters", "MavlinkCodec", "MavlinkEndpoint", "mavlink", "parse_connection"]
 
 
 @dataclass
@@ -142,10 +140,9 @@ class MavlinkEndpoint:
         self.spec = spec
         self.codec = codec
         self._on_message = on_message
-        self._on_error = on_error
+        self._on_error_cb = on_error
         self._clock_ns = clock_ns
-        self._fd: int | None = None
-        self._serial = None
+        self._serial: LoopSerial | None = None
         self._udp: asyncio.DatagramTransport | None = None
         self._peer: tuple[str, int] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -155,16 +152,10 @@ class MavlinkEndpoint:
     async def open(self) -> None:
         self._loop = asyncio.get_running_loop()
         if self.spec.kind == "serial":
-            import serial  # pyserial
-
-            try:
-                self._serial = serial.Serial(self.spec.where, self.spec.number,
-                                             timeout=0, write_timeout=0, exclusive=True)
-            except (OSError, serial.SerialException) as exc:
-                raise OSError(f"{self.spec.where}: {exc}") from None
-            self._fd = self._serial.fileno()
-            os.set_blocking(self._fd, False)
-            self._loop.add_reader(self._fd, self._read_serial)
+            self._serial = LoopSerial(self.spec.where, self.spec.number,
+                                      self._deliver,
+                                      self._on_error, self._clock_ns, read_size=4096)
+            self._serial.open(self._loop)
         else:
             endpoint = self
 
@@ -188,16 +179,10 @@ class MavlinkEndpoint:
         self.is_open = True
 
     def close(self) -> None:
-        if self._fd is not None and self._loop is not None:
-            self._loop.remove_reader(self._fd)
         if self._serial is not None:
-            try:
-                self._serial.close()
-            except OSError:
-                pass
+            self._serial.close()
         if self._udp is not None:
             self._udp.close()
-        self._fd = None
         self._serial = None
         self._udp = None
         self.is_open = False
@@ -209,8 +194,11 @@ class MavlinkEndpoint:
         return self._udp.get_extra_info("sockname")
 
     # -- input -----------------------------------------------------------------------
-    def _deliver(self, data: bytes, datagram: bool = False) -> None:
-        t_ns = self._clock_ns()
+    def _on_error(self, reason: str) -> None:
+        self.is_open = False
+        self._on_error_cb(reason)
+
+    def _deliver(self, data: bytes, t_ns: int, datagram: bool = False) -> None:
         for msg in self.codec.decode(data, datagram):
             self._on_message(msg, t_ns)
 
@@ -219,24 +207,7 @@ class MavlinkEndpoint:
             self._peer = addr
         elif addr != self._peer:
             return
-        self._deliver(data, datagram=True)
-
-    def _read_serial(self) -> None:
-        try:
-            data = os.read(self._fd, 4096)
-        except BlockingIOError:
-            return
-        except OSError as exc:
-            self._fail(f"read: {exc.strerror or exc}")
-            return
-        if not data:
-            self._fail("device closed")
-            return
-        self._deliver(data)
-
-    def _fail(self, reason: str) -> None:
-        self.close()
-        self._on_error(reason)
+        self._deliver(data, self._clock_ns(), datagram=True)
 
     # -- output ----------------------------------------------------------------------
     def send(self, msg: mavlink.MAVLink_message) -> bool:
@@ -250,30 +221,8 @@ class MavlinkEndpoint:
             self._udp.sendto(buf, self._peer if self.spec.kind == "udpin" else None)
             counters.bytes_out += len(buf)
             return True
-        if self._fd is None:
-            counters.writes_dropped += 1
-            return False
-        try:
-            n = os.write(self._fd, buf)
-        except BlockingIOError:
-            counters.writes_dropped += 1
-            return False
-        except OSError as exc:
-            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                counters.writes_dropped += 1
-                return False
-            self._fail(f"write: {exc.strerror or exc}")
-            return False
-        if n < len(buf):  # partial write of a tty: the rest is lost, count the message
+        n = self._serial.write(buf) if self._serial is not None else 0
+        if n < len(buf):  # a full buffer or a failed device: the message is lost, counted
             counters.writes_dropped += 1
         counters.bytes_out += n
-        return True
-
-
-async def open_endpoint(connection: str, codec: MavlinkCodec, on_message, on_error,
-                        clock_ns) -> MavlinkEndpoint:
-    """Parse ``connection``, open it on the running loop, return the endpoint."""
-    endpoint = MavlinkEndpoint(parse_connection(connection), codec, on_message, on_error,
-                               clock_ns)
-    await endpoint.open()
-    return endpoint
+        return n == len(buf)
