@@ -74,3 +74,31 @@ def test_cli_replay_and_errors(tmp_path, capsys) -> None:
     assert "absent.bin: no such file" in capsys.readouterr().err
     with pytest.raises(InputError):
         replay(Config(), tmp_path)
+
+
+def test_replay_can_drive_a_vehicle_over_mavlink(tmp_path) -> None:
+    import socket
+
+    from doa_daemon.px4.link import MavlinkCodec
+    from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
+
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(0.5)
+    port = peer.getsockname()[1]
+    result = replay(Config(), SAMPLE_PATH, out=io.StringIO(), quiet=True,
+                    mavlink=f"udpout:127.0.0.1:{port}")
+    codec = MavlinkCodec(1, 1)
+    msgs = []
+    while True:
+        try:
+            msgs += codec.decode(peer.recv(4096), datagram=True)
+        except TimeoutError:
+            break
+    peer.close()
+    setpoints = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(setpoints) == result.frames == 200
+    accel = [m for m in setpoints if m.type_mask == TYPE_MASK_ACCELERATION]
+    assert accel and all(m.type_mask in (TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION)
+                         for m in setpoints)
+    assert sum(d[1] for d in result.decisions) == len(accel)   # one per active frame

@@ -46,7 +46,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     configure_logging("warning", json=False, stream=sys.stderr)
     result = replay(cfg, args.replay, speed=args.speed, frame_period_s=args.frame_period,
                     record_dir=args.record, quiet=args.quiet,
-                    use_recorded_config=args.config is None)
+                    use_recorded_config=args.config is None, mavlink=args.mavlink)
     return 1 if result.mismatches else 0
 
 
@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "radar.frame_period_s)")
     parser.add_argument("--record", metavar="DIR", default=None,
                         help="write a msgpack recording of the run into DIR")
+    parser.add_argument("--mavlink", metavar="CONNECTION", default=None,
+                        help="replay: send each frame's setpoint there (e.g. "
+                             "udpout:127.0.0.1:14580 for PX4 SITL)")
     parser.add_argument("--quiet", action="store_true",
                         help="replay: print only the summary and the latency table")
     parser.set_defaults(func=_cmd_run)

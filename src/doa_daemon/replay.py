@@ -10,8 +10,11 @@ Two kinds of input, told apart by their first bytes:
   recorded order with its recorded time, under the recorded configuration, so the
   commands come out bit for bit as they did; replay checks that and says so.
 
-``--speed 1`` paces the input at recorded timing, ``--speed 0`` runs as fast as
-possible; the pipeline's times are the recorded (virtual) ones either way, so the
+``--mavlink CONNECTION`` sends each frame's command as it happens (the
+acceleration-only setpoint while a manoeuvre is in force, otherwise the nominal
+position setpoint, plus a HEARTBEAT a second), to drive PX4 SITL or a ground
+station from a capture. ``--speed 1`` paces the input at recorded timing,
+``--speed 0`` runs as fast as possible; the pipeline's times are the recorded (virtual) ones either way, so the
 decisions do not depend on the pacing. Tracks, triggers and commands are printed
 as they happen, a latency table at the end.
 """
@@ -60,11 +63,52 @@ def _decision_key(accel, active, triggered) -> tuple:
     return (struct.pack("<3d", *map(float, accel)), bool(active), bool(triggered))
 
 
+class _MavlinkOutput:
+    """Replay's optional MAVLink output: one setpoint per processed frame."""
+
+    def __init__(self, cfg: Config, connection: str) -> None:
+        from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, parse_connection
+
+        px4 = cfg.px4
+        self.cfg = cfg
+        self.codec = MavlinkCodec(px4.source_system, px4.source_component)
+        self.endpoint = MavlinkEndpoint(parse_connection(connection, "--mavlink"), self.codec,
+                                        lambda msg, t: None, lambda reason: None,
+                                        time.monotonic_ns)
+        self.sent = 0
+        self._last_heartbeat = 0.0
+
+    async def open(self) -> None:
+        await self.endpoint.open()
+
+    def send(self, core: Core, cmd, t_ns: int) -> None:
+        from doa_daemon.px4 import messages
+
+        px4 = self.cfg.px4
+        ms = t_ns // 1_000_000
+        if cmd.active:
+            msg = messages.acceleration_setpoint(ms, px4.target_system, px4.target_component,
+                                                 cmd.accel_ned_mps2)
+        else:
+            msg = messages.position_setpoint(ms, px4.target_system, px4.target_component,
+                                             core.nominal.pos_sp_ned_m, core.nominal.yaw_sp_rad)
+        self.sent += self.endpoint.send(msg)
+        now = time.monotonic()
+        if now - self._last_heartbeat >= 1.0:
+            self.endpoint.send(messages.heartbeat())
+            self._last_heartbeat = now
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+
 class _Printer:
     """Prints track births and deaths, triggers and commands as they happen."""
 
-    def __init__(self, out: TextIO, t0_ns: int, quiet: bool) -> None:
+    def __init__(self, out: TextIO, t0_ns: int, quiet: bool,
+                 mavlink: _MavlinkOutput | None = None) -> None:
         self.out = out
+        self.mavlink = mavlink
         self.t0_ns = t0_ns
         self.quiet = quiet
         self.known: set[int] = set()
@@ -73,6 +117,8 @@ class _Printer:
 
     def on_decision(self, core: Core, frame, cmd, t_ns: int) -> None:
         self.decisions.append(_decision_key(cmd.accel_ned_mps2, cmd.active, cmd.triggered))
+        if self.mavlink is not None:
+            self.mavlink.send(core, cmd, t_ns)
         if self.quiet:
             return
         t = (t_ns - self.t0_ns) / 1e9
@@ -123,6 +169,17 @@ async def _pace(start_wall: float, virtual_s: float, speed: float) -> None:
             await asyncio.sleep(delay)
 
 
+async def _with_output(mavlink: _MavlinkOutput | None, run) -> None:
+    """Open the optional MAVLink output on this loop, run the replay, close it here."""
+    if mavlink is not None:
+        await mavlink.open()
+    try:
+        await run
+    finally:
+        if mavlink is not None:
+            mavlink.close()
+
+
 async def _replay_capture(core: Core, data: bytes, cfg: Config, speed: float,
                           frame_period_s: float) -> None:
     d = cfg.daemon
@@ -162,7 +219,7 @@ async def _replay_recording(core: Core, records, speed: float) -> None:
 def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
            frame_period_s: float | None = None, record_dir: str | None = None,
            out: TextIO | None = None, quiet: bool = False,
-           use_recorded_config: bool = True) -> ReplayResult:
+           use_recorded_config: bool = True, mavlink: str | None = None) -> ReplayResult:
     """Run the frame path on ``path``; print events and the latency table to ``out``."""
     out = out or sys.stdout
     source = str(path)
@@ -181,26 +238,29 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         stamp = time.strftime("%Y%m%dT%H%M%S")
         recorder = Recorder(Path(record_dir) / f"replay-{Path(source).stem}-{stamp}.rec",
                             to_toml(cfg))
-    printer = _Printer(out, 0, quiet)
+    output = _MavlinkOutput(cfg, mavlink) if mavlink else None
+    printer = _Printer(out, 0, quiet, output)
     core = Core(cfg, recorder=recorder, observer=printer, live_clock=False)
     core.warm_up()
     period = frame_period_s if frame_period_s is not None else cfg.radar.frame_period_s
     result = ReplayResult(source, kind)
     print(f"replay {source}: {kind}, frame period {period * 1e3:.1f} ms, "
-          f"speed {'as fast as possible' if speed <= 0 else f'{speed:g}x'}", file=out)
+          f"speed {'as fast as possible' if speed <= 0 else f'{speed:g}x'}"
+          + (f", MAVLink to {mavlink}" if mavlink else ""), file=out)
     t0 = time.perf_counter()
     try:
         if kind == "capture":
             printer.t0_ns = 1_000_000_000
             data = Path(path).read_bytes()
-            asyncio.run(_replay_capture(core, data, cfg, speed, period))
+            asyncio.run(_with_output(output, _replay_capture(core, data, cfg, speed, period)))
         else:
             first = next((r[1] for r in records if r[0] in ("raw", "ego")), 0)
             printer.t0_ns = first
-            asyncio.run(_replay_recording(core, records, speed))
+            asyncio.run(_with_output(output, _replay_recording(core, records, speed)))
     finally:
         if recorder is not None:
             recorder.close()
+
     result.wall_s = time.perf_counter() - t0
     result.frames, result.coasts, result.triggers = core.frames, core.coasts, core.triggers
     result.decisions = printer.decisions
