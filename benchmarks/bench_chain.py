@@ -26,7 +26,6 @@ import statistics
 import sys
 import time
 
-import numpy as np
 
 from benchmarks._harness import write_result
 from doa_daemon.bench import PAPER_TABLE_IV_MS, chain_frames, run_chain_bench

@@ -8,10 +8,12 @@
   symlink (the daemon opens the link, so a "replugged" radar is a new pty behind the
   same name). A pty moves bytes instantly, so :meth:`RadarPty.write_paced` paces
   them at the configured baud (10 bits per byte, 8N1) and returns the CLOCK_REALTIME
-  time at which the frame's last byte was written. For latency measurements
-  :meth:`RadarPty.play` writes a whole frame schedule from a forked child process:
-  a writer thread sharing a GIL with the vehicle's threads would take its
-  "last byte written" timestamp up to a GIL switch interval (5 ms) late.
+  time at which the frame's last byte was written, read just *before* the final
+  write (the reader may preempt the writer as soon as the bytes are in). For
+  latency measurements :meth:`RadarPty.play` writes a frame schedule from a
+  process of its own (``sim/pty_writer.py``, started with fork+exec and the pty's
+  fd): a thread would share the GIL with the vehicle's threads, which can delay
+  it between its timestamp and its write.
 
 The vehicle runs in threads of the test or benchmark process; the daemon is a
 subprocess.
@@ -19,7 +21,6 @@ subprocess.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import socket
 import struct
@@ -28,6 +29,7 @@ import time
 from dataclasses import dataclass
 
 from doa_daemon.px4.link import MavlinkCodec, mavlink
+from doa_daemon.sim.pty_writer import encode_schedule, write_frame
 
 __all__ = ["DaemonProcess", "FakeRadarCli", "FakeVehicle", "PtyPlayback", "RadarPty",
            "ReceivedMessage", "cli_done", "free_udp_port"]
@@ -163,68 +165,45 @@ class RadarPty:
             os.close(self.master)
             self.master = None
 
-    def write_paced(self, data: bytes, chunk: int = 256) -> int:
-        """Write ``data`` at the baud rate; returns the realtime of the last byte.
-
-        Bytes go out in ``chunk``-byte writes, each when the line would have
-        delivered its last byte (sleeping, not spinning, between writes). The time
-        returned is read just *before* the final write: the reader may preempt the
-        writer as soon as the bytes are in, so a time read after the write could
-        postdate the daemon's answer. (It overstates latency by one write call.)
-        """
-        bytes_per_s = self.baud / 10.0
-        t0 = time.monotonic()
-        offset = 0
-        t_last = 0
-        while offset < len(data):
-            piece = data[offset:offset + chunk]
-            delay = t0 + (offset + len(piece)) / bytes_per_s - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            t_last = time.time_ns()
-            try:
-                written = os.write(self.master, piece)
-            except BlockingIOError:        # the reader is gone: the bytes are lost
-                written = 0
-            self.bytes_dropped += len(piece) - written
-            offset += len(piece)
+    def write_paced(self, data: bytes) -> int:
+        """Write ``data`` at the baud rate from this thread; the realtime of the last byte."""
+        t_last, dropped = write_frame(self.master, data, self.baud)
+        self.bytes_dropped += dropped
         return t_last
 
     def play(self, frames: list[tuple[float, bytes]]) -> PtyPlayback:
-        """Write ``frames`` ((t_s, bytes), t_s from now) from a forked child process."""
+        """Write ``frames`` ((t_s, bytes), t_s from the writer's start) from a process."""
         return PtyPlayback(self, frames)
 
 
 class PtyPlayback:
-    """A frame schedule written by a child process; :meth:`result` gives, per frame,
-    the CLOCK_REALTIME ns of its last byte (waits for the child)."""
+    """A frame schedule written by ``sim/pty_writer.py`` in a process of its own;
+    :meth:`result` gives, per frame, the CLOCK_REALTIME ns of its last byte."""
 
     def __init__(self, pty: RadarPty, frames: list[tuple[float, bytes]]) -> None:
-        ctx = multiprocessing.get_context("fork")
-        self._recv, send = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_play, args=(pty, frames, send), daemon=True)
-        self._proc.start()
-        send.close()
+        import subprocess
+        import sys
 
-    def result(self, timeout_s: float = 120.0) -> list[int]:
-        if not self._recv.poll(timeout_s):
-            self._proc.kill()
-            raise TimeoutError("the pty writer did not finish")
-        times = self._recv.recv()
-        self._proc.join(timeout=5)
+        self._pty = pty
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "doa_daemon.sim.pty_writer", str(pty.master), str(pty.baud)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(pty.master,))
+        self._proc.stdin.write(encode_schedule(frames))
+        self._proc.stdin.close()
+
+    def result(self) -> list[int]:
+        # Read to EOF first (a full pipe would stall the writer), then reap it. Its
+        # writes never block, so it always finishes its schedule.
+        out = self._proc.stdout.read()
+        self._proc.stdout.close()
+        if self._proc.wait() != 0:
+            raise RuntimeError(f"the pty writer failed (exit {self._proc.returncode})")
+        times = []
+        for line in out.decode().splitlines():
+            t_last, dropped = line.split()
+            times.append(int(t_last))
+            self._pty.bytes_dropped += int(dropped)
         return times
-
-
-def _play(pty: RadarPty, frames: list[tuple[float, bytes]], send) -> None:
-    start = time.monotonic()
-    times = []
-    for t_s, data in frames:
-        delay = start + t_s - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        times.append(pty.write_paced(data))
-    send.send(times)
-    send.close()
 
 
 class DaemonProcess:
