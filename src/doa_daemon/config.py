@@ -87,8 +87,9 @@ class RadarConfig:
     frame_period_s: float = param(0.010, "radar frame period T_f (paper IV-A: 10 ms)",
                                   unit="s", gt=0)
     sdk1_velocity_resolution_mps: float = param(
-        0.295, "Doppler bin width used to turn SDK 1.x Q-format dopplerIdx into m/s "
-        "(the paper profile's delta-v)", unit="m/s", gt=0)
+        0.295, "SDK 1.x radars only: m/s per dopplerIdx step of their Q-format points, "
+        "the Doppler FFT bin of that radar's profile (`doa-daemon radar-profile` prints "
+        "it as 'Doppler FFT bin'; it is not the letter's delta-v)", unit="m/s", gt=0)
     frame_slots: int = param(4, "frames the data-port parser keeps valid at once (a ring of "
                              "preallocated frames; a frame is overwritten after this many "
                              "newer ones)", ge=1, le=64)
