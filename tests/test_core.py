@@ -76,3 +76,20 @@ def test_coasting_without_frames_expires_the_tracks() -> None:
         core.coast(2_000_000_000 + k * 10_000_000)
     assert confirmed >= 0 and int((core.chain.tracks.status > 0).sum()) == 0
     assert core.coasts == Config().tracker.delete_misses + 1
+
+
+def test_nothing_is_placed_in_ned_or_anchored_before_the_first_ego_sample() -> None:
+    """Frames (and coasting steps) before PX4's first pose are counted and skipped:
+    anchoring the nominal path at an unknown (zero) pose pulled the vehicle to the
+    origin at 5 m/s^2."""
+    sink = _Sink()
+    core = Core(CFG, sink=sink, live_clock=False)
+    data = SAMPLE_PATH.read_bytes()
+    core.coast(500_000_000)
+    core.feed(data[:20_000], 1_000_000_000)
+    assert core.frames == 0 and core.steps_without_ego >= 2
+    assert not core.nominal.anchored and not sink.sent
+    core.set_ego(2_000_000_000, (0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    core.feed(data[20_000:], 2_000_000_000 + 20_000 * NS_PER_BYTE)
+    assert core.frames > 0 and core.nominal.anchored
+    np.testing.assert_allclose(core.nominal.pos_sp_ned_m, (0.0, 0.0, -1.5))

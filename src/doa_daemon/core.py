@@ -25,14 +25,13 @@ from doa_daemon.config import Config
 from doa_daemon.pipeline.avoidance import AvoidanceCommand
 from doa_daemon.pipeline.chain import Chain
 from doa_daemon.pipeline.ego import EgoState
+from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.px4.nominal import NominalController
 from doa_daemon.radar_tlv import Frame, StreamParser
 from doa_daemon.recording import Recorder
 from doa_daemon.telemetry import LatencyStats
 
 __all__ = ["CommandSink", "Core", "FrameObserver"]
-
-CONFIRMED = 2
 
 
 class CommandSink(Protocol):
@@ -80,6 +79,7 @@ class Core:
         self.coasts = 0
         self.triggers = 0
         self.commands_sent = 0
+        self.steps_without_ego = 0   # frames and coasts before the first ego sample
 
     # -- set-up ---------------------------------------------------------------------
     def warm_up(self) -> float:
@@ -116,9 +116,10 @@ class Core:
 
             t_k = t_read - (bytes fed - end_k) * 10 / baud        (8N1: 10 bits a byte),
 
-        kept strictly increasing. So frames that arrive together keep their true
-        spacing (the tracker needs a real dt), and the times do not depend on how
-        the kernel happened to chunk the bytes.
+        and never before the previous step (frame or coast), so the tracker's time
+        only moves forward. Frames that arrive together keep their true spacing
+        (the tracker needs a real dt), and the times do not depend on how the
+        kernel happened to chunk the bytes.
         """
         if self.recorder is not None:
             self.recorder.raw(t_ns, data)
@@ -127,7 +128,7 @@ class Core:
         for frame in self.parser.feed(data, t_ns):
             behind = self._bytes_fed - (frame.stream_offset + frame.total_packet_len)
             t_frame = t_ns - max(0, behind) * self._wire_ns_per_byte_x1000 // 1000
-            frame.arrival_ns = max(t_frame, self.last_frame_ns + 1)
+            frame.arrival_ns = max(t_frame, self.last_step_ns + 1)
             self._step(frame, frame.arrival_ns)
             n += 1
         return n
@@ -141,6 +142,11 @@ class Core:
 
     # -- the frame path -------------------------------------------------------------
     def _step(self, frame: Frame | None, t_ns: int) -> None:
+        if not self.ego.known:
+            # No pose yet (PX4 has not spoken): a frame cannot be placed in NED and
+            # the nominal path has nowhere to start. Count it; do not guess.
+            self.steps_without_ego += 1
+            return
         start_ns = self.clock_ns()
         t_s = t_ns * 1e-9
         if not self.nominal.anchored:
@@ -190,7 +196,7 @@ class Core:
                      cmd.obstacle_id)
         tr = self.chain.tracks
         rows = [[int(tr.track_id[i]), *map(float, tr.pos[i]), *map(float, tr.vel[i])]
-                for i in np.flatnonzero(tr.status == CONFIRMED)]
+                for i in np.flatnonzero(tr.status == STATUS_CONFIRMED)]
         if rows:
             rec.tracks(t_ns, rows)
         rec.latency(t_ns, [int(v) for v in self.chain.stage_times.ns], t_cm)

@@ -35,12 +35,11 @@ import numpy as np
 from doa_daemon.config import Config, config_from_mapping, to_toml
 from doa_daemon.core import Core
 from doa_daemon.errors import InputError
+from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.radar_tlv import MAGIC
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
 
 __all__ = ["ReplayResult", "replay", "split_frames"]
-
-CONFIRMED = 2
 
 
 @dataclass
@@ -125,7 +124,8 @@ class _Printer:
         head = (f"{t:9.3f} s  frame {frame.frame_number:>6} {frame.n_points:>4} pts"
                 if frame is not None else f"{t:9.3f} s  (no frame: coasting)      ")
         tr = core.chain.tracks
-        confirmed = {int(tr.track_id[i]): i for i in np.flatnonzero(tr.status == CONFIRMED)}
+        confirmed = {int(tr.track_id[i]): i
+                     for i in np.flatnonzero(tr.status == STATUS_CONFIRMED)}
         events = []
         for tid in sorted(set(confirmed) - self.known):
             i = confirmed[tid]

@@ -53,6 +53,11 @@ class EgoState:
         self.q_ned_from_body[:] = q
         self.pos_t_ns = self.att_t_ns = t_ns
 
+    @property
+    def known(self) -> bool:
+        """Both a position and an attitude sample have arrived."""
+        return self.pos_t_ns != 0 and self.att_t_ns != 0
+
     def age_ns(self, now_ns: int) -> int:
         """Age of the older of the two samples (a huge number if either is missing)."""
         if self.pos_t_ns == 0 or self.att_t_ns == 0:

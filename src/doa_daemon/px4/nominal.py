@@ -80,9 +80,13 @@ class NominalController:
         self.vel_sp_ned_mps[:] = direction * self.cfg.cruise_speed_mps
 
     def update(self, ego: EgoState, t_s: float) -> None:
-        """Setpoint at ``t_s`` and a_nom = sat(kp (p_sp - p) + kd (v_sp - v))."""
+        """Setpoint at ``t_s`` and a_nom = sat(kp (p_sp - p) + kd (v_sp - v)).
+
+        Before :meth:`anchor` there is no path to pull towards: a_nom = 0.
+        """
         if not self.anchored:
-            self.anchor(ego, t_s)
+            self.accel_nominal_ned_mps2[:] = 0.0
+            return
         self.setpoint_at(t_s)
         cfg = self.cfg
         a = self.accel_nominal_ned_mps2
