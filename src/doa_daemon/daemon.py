@@ -23,6 +23,8 @@ output until it is back; each such transition is logged once.
 from __future__ import annotations
 
 import asyncio
+import gc
+import os
 import signal
 import time
 from pathlib import Path
@@ -41,7 +43,7 @@ from doa_daemon.sdnotify import Notifier
 from doa_daemon.serial_port import LoopSerial
 from doa_daemon.telemetry import QUANTITIES
 
-__all__ = ["Daemon", "RadarPort", "configure_logging", "run_service"]
+__all__ = ["Daemon", "GcWatch", "RadarPort", "configure_logging", "run_service"]
 
 
 class _Guard:
@@ -151,6 +153,43 @@ class RadarPort:
         self._port.close()
 
 
+class GcWatch:
+    """Freeze the start-up heap out of the collector, and time every collection.
+
+    After the Numba warm-up the heap holds some 170,000 objects (Numba, llvmlite,
+    numpy, pymavlink); a full (generation 2) collection walks them all and took
+    84 ms here: the loop, the frame path and the 200 Hz stream stall that long.
+    ``gc.freeze()`` moves them to a permanent generation that collections skip,
+    so a later collection only walks objects created since. The pauses that remain
+    are timed (``gc.callbacks``) and reported in the latency log.
+    """
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.max_pause_ns = 0
+        self.pauses_over_1ms = 0
+        self._start_ns = 0
+
+    def freeze_startup_heap(self) -> int:
+        gc.collect()
+        gc.freeze()
+        gc.callbacks.append(self._callback)
+        return gc.get_freeze_count()
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._start_ns = time.perf_counter_ns()
+            return
+        pause = time.perf_counter_ns() - self._start_ns
+        self.collections += 1
+        self.max_pause_ns = max(self.max_pause_ns, pause)
+        self.pauses_over_1ms += pause > 1_000_000
+
+    def close(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+
 class Daemon:
     """Wires the radar port, the core, the PX4 link and the 200 Hz publisher."""
 
@@ -177,6 +216,8 @@ class Daemon:
         self._last_heartbeat_ns = 0
         self._last_telemetry_ns = 0
         self._tel_row = -1
+        self._tick_late_max_ns = 0     # setpoint sent this long after its deadline
+        self._ticks_late_0p5ms = 0     # (both per telemetry period)
         self._tel_summary: dict[str, dict[str, float]] = {}
         self._last_mode_request_ns = 0
         self._last_watchdog_ns = 0
@@ -188,6 +229,7 @@ class Daemon:
         self.setpoints_sent = 0
         self.evasive_suppressed = 0
         self.guard = _Guard(self.log)
+        self.gc_watch = GcWatch()
 
     # -- the command sink (called from the frame path) ------------------------------
     def _output_allowed(self, now_ns: int) -> bool:
@@ -202,6 +244,9 @@ class Daemon:
         if not self._output_allowed(time.monotonic_ns()):
             self.evasive_suppressed += 1
             return False
+        return self._send_acceleration(accel_ned_mps2, stamp_ns)
+
+    def _send_acceleration(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
         px4 = self.cfg.px4
         sent = self.endpoint.send(messages.acceleration_setpoint(
             self._boot_ms(stamp_ns), px4.target_system, px4.target_component,
@@ -297,11 +342,13 @@ class Daemon:
         self._check_radar(now)
         if self.endpoint is not None:
             if core.evasive_active and self._output_allowed(now):
-                self.setpoints_sent += self.endpoint.send(messages.acceleration_setpoint(
-                    self._boot_ms(core.evasive_stamp_ns), px4.target_system,
-                    px4.target_component, core.evasive_accel))
+                self._send_acceleration(core.evasive_accel, core.evasive_stamp_ns)
             else:
                 self._send_nominal(deadline_ns)
+            late = time.monotonic_ns() - deadline_ns
+            if late > self._tick_late_max_ns:
+                self._tick_late_max_ns = late
+            self._ticks_late_0p5ms += late > 500_000
             if self._stream_start_ns == 0:
                 self._stream_start_ns = now
             self._periodic(now)
@@ -319,7 +366,8 @@ class Daemon:
         if silent and not self._radar_silent:
             self._radar_silent = True
             self.log.warning("radar_silent", silent_s=round((now - reference) / 1e9, 3),
-                             frames=core.frames, port_open=bool(self.radar and self.radar.is_open),
+                             frames=core.frames,
+                             port_open=bool(self.radar and self.radar.is_open),
                              bytes_in=self.radar.bytes_in if self.radar else 0,
                              hint=self._silence_hint())
         elif not silent and self._radar_silent:
@@ -329,12 +377,12 @@ class Daemon:
             core.coast(now)
 
     def _silence_hint(self) -> str:
-        p = self.core.parser.counters
-        if self.radar is not None and self.radar.bytes_in and not self.core.frames:
+        bytes_in = self.radar.bytes_in if self.radar is not None else 0
+        if bytes_in == 0:
+            return "no bytes: is the radar powered, configured and sensorStart sent?"
+        if not self.core.frames:
             return ("bytes arrive but no frame parses: is radar.data_baud right and is "
                     "this the data port, not the CLI port?")
-        if p.bytes_in == 0:
-            return "no bytes: is the radar powered, configured and sensorStart sent?"
         return "frames stopped"
 
     def _periodic(self, now: int) -> None:
@@ -381,18 +429,25 @@ class Daemon:
         self._tel_row = -1
         p, c = self.core.parser.counters, self.codec.counters
         self.log.info("latency", window=self._tel_summary, frames=self.core.frames,
+                      steps_without_ego=self.core.steps_without_ego,
                       coasts=self.core.coasts, triggers=self.core.triggers,
                       setpoints=self.setpoints_sent, tick_overruns=self.timer.overruns,
+                      tick_late_max_ms=round(self._tick_late_max_ns / 1e6, 3),
+                      ticks_late_over_0p5ms=self._ticks_late_0p5ms,
                       parser_dropped=dict(p.dropped), bytes_skipped=p.bytes_skipped,
                       mavlink_bad_bytes=c.bad_bytes, internal_errors=dict(self.guard.errors),
+                      gc_max_pause_ms=round(self.gc_watch.max_pause_ns / 1e6, 3),
+                      gc_pauses_over_1ms=self.gc_watch.pauses_over_1ms,
                       writes_dropped=c.writes_dropped)
+        self._tick_late_max_ns = self._ticks_late_0p5ms = 0
 
     # -- life cycle -------------------------------------------------------------------
     async def start(self) -> None:
         cfg = self.cfg
         self.notifier.status("warming up")
         seconds = self.core.warm_up()
-        self.log.info("warm_up_done", seconds=round(seconds, 3))
+        frozen = self.gc_watch.freeze_startup_heap()
+        self.log.info("warm_up_done", seconds=round(seconds, 3), gc_frozen_objects=frozen)
         self._check_radar_profile()
         if cfg.radar.configure_on_start:
             await self._configure_radar()
@@ -428,8 +483,15 @@ class Daemon:
 
     async def _busy_poll(self) -> None:
         """Keep the loop from blocking: with a callback always ready, every select()
-        runs with a zero timeout, so fd events are seen the moment they occur."""
+        runs with a zero timeout, so fd events are seen the moment they occur.
+
+        Each pass also yields the CPU (``sched_yield``) to whatever else is runnable
+        on this core: kernel work the daemon depends on (the softirq thread that
+        delivers its UDP datagrams, the tty layer's workers) would otherwise wait
+        for the scheduler tick, several ms, behind a process that never sleeps."""
+        yield_cpu = getattr(os, "sched_yield", lambda: None)
         while not self._stop.is_set():
+            yield_cpu()
             await asyncio.sleep(0)
 
     async def _configure_radar(self) -> None:
@@ -472,6 +534,7 @@ class Daemon:
             self.radar.stop()
         if self.recorder is not None:
             self.recorder.close()
+        self.gc_watch.close()
         self.log.info("stopped", frames=self.core.frames, triggers=self.core.triggers,
                       setpoints=self.setpoints_sent)
 
