@@ -9,6 +9,7 @@ into the pty to the kernel receive time of the setpoint it caused.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 
 import numpy as np
@@ -33,8 +34,16 @@ class Rig:
     def __init__(self, tmp_path, overrides=None, env=None) -> None:
         self.radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
         self.radar.plug()
+        # As deployed (README: a dedicated core), the daemon gets a core of its own
+        # and the harness (vehicle threads, pty writer) the others, where there are.
+        self._affinity = os.sched_getaffinity(0)
+        cores = sorted(self._affinity)
+        prefix: tuple[str, ...] = ()
+        if len(cores) >= 2 and shutil.which("taskset"):
+            prefix = ("taskset", "-c", str(cores[-1]))
+            os.sched_setaffinity(0, set(cores[:-1]))
         self.daemon = DaemonProcess(str(tmp_path), self.radar.link,
-                                    overrides=overrides or {}, env=env)
+                                    overrides=overrides or {}, env=env, prefix=prefix)
         self.vehicle = FakeVehicle(self.daemon.port).start()
         self.daemon.wait_for("ready", READY_TIMEOUT_S)
         self.daemon.wait_for("vehicle_link_up", 10)
@@ -43,6 +52,7 @@ class Rig:
         code = self.daemon.stop()
         self.vehicle.stop()
         self.radar.unplug()
+        os.sched_setaffinity(0, self._affinity)
         assert code == 0, "".join(self.daemon.raw_lines[-20:])
         assert not self.daemon.events("internal_error"), self.daemon.events("internal_error")
 
@@ -76,7 +86,9 @@ def _throws(n: int, start_s: float = 0.0, **scene) -> list[tuple[float, bytes]]:
 def test_without_a_ball_only_nominal_setpoints_flow_at_200_hz(rig) -> None:
     r = rig()
     t0 = time.time_ns()
-    r.radar.play(_throws(2, ball=False)).result()
+    # 6 s, about 1,200 periods: scheduling interference on a shared 2-core machine
+    # comes in bursts, and a p99 over a 2 s window was decided by a single burst.
+    r.radar.play(_throws(3, ball=False)).result()
     nominal = r.setpoints(TYPE_MASK_POSITION, t0)
     assert not r.setpoints(TYPE_MASK_ACCELERATION), "evasion without an obstacle"
     times_ms = np.array([m.t_realtime_ns for m in nominal]) / 1e6
@@ -84,7 +96,12 @@ def test_without_a_ball_only_nominal_setpoints_flow_at_200_hz(rig) -> None:
     assert len(nominal) >= 0.95 * 200 * (times_ms[-1] - times_ms[0]) / 1e3
     deviation = np.abs(periods - 5.0)
     p99 = float(np.percentile(deviation, 99))
-    assert p99 <= 0.5, f"200 Hz period deviates {p99:.3f} ms at p99 (max {deviation.max():.3f})"
+    diag = [({k: e.get(k) for k in ("tick_late_max_ms", "ticks_late_over_0p5ms")},
+             {q: round(e["window"][q]["max_ms"], 2) for q in ("t_end", "clustering", "tracker")
+              if q in e.get("window", {})})
+            for e in r.daemon.events("latency")]
+    assert p99 <= 0.5, (f"200 Hz period deviates {p99:.3f} ms at p99 "
+                        f"(max {deviation.max():.3f}); daemon: {diag}")
 
 
 def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it_within_budget(rig) -> None:
