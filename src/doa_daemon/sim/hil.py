@@ -232,8 +232,15 @@ class DaemonProcess:
             f.write(to_toml(self.config))
         self.lines: list[dict] = []
         self.raw_lines: list[str] = []
+        # The daemon busy-polls a core: if the test process dies (killed, Ctrl-C,
+        # a broken pipe) before its teardown, the daemon must die with it.
+        import shutil
+
+        orphan_guard = (("setpriv", "--pdeathsig", "TERM") if shutil.which("setpriv")
+                        else ())
         self.proc = subprocess.Popen(
-            [*prefix, sys.executable, "-m", "doa_daemon", "--config", self.config_path],
+            [*orphan_guard, *prefix, sys.executable, "-m", "doa_daemon", "--config",
+             self.config_path],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             env={**os.environ, **(env or {})})
         self._reader = threading.Thread(target=self._read, daemon=True)
