@@ -410,8 +410,8 @@ class DaemonConfig:
                                unit="s", ge=0, lt=0.004)
     busy_poll: bool = param(True, "never sleep in the event loop: poll the radar and MAVLink "
                             "without blocking. Costs one core at 100 %; removes the wake-up "
-                            "latency of an idle CPU (here 0.63 -> 0.16 ms median, 2.1 -> "
-                            "0.32 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)")
+                            "latency of an idle CPU (here 0.60 -> 0.15 ms median, 1.41 -> "
+                            "0.29 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)")
     replay_hover_ned_m: tuple[float, ...] = param(
         (0.0, 0.0, -1.5), "ego position assumed when replaying raw TLV captures (hover; "
         "paper V-D: ~1.5 m)", unit="m", length=3)
