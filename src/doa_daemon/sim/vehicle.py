@@ -186,6 +186,24 @@ class Vehicle:
     def tilt_rad(self) -> float:
         return float(math.hypot(self._state[9], self._state[10]))
 
+    def q_ned_from_body(self, yaw_rad: float = 0.0) -> np.ndarray:
+        """Attitude (w, x, y, z), NED from FRD body: the heading ``yaw_rad``, then the tilt.
+
+        The thrust axis leans by |theta| towards the horizontal acceleration direction
+        d = theta / |theta|, so the body z axis (down) is (-sin|theta| d, cos|theta|).
+        That is a rotation by |theta| about the horizontal axis (d_E, -d_N, 0), applied
+        after the heading: q = q_tilt (x) q_yaw.
+        """
+        tn, te = float(self._state[9]), float(self._state[10])
+        th = math.hypot(tn, te)
+        cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+        if th <= 0.0:
+            return np.array([cy, 0.0, 0.0, sy])
+        c, s = math.cos(0.5 * th), math.sin(0.5 * th)
+        ax, ay = te / th * s, -tn / th * s          # q_tilt = (c, ax, ay, 0)
+        # Hamilton product (c, ax, ay, 0) (x) (cy, 0, 0, sy)
+        return np.array([c * cy, ax * cy + ay * sy, ay * cy - ax * sy, c * sy])
+
     def command(self, a_ned_mps2) -> None:
         """Issue a setpoint; it acts from ``dead_time_s`` later and is held."""
         self._cmd[:] = a_ned_mps2
