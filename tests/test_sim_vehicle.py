@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from doa_daemon.sim.vehicle import (
     DOUBLE_INTEGRATOR,
+    GRAVITY_MPS2,
     PX4_SITL,
     Vehicle,
     VehicleParams,
@@ -19,27 +20,39 @@ from doa_daemon.sim.vehicle import (
 )
 
 
-def _step_marks(params: VehicleParams, accel: float, seconds: float = 0.6) -> dict[str, float]:
+def _step_marks(params: VehicleParams, accel: float, seconds: float = 1.2) -> dict[str, float]:
     v = Vehicle(params)
     v.command((0.0, accel, 0.0))
-    marks: dict[str, float] = {}
+    marks: dict[str, float] = {"peak": 0.0}
     for k in range(1, int(seconds / params.step_s) + 1):
         v.advance(params.step_s)
         t = k * params.step_s
-        for name, hit in (("a>0.5", v.acc[1] > 0.5), ("a>2.5", v.acc[1] > 2.5),
-                          ("tilt>20deg", v.tilt_rad > math.radians(20.0))):
+        marks["peak"] = max(marks["peak"], float(v.acc[1]))
+        tilt_equivalent = GRAVITY_MPS2 * math.tan(v.tilt_rad)
+        for name, hit in (("tilt_eq>0.5", tilt_equivalent > 0.5), ("y>0.8", v.pos[1] >= 0.8)):
             if hit and name not in marks:
                 marks[name] = t
     return marks
 
 
-def test_px4_sitl_fit_reproduces_the_measured_step_response() -> None:
-    # notes/px4-offboard.md, +5 m/s^2 lateral step from hover: > 0.5 m/s^2 after about
-    # 100 ms, > 2.5 m/s^2 after about 250 ms, > 20 deg tilt after about 330 ms
-    marks = _step_marks(PX4_SITL, 5.0)
-    assert marks["a>0.5"] == pytest.approx(0.100, abs=0.015)
-    assert marks["a>2.5"] == pytest.approx(0.250, abs=0.015)
-    assert marks["tilt>20deg"] == pytest.approx(0.330, abs=0.015)
+def test_px4_sitl_fit_reproduces_the_measured_response() -> None:
+    # notes/px4-offboard.md (2026-12-14), the daemon's 15 m/s^2 lateral command from
+    # hover: first response (tilt-equivalent 0.5 m/s^2) after 85-92 ms, peak lateral
+    # acceleration about 6 m/s^2, 0.8 m sideways after 0.72 s (p10-p90 0.67-0.75 s);
+    # a 5 m/s^2 command peaks at about 3.5 m/s^2
+    marks = _step_marks(PX4_SITL, 15.0)
+    assert 0.080 <= marks["tilt_eq>0.5"] <= 0.095
+    assert marks["peak"] == pytest.approx(6.0, abs=0.5)
+    assert 0.67 <= marks["y>0.8"] <= 0.75
+    assert _step_marks(PX4_SITL, 5.0)["peak"] == pytest.approx(3.5, abs=0.3)
+
+
+def test_drag_limits_the_speed() -> None:
+    p = VehicleParams(dead_time_s=0.0, a_max_mps2=8.0, drag_per_s=2.0)
+    v = Vehicle(p)
+    v.command((0.0, 8.0, 0.0))
+    v.advance(5.0)
+    assert v.vel[1] == pytest.approx(4.0, rel=1e-3)     # terminal speed a_max / c
 
 
 @settings(max_examples=30, deadline=None)
@@ -72,9 +85,9 @@ def test_the_lag_costs_evasion_time() -> None:
     assert time_to_displace_s(di, 15.0, 0.8) == pytest.approx(0.1 + math.sqrt(2 * 0.8 / 15),
                                                               abs=0.002)
     assert effective_lag_s(di, 15.0, 0.8) == pytest.approx(0.0, abs=0.002)
-    # PX4 SITL: a 15 m/s^2 dodge of 0.8 m takes ~0.76 s, 0.37 s more than the ideal
-    assert time_to_displace_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.756, abs=0.01)
-    assert effective_lag_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.367, abs=0.01)
+    # PX4 SITL: a 15 m/s^2 dodge of 0.8 m takes ~0.73 s, 0.34 s more than the ideal
+    assert time_to_displace_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.73, abs=0.01)
+    assert effective_lag_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.73 - 0.06 - 0.327, abs=0.01)
 
 
 def test_invalid_parameters_are_rejected() -> None:

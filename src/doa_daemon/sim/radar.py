@@ -83,6 +83,7 @@ class RadarModel:
         self._rot = np.zeros((3, 3))
         self._origin = np.zeros(3)
         self.clutter_ned_m = np.zeros((0, 3))
+        self.last_object_points: list[int] = []
 
     def place_clutter(self, ego_pos_ned_m, q_ned_from_body, floor_down_m: float = 0.0,
                       ranges_m: tuple[float, float] = (3.0, 12.0)) -> None:
@@ -108,13 +109,20 @@ class RadarModel:
 
     def observe(self, objects: list[SimObject], ego_pos_ned_m, ego_vel_ned_mps,
                 q_ned_from_body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One frame: (points (n, 4) float32 x, y, z, v_r; snr_db (n,); noise_db (n,))."""
+        """One frame: (points (n, 4) float32 x, y, z, v_r; snr_db (n,); noise_db (n,)).
+
+        ``last_object_points`` then holds how many of the points each object gave (the
+        objects' points come first, in order; clutter and ghosts follow).
+        """
         p, rng = self.params, self.rng
         self._pose(ego_pos_ned_m, q_ned_from_body)
         v_radar = np.asarray(ego_vel_ned_mps, float)
         rows: list[tuple[float, float, float, float, float]] = []
+        self.last_object_points = []
         for obj in objects:
-            rows += self._object_points(obj, v_radar)
+            obj_rows = self._object_points(obj, v_radar)
+            self.last_object_points.append(len(obj_rows))
+            rows += obj_rows
         rows += self._clutter_points(v_radar)
         for _ in range(rng.poisson(p.ghost_points_per_frame)):
             r = rng.uniform(1.0, p.max_range_m)

@@ -7,17 +7,25 @@ dead time, and horizontally only as fast as it can tilt. Model in local NED:
 * dead time T_d: the setpoint acts T_d after it is issued (a delay line);
 * horizontal: the thrust tilt vector theta (N, E; |theta| = tilt angle) moves
   towards theta* = atan(|a_h| / g) a_h / |a_h| as a first-order lag with time
-  constant T_tilt, its rate limited to omega_max. The horizontal acceleration is
-  a_h = g tan(|theta|) theta / |theta|, and |a_h| <= a_max;
+  constant T_tilt, its rate limited to omega_max. The tilt-equivalent
+  acceleration g tan(|theta|) is capped at a_max (PX4's tilt limit), and linear
+  drag acts on the horizontal velocity:
+  a_h = min(g tan|theta|, a_max) theta / |theta| - c v_h;
 * vertical: a first-order lag T_z on the vertical setpoint (thrust);
 * p'' = a (the double integrator), integrated exactly per step for constant a.
 
-T_tilt = 0 with omega_max = inf and T_z = 0 is the pure double integrator with
-dead time, the model of the avoidance acceptance test. :data:`PX4_SITL` is fitted
-to the SITL step response in px4-offboard.md: a +5 m/s^2 lateral step from
-hover shows > 0.5 m/s^2 after about 100 ms, > 2.5 m/s^2 after about 250 ms and
-> 20 deg tilt after about 330 ms. That is a tilt ramp of about 76 deg/s
-starting about 62 ms after the setpoint; tests/test_sim_vehicle.py checks the fit.
+T_tilt = 0 with omega_max = inf, T_z = 0 and c = 0 is the pure double integrator
+with dead time (:data:`DOUBLE_INTEGRATOR`, the ``ideal`` model). :data:`PX4_SITL`
+(the ``px4`` model) is fitted to the response of PX4 SITL (SIH quadrotor) to the
+daemon's own lateral acceleration setpoints from hover (notes/px4-offboard.md,
+measured 2026-12-14): for a 15 m/s^2 command the first lateral response
+(tilt-equivalent 0.5 m/s^2) after 85-92 ms, a peak lateral acceleration of about
+6 m/s^2 (tilt-equivalent ~8.5, drag takes the rest) and 0.72 s (p10-p90
+0.67-0.75 s) to move 0.8 m; for a 5 m/s^2 command a peak of about 3.5 m/s^2.
+The fit (dead time 60 ms, T_tilt 0.15 s, 120 deg/s, a_max 8.5 m/s^2, c 1.0/s)
+gives 85 ms, 5.9 m/s^2, 0.73 s and 3.5 m/s^2; tests/test_sim_vehicle.py checks it.
+The achievable lateral acceleration, not the commanded one, sets the evasion
+time: for this vehicle a 15 m/s^2 command is a 6 m/s^2 manoeuvre.
 
 The integration kernel is Numba (nopython); a :class:`Vehicle` owns its state and
 delay line. :func:`time_to_displace_s` and :func:`effective_lag_s` summarise a
@@ -26,6 +34,7 @@ model's evasive capability for the avoider's ``actuation_lag_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -56,33 +65,33 @@ class VehicleParams:
     tilt_rate_max_rps: float = math.inf  # omega_max [rad/s]
     vertical_time_constant_s: float = 0.0  # T_z [s]
     step_s: float = 0.001             # integration step [s]
+    drag_per_s: float = 0.0           # c: linear horizontal drag, a_h -= c v_h [1/s]
 
     def __post_init__(self) -> None:
         for name in ("a_max_mps2", "step_s", "tilt_rate_max_rps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"VehicleParams.{name} must be positive")
-        for name in ("dead_time_s", "tilt_time_constant_s", "vertical_time_constant_s"):
+        for name in ("dead_time_s", "tilt_time_constant_s", "vertical_time_constant_s",
+                     "drag_per_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"VehicleParams.{name} must be non-negative")
 
     def with_dead_time(self, dead_time_s: float) -> VehicleParams:
-        return VehicleParams(self.a_max_mps2, dead_time_s, self.tilt_time_constant_s,
-                             self.tilt_rate_max_rps, self.vertical_time_constant_s,
-                             self.step_s)
+        return dataclasses.replace(self, dead_time_s=dead_time_s)
 
 
 #: pure double integrator with the paper's mid dead time (acceptance-test model)
 DOUBLE_INTEGRATOR = VehicleParams()
-#: fitted to the PX4 SIH step response of notes/px4-offboard.md
-PX4_SITL = VehicleParams(dead_time_s=0.062, tilt_time_constant_s=0.1,
-                         tilt_rate_max_rps=math.radians(76.0),
-                         vertical_time_constant_s=0.05)
+#: fitted to PX4 SITL's response to the daemon's setpoints (module docstring)
+PX4_SITL = VehicleParams(a_max_mps2=8.5, dead_time_s=0.060, tilt_time_constant_s=0.15,
+                         tilt_rate_max_rps=math.radians(120.0),
+                         vertical_time_constant_s=0.05, drag_per_s=1.0)
 
 
 @numba.njit(cache=True)
 def _advance(state: np.ndarray, delay: np.ndarray, head: np.ndarray, a_cmd: np.ndarray,
              n_steps: int, dt: float, a_max: float, t_tilt: float, w_max: float,
-             t_z: float, g: float) -> None:
+             t_z: float, drag: float, g: float) -> None:
     """Integrate n_steps of dt. state: pos(3) vel(3) acc(3) theta(2) a_z_lag(1).
 
     delay (L, 3): ring buffer of issued setpoints; head[0]: next write index. The
@@ -134,6 +143,8 @@ def _advance(state: np.ndarray, delay: np.ndarray, head: np.ndarray, a_cmd: np.n
         else:
             acc_x = 0.0
             acc_y = 0.0
+        acc_x -= drag * state[3]             # linear drag on the horizontal velocity
+        acc_y -= drag * state[4]
         # vertical
         if az > a_max:
             az = a_max
@@ -216,7 +227,7 @@ class Vehicle:
             return
         _advance(self._state, self._delay, self._head, self._cmd, n, p.step_s,
                  p.a_max_mps2, p.tilt_time_constant_s, p.tilt_rate_max_rps,
-                 p.vertical_time_constant_s, GRAVITY_MPS2)
+                 p.vertical_time_constant_s, p.drag_per_s, GRAVITY_MPS2)
         self.t_s += n * p.step_s
 
 

@@ -1,0 +1,684 @@
+"""Closed-loop throw campaigns with the real chain: what ``doa-daemon sim`` runs.
+
+One throw is flown end to end, in simulated time on a 1 ms grid:
+
+    ball(s) + vehicle truth -> radar point model (sim/radar.py) -> TLV bytes
+      -> core.Core (the daemon's frame path: parser, detection, SAFE-IMM, DR-ACBF)
+      -> setpoints as the service sends them (an evasive acceleration at once, the
+         nominal position setpoint or the evasive one again on the 200 Hz tick)
+      -> the PX4 stand-in (sim/autopilot.py) -> the vehicle model (sim/vehicle.py)
+
+The radar sees the vehicle's true pose, attitude included (a hard manoeuvre tilts
+the radar and can lose the ball). A frame measured at t_k reaches the pipeline
+``frame_latency_s`` later (on-chip processing and the UART). The ego state is the
+vehicle's truth, sampled every ``ego_period_s``.
+
+Vehicle models: ``ideal`` (a double integrator with a 60-100 ms dead time) and
+``px4`` (fitted to PX4 SITL's response to the daemon's setpoints: ~90 ms to the
+first motion, tilt-rate-limited lag, lateral acceleration saturating near 6 m/s^2
+with drag). ``slower`` scales a model by a factor: dead time and tilt time constant
+times it, tilt rate and acceleration limit divided by it.
+
+Scenario classes (:data:`SCENARIOS`): head-on throws at given speeds, a throw from
+45 deg to the side, a lob under gravity, two balls together, a throw at a vehicle
+flying forward at 1 m/s, and pass-bys that miss by 2 m and 3 m. Ball sizes:
+tennis (0.1 m, RCS 0.001 m^2), handball (0.2 m, 0.01 m^2), basketball (0.3 m,
+0.03 m^2).
+
+What is scored, per throw:
+
+* collision: the closest distance d_s between the vehicle's centre and a ball's
+  centre fell below r_ego + r_ball (the configured UAV radius plus the ball's);
+* saveable: the perfect-controller oracle avoids it. The oracle holds the nominal
+  path until the first frame in which the radar has a point of a ball, then
+  commands full lateral acceleration in the best of 16 horizontal directions
+  (chosen with the truth) and holds it; the same vehicle model flies it;
+* triggered, d_t, d_crit (at the first trigger), the lead of the first trigger
+  before the closest approach, side flips (the sign of the lateral evasive
+  correction changing during one threat), the ball's track ids, and whether the
+  manoeuvre ended before the ball had passed.
+
+Each throw is seeded by (campaign seed, scenario, index), so a row is the same
+throws whatever ``jobs`` is. Nothing here reads a wall clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from doa_daemon.config import Config
+from doa_daemon.core import Core
+from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
+from doa_daemon.radar_tlv import encode_frame
+from doa_daemon.sim.autopilot import Autopilot
+from doa_daemon.sim.radar import RadarModel, RadarModelParams, SimObject
+from doa_daemon.sim.scene import AWR2944_PLATFORM, MCUPLUS_SDK_VERSION
+from doa_daemon.sim.throw import Throw, throw_at
+from doa_daemon.sim.vehicle import (
+    DOUBLE_INTEGRATOR,
+    GRAVITY_MPS2,
+    PX4_SITL,
+    Vehicle,
+    VehicleParams,
+)
+
+__all__ = [
+    "BALLS",
+    "SCENARIOS",
+    "VEHICLE_MODELS",
+    "Ball",
+    "CampaignRow",
+    "Scenario",
+    "SimSettings",
+    "ThrowOutcome",
+    "format_rows",
+    "run_campaign",
+    "run_throw",
+    "slower",
+    "summarise",
+]
+
+#: the vehicle models, by the names ``doa-daemon sim --vehicle`` takes
+VEHICLE_MODELS: dict[str, VehicleParams] = {"ideal": DOUBLE_INTEGRATOR, "px4": PX4_SITL}
+#: dead time of the ideal model, drawn per throw (the letter's t_r: 60-100 ms)
+IDEAL_DEAD_TIME_S = (0.06, 0.10)
+
+
+@dataclass(frozen=True)
+class Ball:
+    radius_m: float
+    rcs_m2: float
+
+
+BALLS: dict[str, Ball] = {
+    "tennis": Ball(0.05, 0.001),        # letter: <= 0.1 m
+    "handball": Ball(0.10, 0.01),       # <= 0.2 m
+    "basketball": Ball(0.15, 0.03),     # <= 0.3 m
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A class of throws; each throw draws its start, aim and speed from these ranges.
+
+    The ball starts ``start_distance_m`` away from the vehicle (or, in forward
+    flight, from where the vehicle will be), ``azimuth_deg`` off the vehicle's
+    heading (positive: to the right) with uniform jitter, and flies at a speed
+    drawn from ``speed_mps`` towards an aim point ``miss_m`` from the vehicle
+    (plus an aim error up to ``aim_error_m``). ``lob``: under gravity, the
+    low-angle ballistic solution through the aim point. ``balls`` = 2 throws a
+    second ball from ``second_azimuth_deg`` on the other side, released up to
+    ``second_delay_s`` later.
+    """
+
+    name: str
+    speed_mps: tuple[float, float]
+    start_distance_m: tuple[float, float] = (4.0, 6.0)
+    azimuth_deg: float = 0.0
+    azimuth_jitter_deg: float = 10.0
+    elevation_jitter_deg: float = 5.0
+    miss_m: float = 0.0
+    aim_error_m: float = 0.15
+    lob: bool = False
+    balls: int = 1
+    second_azimuth_deg: float = 25.0
+    second_delay_s: float = 0.1
+    forward_mps: float = 0.0
+
+    @property
+    def threat(self) -> bool:
+        """Throws of this class hit a vehicle that does not evade."""
+        return self.miss_m == 0.0
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario("head-on-3", (3.0, 3.0)),
+    Scenario("head-on-5", (5.0, 5.0)),
+    Scenario("head-on-6.5", (6.5, 6.5)),
+    Scenario("head-on-8.4", (8.4, 8.4)),
+    Scenario("side-45", (5.0, 5.0), azimuth_deg=45.0, azimuth_jitter_deg=5.0),
+    Scenario("lob-7", (7.0, 7.0), start_distance_m=(3.5, 4.5), lob=True),
+    Scenario("two-balls", (5.0, 5.0), azimuth_deg=-25.0, azimuth_jitter_deg=5.0, balls=2),
+    Scenario("forward-1", (5.0, 5.0), forward_mps=1.0),
+    Scenario("pass-by-2", (3.0, 8.4), miss_m=2.0, aim_error_m=0.0),
+    Scenario("pass-by-3", (3.0, 8.4), miss_m=3.0, aim_error_m=0.0),
+)}
+
+
+def slower(params: VehicleParams, factor: float) -> VehicleParams:
+    """The same vehicle ``factor`` times slower: lags up, rates and limits down."""
+    if not factor >= 1.0:
+        raise ValueError(f"slower factor {factor} must be >= 1")
+    return dataclasses.replace(
+        params, dead_time_s=params.dead_time_s * factor,
+        tilt_time_constant_s=params.tilt_time_constant_s * factor,
+        tilt_rate_max_rps=params.tilt_rate_max_rps / factor,
+        vertical_time_constant_s=params.vertical_time_constant_s * factor,
+        a_max_mps2=params.a_max_mps2 / factor)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The closed loop's own constants (module docstring)."""
+
+    hover_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.5)
+    frame_period_s: float = 0.010
+    frame_latency_s: float = 0.010
+    ego_period_s: float = 0.010
+    tick_period_s: float = 0.005
+    step_s: float = 0.001
+    release_s: float = 0.3           # the vehicle settles in its hold before the throw
+    tail_s: float = 0.6              # flown past the last ball's nominal closest approach
+    oracle_directions: int = 16
+    radar: RadarModelParams = field(default_factory=RadarModelParams)
+
+
+@dataclass
+class ThrowOutcome:
+    scenario: str
+    index: int
+    speed_mps: float
+    dead_time_s: float
+    threat: bool
+    collided: bool
+    d_s_m: float
+    saveable: bool
+    oracle_d_s_m: float
+    detected: bool
+    triggered: bool
+    triggers: int = 0
+    d_t_m: float = math.nan
+    d_crit_m: float = math.nan
+    trigger_lead_s: float = math.nan       # first trigger -> true closest approach
+    detect_lead_s: float = math.nan        # first detection -> true closest approach (t_ca)
+    t_r_s: float = math.nan                # first evasive command -> first motion
+    side_flips: int = 0
+    ball_track_ids: int = 0
+    ended_before_pass: bool = False
+    fallbacks: int = 0
+    frames: int = 0
+
+
+# ----------------------------------------------------------------------- throws
+def _rotation_z(yaw_rad: float) -> np.ndarray:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _make_throws(sc: Scenario, rng: np.random.Generator, settings: SimSettings,
+                 vehicle_pos0: np.ndarray, vehicle_vel: np.ndarray) -> list[Throw]:
+    throws = []
+    for b in range(sc.balls):
+        az = sc.azimuth_deg if b == 0 else sc.second_azimuth_deg
+        az = math.radians(az + rng.uniform(-sc.azimuth_jitter_deg, sc.azimuth_jitter_deg))
+        el = math.radians(rng.uniform(-sc.elevation_jitter_deg, sc.elevation_jitter_deg))
+        dist = rng.uniform(*sc.start_distance_m)
+        speed = rng.uniform(*sc.speed_mps)
+        t0 = settings.release_s + (rng.uniform(0.0, sc.second_delay_s) if b else 0.0)
+        direction = _rotation_z(az) @ np.array([math.cos(el), 0.0, -math.sin(el)])
+        # aim at where the vehicle will be: its nominal motion is constant velocity
+        target = vehicle_pos0 + vehicle_vel * t0
+        start = target + dist * direction
+        if np.any(vehicle_vel):
+            flight = dist / speed
+            for _ in range(20):        # fixed point of |target(t0 + T) - start| = v T
+                aim = target + vehicle_vel * flight
+                flight = float(np.linalg.norm(aim - start)) / speed
+            target = target + vehicle_vel * flight
+        if sc.aim_error_m > 0:
+            err = rng.normal(size=3)
+            err -= (err @ direction) * direction
+            target = target + err / np.linalg.norm(err) * rng.uniform(0.0, sc.aim_error_m)
+        throws.append(throw_at(target, start, speed, miss_m=sc.miss_m,
+                               miss_angle_rad=rng.uniform(0.0, 2.0 * math.pi),
+                               gravity_mps2=GRAVITY_MPS2 if sc.lob else 0.0, t0_s=t0))
+    return throws
+
+
+def _ball_positions(throw: Throw, t_s: np.ndarray) -> np.ndarray:
+    dt = np.maximum(0.0, t_s - throw.t0_s)
+    pos = throw.start_ned_m[None, :] + throw.velocity_ned_mps[None, :] * dt[:, None]
+    pos[:, 2] += 0.5 * throw.gravity_mps2 * dt * dt
+    return pos
+
+
+def _nominal_config(cfg: Config, settings: SimSettings, forward_mps: float) -> Config:
+    if forward_mps <= 0:
+        return cfg
+    far = tuple(float(x) for x in np.asarray(settings.hover_ned_m) + (100.0, 0.0, 0.0))
+    px4 = dataclasses.replace(cfg.px4, nominal="waypoints", waypoints_ned_m=(far,),
+                              cruise_speed_mps=forward_mps)
+    return dataclasses.replace(cfg, px4=px4)
+
+
+# ----------------------------------------------------------------------- oracle
+def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
+            t_detect_s: float, t_end_s: float, vel0: np.ndarray, a_cmd_mps2: float,
+            collision_m: list[float]) -> float:
+    """Closest margin d_s - r_collision of the best full lateral step from ``t_detect_s``."""
+    step = settings.step_s
+    n = int(round((t_end_s - t_detect_s) / step)) + 1
+    t = t_detect_s + step * np.arange(n)
+    balls = [_ball_positions(th, t) for th in throws]
+    pos0 = np.asarray(settings.hover_ned_m) + vel0 * t_detect_s
+    best = -math.inf
+    for k in range(settings.oracle_directions):
+        ang = 2.0 * math.pi * k / settings.oracle_directions
+        veh = Vehicle(params, pos0, vel0)
+        veh.command((a_cmd_mps2 * math.cos(ang), a_cmd_mps2 * math.sin(ang), 0.0))
+        traj = np.empty((n, 3))
+        traj[0] = veh.pos
+        for i in range(1, n):
+            veh.advance(step)
+            traj[i] = veh.pos
+        margin = min(float(np.min(np.linalg.norm(b - traj, axis=1))) - c
+                     for b, c in zip(balls, collision_m, strict=True))
+        best = max(best, margin)
+    return best
+
+
+# ---------------------------------------------------------------------- the loop
+class _Sink:
+    """The service's command sink, wired to the PX4 stand-in."""
+
+    def __init__(self, autopilot: Autopilot, core_ref: list) -> None:
+        self.autopilot = autopilot
+        self.core_ref = core_ref
+        self.first_command_s = math.nan
+        self.t_s = 0.0
+
+    def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
+        self.autopilot.acceleration_setpoint(accel_ned_mps2)
+        if math.isnan(self.first_command_s):
+            self.first_command_s = self.t_s
+        return True
+
+    def manoeuvre_ended(self) -> None:
+        nominal = self.core_ref[0].nominal
+        nominal.setpoint_at(self.t_s)
+        self.autopilot.position_setpoint(nominal.pos_sp_ned_m, nominal.vel_sp_ned_mps)
+
+
+def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
+              index: int, ball: Ball = BALLS["tennis"],
+              settings: SimSettings | None = None,
+              dead_time_range_s: tuple[float, float] | None = None) -> ThrowOutcome:
+    """Fly one throw of ``scenario`` against ``params`` (module docstring).
+
+    ``dead_time_range_s``: draw the vehicle's dead time per throw from this range
+    (the ``ideal`` model's 60-100 ms) instead of using ``params.dead_time_s``.
+    """
+    settings = settings or SimSettings()
+    rng = np.random.default_rng([seed, _stable_hash(scenario.name), index])
+    if dead_time_range_s is not None:
+        params = params.with_dead_time(rng.uniform(*dead_time_range_s))
+    vel0 = np.array([scenario.forward_mps, 0.0, 0.0])
+    pos0 = np.asarray(settings.hover_ned_m, dtype=float)
+    throws = _make_throws(scenario, rng, settings, pos0, vel0)
+    cfg = _nominal_config(cfg, settings, scenario.forward_mps)
+    collision = [cfg.avoidance.r_ego_m + ball.radius_m] * len(throws)
+    t_pass = max(th.closest_approach(pos0 + vel0 * th.t0_s)[0] for th in throws)
+    t_end = t_pass + settings.tail_s
+
+    vehicle = Vehicle(params, pos0, vel0)
+    autopilot = Autopilot(vehicle)
+    core_ref: list = []
+    sink = _Sink(autopilot, core_ref)
+    core = Core(cfg, sink=sink, live_clock=False)
+    core_ref.append(core)
+    radar = RadarModel(cfg.mounting, settings.radar, seed=int(rng.integers(1 << 31)))
+    radar.place_clutter(pos0, vehicle.q_ned_from_body(), floor_down_m=0.0)
+
+    step = settings.step_s
+    n_steps = int(round(t_end / step)) + 1
+    frame_every = int(round(settings.frame_period_s / step))
+    tick_every = int(round(settings.tick_period_s / step))
+    ego_every = int(round(settings.ego_period_s / step))
+    latency_steps = int(round(settings.frame_latency_s / step))
+    frame_phase = int(rng.integers(frame_every))
+    t0_ns = 1_000_000_000               # virtual clock (0 means "never" for ego ages)
+    traj = np.empty((n_steps, 3))
+    pending: list[tuple[int, bytes]] = []
+    frame_no = 0
+    t_detect = math.nan
+    out = ThrowOutcome(scenario.name, index, throws[0].speed_mps, params.dead_time_s,
+                       scenario.threat, False, math.inf, False, math.nan, False, False)
+    ball_ids: set[int] = set()
+    side_ref: np.ndarray | None = None
+    side_sign = 0
+    last_active = False
+    manoeuvre_end_s = math.nan
+    cycles = int(300e6 * settings.frame_period_s)
+    for k in range(n_steps):
+        t_s = k * step
+        t_ns = t0_ns + int(round(t_s * 1e9))
+        sink.t_s = t_s
+        if k % ego_every == 0:
+            core.set_ego(t_ns, vehicle.pos, vehicle.vel, vehicle.q_ned_from_body())
+            if not core.nominal.anchored:
+                core.anchor(t_ns)
+        if k % frame_every == frame_phase:
+            objects = [SimObject(th.position(t_s), th.velocity(t_s), ball.radius_m, ball.rcs_m2)
+                       for th in throws if t_s >= th.t0_s]
+            points, snr, noise = radar.observe(objects, vehicle.pos, vehicle.vel,
+                                               vehicle.q_ned_from_body())
+            if math.isnan(t_detect) and any(radar.last_object_points):
+                t_detect = t_s
+            data = encode_frame("sdk3", frame_no, points, snr_db=snr, noise_db=noise,
+                                platform=AWR2944_PLATFORM, version=MCUPLUS_SDK_VERSION,
+                                time_cpu_cycles=(frame_no * cycles) & 0xFFFFFFFF)
+            frame_no += 1
+            pending.append((k + latency_steps, data))
+        while pending and pending[0][0] <= k:
+            core.feed(pending.pop(0)[1], t_ns)
+            cmd = core.chain.avoider.command
+            if cmd.triggered:
+                out.triggers += 1
+                if not out.triggered:
+                    out.triggered = True
+                    out.d_t_m, out.d_crit_m = cmd.d_t_m, cmd.d_crit_m
+                    out.trigger_lead_s = t_pass - t_s if len(throws) > 1 else (
+                        throws[0].closest_approach(pos0 + vel0 * t_s)[0] - t_s)
+            if core.evasive_active:
+                corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
+                corr[2] = 0.0
+                if side_ref is None and np.linalg.norm(corr) > 1.0:
+                    side_ref = corr / np.linalg.norm(corr)
+                    side_sign = 1
+                elif side_ref is not None and np.linalg.norm(corr) > 1.0:
+                    sign = 1 if corr @ side_ref > 0 else -1
+                    if sign != side_sign:
+                        out.side_flips += 1
+                        side_sign = sign
+            elif last_active:
+                manoeuvre_end_s = t_s
+            last_active = core.evasive_active
+            tr = core.chain.tracks
+            for i in np.flatnonzero(tr.status == STATUS_CONFIRMED):
+                for th in throws:
+                    if np.linalg.norm(tr.pos[i] - th.position(t_s)) < 1.0:
+                        ball_ids.add(int(tr.track_id[i]))
+        if k % tick_every == 0:
+            if core.evasive_active:
+                autopilot.acceleration_setpoint(core.evasive_accel)
+            elif core.nominal.anchored:
+                core.nominal.setpoint_at(t_s)
+                autopilot.position_setpoint(core.nominal.pos_sp_ned_m,
+                                            core.nominal.vel_sp_ned_mps)
+        traj[k] = vehicle.pos
+        autopilot.advance(t_s, step)
+
+    t_grid = step * np.arange(n_steps)
+    margin = math.inf
+    d_s = math.inf
+    for th, c in zip(throws, collision, strict=True):
+        d = np.linalg.norm(_ball_positions(th, t_grid) - traj, axis=1)
+        d_s = min(d_s, float(d.min()))
+        margin = min(margin, float(d.min()) - c)
+    out.d_s_m = d_s
+    out.collided = margin < 0.0
+    out.frames = core.frames
+    out.fallbacks = core.chain.avoider.counters["fallbacks"]
+    out.ball_track_ids = len(ball_ids)
+    out.detected = not math.isnan(t_detect)
+    if out.detected:
+        out.detect_lead_s = t_pass - t_detect
+        oracle_margin = _oracle(throws, params, settings, t_detect, t_end, vel0,
+                                cfg.avoidance.a_max_mps2, collision)
+        out.oracle_d_s_m = oracle_margin + collision[0]
+        out.saveable = oracle_margin >= 0.0
+    if not math.isnan(sink.first_command_s):
+        t_cmd = sink.first_command_s
+        i0 = int(round(t_cmd / step))
+        # first motion: the lateral acceleration of the vehicle reaches 0.5 m/s^2
+        vel = np.diff(traj[i0:], axis=0) / step
+        acc = np.linalg.norm(np.diff(vel[:, :2], axis=0), axis=1) / step
+        moving = np.flatnonzero(acc > 0.5)
+        if moving.size:
+            out.t_r_s = float(moving[0] * step)
+    out.ended_before_pass = (out.triggered and not math.isnan(manoeuvre_end_s)
+                             and manoeuvre_end_s < t_pass)
+    return out
+
+
+def _stable_hash(text: str) -> int:
+    h = 2166136261
+    for ch in text.encode():
+        h = ((h ^ ch) * 16777619) & 0xFFFFFFFF
+    return h
+
+
+# --------------------------------------------------------------------- campaigns
+@dataclass
+class CampaignRow:
+    scenario: str
+    vehicle: str
+    n: int
+    saveable: int
+    collisions: int
+    saveable_avoided: int
+    triggers: int
+    detected: int
+    d_t_median_m: float
+    d_s_median_m: float
+    trigger_lead_median_s: float
+    side_flips: int
+    tracks_per_ball: float
+    ended_before_pass: int
+    fallbacks: int
+
+    @property
+    def collision_rate(self) -> float:
+        return self.collisions / self.n if self.n else math.nan
+
+    @property
+    def trigger_rate(self) -> float:
+        return self.triggers / self.n if self.n else math.nan
+
+    @property
+    def saveable_avoided_rate(self) -> float:
+        return self.saveable_avoided / self.saveable if self.saveable else math.nan
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.update(collision_rate=self.collision_rate, trigger_rate=self.trigger_rate,
+                 saveable_avoided_rate=self.saveable_avoided_rate)
+        return d
+
+
+def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> CampaignRow:
+    def median(values: Iterable[float]) -> float:
+        a = np.array([v for v in values if math.isfinite(v)])
+        return float(np.median(a)) if a.size else math.nan
+
+    trig = [o for o in outcomes if o.triggered]
+    return CampaignRow(
+        scenario=scenario, vehicle=vehicle, n=len(outcomes),
+        saveable=sum(o.saveable for o in outcomes),
+        collisions=sum(o.collided for o in outcomes),
+        saveable_avoided=sum(o.saveable and not o.collided for o in outcomes),
+        triggers=len(trig), detected=sum(o.detected for o in outcomes),
+        d_t_median_m=median(o.d_t_m for o in trig),
+        d_s_median_m=median(o.d_s_m for o in outcomes),
+        trigger_lead_median_s=median(o.trigger_lead_s for o in trig),
+        side_flips=sum(o.side_flips for o in outcomes),
+        tracks_per_ball=(float(np.mean([o.ball_track_ids for o in outcomes]))
+                         if outcomes else math.nan),
+        ended_before_pass=sum(o.ended_before_pass for o in outcomes),
+        fallbacks=sum(o.fallbacks for o in outcomes))
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(cfg: Config) -> None:
+    core = Core(cfg, live_clock=False)
+    core.warm_up()
+    _WORKER["cfg"] = cfg
+
+
+def _worker_throw(args: tuple) -> ThrowOutcome:
+    scenario, params, seed, index, ball, settings, dead_range = args
+    return run_throw(_WORKER["cfg"], scenario, params, seed, index, ball, settings,
+                     dead_range)
+
+
+def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
+                 throws: int, seed: int, *, slower_factor: float = 1.0,
+                 ball: Ball = BALLS["tennis"], settings: SimSettings | None = None,
+                 jobs: int | None = None,
+                 progress: Callable[[int, int], None] | None = None
+                 ) -> tuple[list[CampaignRow], list[ThrowOutcome]]:
+    """Every scenario ``throws`` times against the named vehicle model (``slower_factor``
+    times slower); rows in scenario order and every outcome."""
+    settings = settings or SimSettings()
+    params = slower(VEHICLE_MODELS[vehicle], slower_factor)
+    dead_range = (tuple(x * slower_factor for x in IDEAL_DEAD_TIME_S)
+                  if vehicle == "ideal" else None)
+    tasks = [(sc, params, seed, i, ball, settings, dead_range)
+             for sc in scenarios for i in range(throws)]
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
+    outcomes: list[ThrowOutcome] = []
+    if jobs == 1:
+        _worker_init(cfg)
+        for k, task in enumerate(tasks):
+            outcomes.append(_worker_throw(task))
+            if progress:
+                progress(k + 1, len(tasks))
+    else:
+        with ProcessPoolExecutor(jobs, initializer=_worker_init, initargs=(cfg,)) as pool:
+            for k, res in enumerate(pool.map(_worker_throw, tasks, chunksize=4)):
+                outcomes.append(res)
+                if progress:
+                    progress(k + 1, len(tasks))
+    rows = [summarise(sc.name, vehicle, [o for o in outcomes if o.scenario == sc.name])
+            for sc in scenarios]
+    return rows, outcomes
+
+
+def format_rows(rows: Sequence[CampaignRow]) -> str:
+    """A Markdown table of the campaign (one row per scenario)."""
+    head = ("| scenario | vehicle | throws | saveable | collisions | saveable avoided | "
+            "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
+            "side flips | tracks/ball | ended early |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+
+    def pct(k: int, n: int) -> str:
+        return f"{k} ({100.0 * k / n:.0f} %)" if n else "-"
+
+    def num(x: float, digits: int = 2) -> str:
+        return f"{x:.{digits}f}" if math.isfinite(x) else "-"
+
+    for r in rows:
+        lines.append(
+            f"| {r.scenario} | {r.vehicle} | {r.n} | {pct(r.saveable, r.n)} | "
+            f"{pct(r.collisions, r.n)} | {pct(r.saveable_avoided, r.saveable)} | "
+            f"{pct(r.triggers, r.n)} | {num(r.d_t_median_m)} | "
+            f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | {r.side_flips} | "
+            f"{num(r.tracks_per_ball, 1)} | {r.ended_before_pass} |")
+    return "\n".join(lines)
+
+
+def stderr_progress(done: int, total: int) -> None:
+    """A one-line progress bar on stderr."""
+    width = 30
+    filled = int(width * done / total)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} throws")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+# --------------------------------------------------------------------------- CLI
+def add_parser(sub) -> object:
+    """``doa-daemon sim``: the closed-loop campaigns (see the module docstring)."""
+    p = sub.add_parser(
+        "sim", help="closed-loop throw campaigns: radar model -> the real chain -> vehicle",
+        description="Fly seeded throws end to end through the real chain against a vehicle "
+                    "model and report collisions, triggers and the share of saveable throws "
+                    "avoided (saveable: a perfect full lateral step at first detection "
+                    "avoids it).")
+    p.add_argument("--vehicle", action="append", choices=sorted(VEHICLE_MODELS),
+                   help="vehicle model (repeatable; default: px4 and ideal)")
+    p.add_argument("--scenario", action="append", choices=list(SCENARIOS), metavar="NAME",
+                   help=f"scenario class (repeatable; default: all of {', '.join(SCENARIOS)})")
+    p.add_argument("--throws", type=_positive_int, default=100, metavar="N",
+                   help="throws per scenario (default 100)")
+    p.add_argument("--seed", type=int, default=2026, help="campaign seed (default 2026)")
+    p.add_argument("--ball", choices=list(BALLS), default="tennis",
+                   help="ball size (default tennis, 0.1 m)")
+    p.add_argument("--slower", type=_factor, default=1.0, metavar="F",
+                   help="fly a vehicle F times slower than the model (lags x F, limits / F)")
+    p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                   help="worker processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="TOML configuration (default: the paper's values)")
+    p.set_defaults(func=_cmd_sim)
+    return p
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def _factor(text: str) -> float:
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= 1.0):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 1")
+    return value
+
+
+def _cmd_sim(args) -> int:
+    import json
+
+    from doa_daemon.config import load_config
+
+    cfg = load_config(args.config)
+    vehicles = args.vehicle or ["px4", "ideal"]
+    scenarios = [SCENARIOS[n] for n in (args.scenario or list(SCENARIOS))]
+    progress = stderr_progress if sys.stderr.isatty() and not args.json else None
+    all_rows, all_outcomes = [], []
+    for vehicle in vehicles:
+        rows, outcomes = run_campaign(cfg, scenarios, vehicle, args.throws, args.seed,
+                                      slower_factor=args.slower, ball=BALLS[args.ball],
+                                      jobs=args.jobs, progress=progress)
+        all_rows += rows
+        all_outcomes += [(vehicle, o) for o in outcomes]
+    if args.json:
+        json.dump({"seed": args.seed, "throws": args.throws, "ball": args.ball,
+                   "slower": args.slower,
+                   "rows": [r.as_dict() for r in all_rows],
+                   "throws_detail": [dict(vehicle=v, **dataclasses.asdict(o))
+                                     for v, o in all_outcomes]},
+                  sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"doa-daemon sim: {args.throws} throws per row, seed {args.seed}, "
+              f"{args.ball} ball, vehicle {args.slower:g}x slower than its model"
+              if args.slower != 1.0 else
+              f"doa-daemon sim: {args.throws} throws per row, seed {args.seed}, "
+              f"{args.ball} ball")
+        print(format_rows(all_rows))
+    return 0
