@@ -54,13 +54,15 @@ def _trigger(av: Avoider, tr: TrackArrays, t0: float = 0.0, frames: int = 200,
 
 
 def test_the_half_space_reaches_the_effective_clearance_at_closest_approach() -> None:
-    """n . a >= n . a_nom + 2 (R_eff - n . m) / T^2, T = t_ca - t_act (zero-effort miss)."""
-    av = _avoider(clearance_offset_m=0.0, actuation_delay_s=0.05)
+    """n . a >= n . a_nom + 2 (R_eff - n . m) / T^2, T = t_ca - t_act (zero-effort miss),
+    for a vehicle that achieves its command (a_lat = a_max) and no timing margin."""
+    av = _avoider(clearance_offset_m=0.0, actuation_delay_s=0.05, actuation_lag_s=0.0,
+                  lateral_accel_mps2=CFG.a_max_mps2, timing_margin=1.0)
     tr = _tracks()
     _put(tr, 0, (6.0, 0.6, 0.0), (-4.0, 0.0, 0.0))
     t, cmd = _trigger(av, tr)
     g, h, slot, direction = _rows(av)
-    assert slot[0] == 0
+    assert slot[0] == tr.status.shape[0] + 0       # the first threat's row
     n = direction[0]
     demand = h[0]
     row = av.obstacles[0]
@@ -79,6 +81,30 @@ def test_the_half_space_reaches_the_effective_clearance_at_closest_approach() ->
     assert cmd.widening_m == pytest.approx(widen)
     # and the command is that correction: exactly on the half-space
     assert cmd.accel_ned_mps2 == pytest.approx(demand * n, abs=1e-9)
+
+
+def test_the_demand_plans_for_the_achievable_acceleration_with_the_margin() -> None:
+    """a_req = 2 k_t^2 (R_eff - n . m) / T^2 is asked of a vehicle that achieves a_lat of
+    a full-authority command: the command is a_req a_max / a_lat (at most the cap)."""
+    ideal = dict(clearance_offset_m=0.0, actuation_delay_s=0.05, actuation_lag_s=0.0,
+                 lateral_accel_mps2=CFG.a_max_mps2, timing_margin=1.0)
+    demands = {}
+    for name, changes in (("ideal", {}), ("slow", dict(lateral_accel_mps2=5.0)),
+                          ("margin", dict(timing_margin=1.2))):
+        av = _avoider(**{**ideal, **changes})
+        tr = _tracks()
+        _put(tr, 0, (6.0, 0.6, 0.0), (-4.0, 0.0, 0.0))
+        z = np.zeros(3)
+        # the same state for all three: step once at a fixed range
+        tr.pos[0] = (2.2, 0.6, 0.0)
+        av.step(0.0, Z, Z, Z, tr)
+        g, h, slot, _ = _rows(av)
+        demands[name] = h[0]
+        del z
+    cap = CFG.barrier_authority * CFG.a_max_mps2
+    assert demands["ideal"] < cap
+    assert demands["slow"] == pytest.approx(min(cap, demands["ideal"] * CFG.a_max_mps2 / 5.0))
+    assert demands["margin"] == pytest.approx(min(cap, demands["ideal"] * 1.2 ** 2))
 
 
 def test_lateral_mode_moves_horizontally_perpendicular_to_the_approach() -> None:
@@ -127,20 +153,105 @@ def test_the_side_is_latched_when_the_estimate_flips() -> None:
         assert cmd.active and np.sign(cmd.accel_ned_mps2[1]) == side
 
 
-def test_hold_lasts_at_least_t_min_and_at_most_t_max() -> None:
+def test_a_lost_track_is_evaded_on_its_prediction_until_it_has_passed() -> None:
+    """The threat, not the track, carries the manoeuvre: losing the ball at close range is
+    the normal case. The manoeuvre lasts until the prediction has passed the vehicle by
+    pass_margin_s, and no longer."""
     av = _avoider()
     tr = _tracks()
-    _put(tr, 0, (5.0, 0.0, 0.0), (-7.0, 0.0, 0.0))
-    t0, _ = _trigger(av, tr)
+    _put(tr, 0, (9.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.accel_ned_mps2[1])
+    t = t0
+    while tr.pos[0, 0] > 2.5:                                 # tracked until 2.5 m away
+        t += 0.01
+        tr.pos[0, 0] -= 0.07
+        cmd = av.step(t, Z, Z, Z, tr)
+    t0 = t
+    x_lost = float(tr.pos[0, 0])
     tr.status[0] = 0                                          # the track disappears
+    t_pass = t0 + x_lost / 7.0                                # the ball reaches N = 0
     t = t0
     while True:
         t += 0.01
         cmd = av.step(t, Z, Z, Z, tr)
         if not cmd.active:
             break
-    assert t - t0 == pytest.approx(CFG.hold_min_s, abs=0.011)
-    # an obstacle that keeps closing: the hold ends at t_max
+        assert cmd.predicted_threats == 1 and cmd.threats == 1
+        if t < t_pass - 0.3:                                  # still pushing the same way
+            assert np.sign(cmd.accel_ned_mps2[1]) == side
+    assert t == pytest.approx(t_pass + CFG.pass_margin_s, abs=0.021)
+    assert t - t0 >= CFG.hold_min_s
+    assert av.counters["steps_predicting_a_threat"] > 0
+
+
+def test_a_new_track_on_the_lost_threat_is_the_same_threat() -> None:
+    """A new track id inside the re-identification gate of the prediction takes the lost
+    threat's place: no new trigger, the same side."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (9.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.accel_ned_mps2[1])
+    start = tr.pos[0].copy()
+    tr.status[0] = 0
+    for k in range(1, 6):                                     # lost for 5 frames
+        av.step(t0 + 0.01 * k, Z, Z, Z, tr)
+    # a new track (new id, another slot) where the ball is, slightly noisy
+    t = t0 + 0.06
+    _put(tr, 2, start + np.array([-7.0 * 0.06, -0.1, 0.05]), (-7.0, 0.2, 0.0))
+    cmd = av.step(t, Z, Z, Z, tr)
+    assert not cmd.triggered and cmd.active and cmd.predicted_threats == 0
+    assert np.sign(cmd.accel_ned_mps2[1]) == side
+    assert av.counters["threats_reidentified"] == 1 and av.counters["triggers"] == 1
+
+
+def test_a_duplicate_track_of_a_threat_does_not_trigger() -> None:
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (9.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.accel_ned_mps2[1])
+    # the tracker starts a second track on the same ball
+    _put(tr, 1, tr.pos[0] + np.array([-0.2, -0.1, 0.0]), (-7.0, 0.0, 0.0))
+    cmd = av.step(t0 + 0.01, Z, Z, Z, tr)
+    assert not cmd.triggered and cmd.threats == 1
+    assert np.sign(cmd.accel_ned_mps2[1]) == side
+    assert av.counters["duplicate_tracks_of_a_threat"] == 1
+
+
+def test_no_return_towards_the_path_before_the_threat_has_passed() -> None:
+    """Once the clearance is met the vehicle may brake, never come back: with the nominal
+    pulling back hard, n . a >= -k_ret (n . v_evasive) holds until the threat passed."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (9.0, 0.0, 0.0), (-5.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    n = np.array([0.0, np.sign(cmd.accel_ned_mps2[1]), 0.0])
+    pull_back = -5.0 * n                                      # the nominal hold's pull
+    v_e = 1.5 * n                                             # the dodge has built speed
+    x = float(tr.pos[0, 0])
+    t = t0
+    while x > -1.0:
+        t += 0.01
+        x -= 0.05
+        tr.pos[0] = (x, 0.0, 0.0)
+        ego = 3.0 * n                                         # 3 m to the side already
+        cmd = av.step(t, ego, v_e, pull_back, tr)
+        a_n = float(cmd.accel_ned_mps2 @ n)
+        if x > 0.0:                                           # not passed yet
+            assert cmd.active
+            assert a_n >= -CFG.no_return_gain_per_s * float(v_e @ n) - 1e-9
+    # well after the pass the nominal pull is the command again
+    for _ in range(60):
+        t += 0.01
+        x -= 0.05
+        tr.pos[0] = (x, 0.0, 0.0)
+        cmd = av.step(t, 3.0 * n, v_e, pull_back, tr)
+    assert not cmd.active and cmd.accel_ned_mps2 == pytest.approx(pull_back)
+
+
+def test_hold_lasts_at_most_t_max() -> None:
     av = _avoider(hold_max_s=0.5)
     tr = _tracks()
     # near and slow: t_hit = 0.1 s, closest approach 0.9 s ahead (inside H); it is
@@ -174,13 +285,39 @@ def test_risk_is_split_over_the_constrained_obstacles() -> None:
     _put(tr, 1, (0.0, 5.0, 0.0), (0.0, -8.0, 0.0))
     _trigger(av, tr)
     g, h, slot, direction = _rows(av)
-    assert sorted(slot[slot >= 0]) == [0, 1]
+    n_slots = tr.status.shape[0]
+    assert sorted(slot[slot >= 0]) == [n_slots + 0, n_slots + 1]   # both are threats
     kappa2 = T.cantelli_kappa(CFG.alpha_total / 2)
     n = direction[0]
     sigma = math.sqrt(n @ av._miss_cov[0] @ n)
     c_alpha = T.gaussian_cvar_coefficient(0.4)
     assert kappa2 * sigma > c_alpha * sigma                  # Cantelli is the larger
     assert av.command.widening_m == pytest.approx(kappa2 * sigma)
+
+
+def test_two_threats_get_one_consistent_escape() -> None:
+    """Balls from 25 deg either side: both rows' normals agree with one escape side,
+    and the side does not change while both close in."""
+    av = _avoider()
+    tr = _tracks()
+    for i, az in enumerate((-0.44, 0.44)):
+        d = np.array([math.cos(az), math.sin(az), 0.0])
+        _put(tr, i, 6.0 * d + np.array([0.0, 0.02 * (i - 0.5), 0.0]), -5.0 * d)
+    start = tr.pos.copy()
+    escape = None
+    for k in range(60):
+        t = 0.01 * k
+        tr.pos[:] = start + tr.vel * t
+        cmd = av.step(t, Z, Z, Z, tr)
+        if not cmd.active:
+            continue
+        if escape is None:
+            escape = cmd.escape_ned.copy()
+        assert cmd.escape_ned == pytest.approx(escape)
+        g, h, slot, direction = _rows(av)
+        for j in np.flatnonzero(slot >= 0):
+            assert direction[j] @ escape > 0.0
+    assert escape is not None and av.counters["triggers"] <= 2
 
 
 def test_speed_barrier_row_and_its_priority() -> None:
@@ -209,11 +346,11 @@ def test_the_threat_firing_again_does_not_re_latch_the_side() -> None:
     estimate on the other side; the manoeuvre keeps its side and counts one trigger."""
     av = _avoider()
     tr = _tracks()
-    _put(tr, 0, (3.6, 0.0, 0.0), (-7.0, 0.0, 0.0))         # first frame: 1.4 m short
+    _put(tr, 0, (3.6, 0.0, 0.0), (-7.0, 0.0, 0.0))         # first frame: fires
     cmd = av.step(0.0, Z, Z, Z, tr)
     assert cmd.triggered
     side = np.sign(cmd.accel_ned_mps2[1])
-    tr.pos[0] = (4.9, 0.05 * side, 0.0)                      # the range is corrected: no fire
+    tr.pos[0] = (9.9, 0.05 * side, 0.0)                      # the range is corrected: no fire
     cmd = av.step(0.01, Z, Z, Z, tr)
     assert av.obstacles[0, T.C_FIRE] == 0.0 and cmd.active
     tr.pos[0] = (3.9, 0.05 * side, 0.0)                      # fires again, other side
@@ -221,3 +358,27 @@ def test_the_threat_firing_again_does_not_re_latch_the_side() -> None:
     assert av.obstacles[0, T.C_FIRE] == 1.0
     assert not cmd.triggered and np.sign(cmd.accel_ned_mps2[1]) == side
     assert av.counters["triggers"] == 1
+
+
+def test_the_side_changes_only_when_the_other_side_is_clearly_ahead() -> None:
+    """A coin-flip side must not chatter, but a pass-by first seen on the wrong side must
+    not be chased into: the side changes once the estimate puts the ball on our side by
+    more than twice its std (and 0.3 m)."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (6.0, 0.02, 0.0), (-6.0, 0.0, 0.0))         # nearly dead centre
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.escape_ned[1])
+    # noise of +-0.1 m about the centre line: no change
+    for k in range(1, 8):
+        tr.pos[0] = (tr.pos[0, 0] - 0.06, -0.1 * side * (k % 2), 0.0)
+        cmd = av.step(t0 + 0.01 * k, Z, Z, Z, tr)
+        assert np.sign(cmd.escape_ned[1]) == side
+    assert av.counters["sides_revised"] == 0
+    # the ball turns out to drift well into our side: the side changes, once
+    tr.vel[0] = (-6.0, 2.0 * side, 0.0)
+    for k in range(8, 12):
+        tr.pos[0] = (tr.pos[0, 0] - 0.06, 0.3 * side, 0.0)
+        cmd = av.step(t0 + 0.01 * k, Z, Z, Z, tr)
+    assert np.sign(cmd.escape_ned[1]) == -side
+    assert av.counters["sides_revised"] == 1

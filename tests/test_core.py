@@ -39,7 +39,7 @@ def _feed_sample(chunking: int, seed: int = 0):
     # Each read at the time the line delivered its last byte.
     i, t0 = 0, 1_000_000_000
     while i < len(data):
-        n = rng.randint(1, chunking)
+        n = min(rng.randint(1, chunking), len(data) - i)
         core.feed(data[i:i + n], t0 + (i + n) * NS_PER_BYTE)
         i += n
     return core, sink

@@ -92,24 +92,38 @@ def test_wasserstein_widening_is_attained_by_shifting_the_tail() -> None:
                                  + theta / math.sqrt(alpha), abs=0.01)
 
 
-def test_head_on_fires_at_the_last_safe_decision() -> None:
+def test_head_on_fires_with_the_timing_margin_over_the_vehicle_model() -> None:
     v = 6.0
     av = _avoider()
-    rows = list(_fly(av, (5.0, 0.0, 0.0), (-v, 0.0, 0.0), 0.9))
+    rows = list(_fly(av, (9.0, 0.0, 0.0), (-v, 0.0, 0.0), 1.2))
     fired = [(t, cmd, row) for t, cmd, row in rows if cmd.triggered]
     assert len(fired) == 1
     t_fire, cmd, row = fired[0]
-    # t_hit = (r - R_sum) / v reaches t_act + sqrt(2 R_sum / a_max) + t_dec
-    t_need = CFG.actuation_delay_s + math.sqrt(2 * CFG.r_sum_m / CFG.a_max_mps2)
-    d_expected = CFG.r_sum_m + v * (t_need + CFG.decision_latency_s)
+    # t_hit = (r - R_sum) / v reaches k_t (t_act + sqrt(2 R_sum / a_lat)) + t_dec
+    t_act = CFG.actuation_delay_s + CFG.actuation_lag_s
+    t_need = t_act + math.sqrt(2 * CFG.r_sum_m / CFG.lateral_accel_mps2)
+    assert row[T.C_TNEED] == pytest.approx(t_need)
+    d_expected = CFG.r_sum_m + v * (CFG.timing_margin * t_need + CFG.decision_latency_s)
     assert d_expected - v * FRAME <= cmd.d_t_m <= d_expected + 1e-9
-    assert row[T.C_THIT] <= row[T.C_TNEED] + CFG.decision_latency_s
+    assert row[T.C_THIT] <= CFG.timing_margin * row[T.C_TNEED] + CFG.decision_latency_s
     # one frame earlier the timing condition did not hold yet
     before = [r for t, c, r in rows if t < t_fire][-1]
-    assert before[T.C_THIT] > before[T.C_TNEED] + CFG.decision_latency_s
+    assert before[T.C_THIT] > CFG.timing_margin * before[T.C_TNEED] + CFG.decision_latency_s
     # d_crit = v_rel (t_end + t_evade) and the trigger leaves a margin over it
     assert cmd.d_crit_m == pytest.approx(v * (0.015 + math.sqrt(2 * 0.8 / 15)))
     assert cmd.d_t_m > cmd.d_crit_m
+
+
+def test_a_slower_vehicle_model_fires_earlier() -> None:
+    """Timing follows the configured response: less lateral acceleration, earlier fire."""
+    def d_t(**changes) -> float:
+        rows = _fly(_avoider(**changes), (12.0, 0.0, 0.0), (-6.0, 0.0, 0.0), 1.8)
+        return next(c.d_t_m for _, c, _ in rows if c.triggered)
+
+    base = d_t()
+    assert d_t(lateral_accel_mps2=2.5) > base + 0.5
+    assert d_t(actuation_lag_s=0.3) > base + 0.5
+    assert d_t(timing_margin=1.0) < base - 0.5
 
 
 @pytest.mark.parametrize("speed", [3.0, 6.0, 8.4])
@@ -172,17 +186,17 @@ def test_acceleration_envelope_brings_the_trigger_forward() -> None:
     """A ballistic track (CA model's acc = g) triggers earlier than a CV one."""
     g = 9.81
     plain = _avoider()
-    d_plain = [c.d_t_m for _, c, _ in _fly(plain, (5.0, 0, 0), (-6.0, 0, 0), 0.8)
+    d_plain = [c.d_t_m for _, c, _ in _fly(plain, (10.0, 0, 0), (-6.0, 0, 0), 1.6)
                if c.triggered][0]
     av = _avoider()
     z = np.zeros(3)
-    v0 = np.array([-6.0, 0.0, -0.5 * g * 5.0 / 6.0])     # lobbed to reach the ego
-    tr = _tracks((5.0, 0, 0), v0)
+    v0 = np.array([-6.0, 0.0, -0.5 * g * 10.0 / 6.0])    # lobbed to reach the ego
+    tr = _tracks((10.0, 0, 0), v0)
     tr.acc[0] = (0.0, 0.0, g)
     d_env = None
-    for k in range(80):
+    for k in range(160):
         t = k * FRAME
-        tr.pos[0] = np.array([5.0, 0, 0]) + v0 * t + 0.5 * np.array([0, 0, g]) * t * t
+        tr.pos[0] = np.array([10.0, 0, 0]) + v0 * t + 0.5 * np.array([0, 0, g]) * t * t
         tr.vel[0] = v0 + np.array([0, 0, g]) * t
         cmd = av.step(t, z, z, z, tr)
         if cmd.triggered:

@@ -137,7 +137,12 @@ class DetectionConfig:
     dynamic_threshold_mps: float = param(
         0.5, "a point is dynamic when its ego-compensated |radial velocity| reaches this",
         unit="m/s", ge=0)
-    window_frames: int = param(1, "sliding window W of frames of dynamic points", ge=1, le=64)
+    window_frames: int = param(
+        2, "sliding window W of frames of dynamic points. The letter uses 1; a 0.1 m ball "
+        "at 4-5 m returns about one point per frame, which minPts 2 finds in 3-46 % of "
+        "single frames but in every pair: with 2 it is seen 60-90 ms earlier and keeps one "
+        "track (doa-daemon sim), at no latency (the newest frame is always in)",
+        ge=1, le=64)
     eps_m: float = param(0.5, "DBSCAN neighbourhood radius epsilon", unit="m", gt=0)
     min_points: int = param(2, "DBSCAN minPts, counting the point itself (scikit-learn's "
                             "min_samples)", ge=1)
@@ -274,12 +279,40 @@ class AvoidanceConfig:
                                       "obstacle (grid 0, Delta, ..., tau)", unit="s", gt=0)
     prediction_step_s: float = param(0.1, "Delta: step of the trigger's prediction grid",
                                      unit="s", gt=0)
-    actuation_delay_s: float = param(0.1, "vehicle dead time from command to first motion "
-                                     "(paper t_r: 60-100 ms; the upper end)", unit="s", ge=0)
-    actuation_lag_s: float = param(0.0, "extra effective lag of the vehicle's acceleration "
-                                   "response after the dead time (0: double integrator; "
-                                   "see doa_daemon.sim.vehicle.effective_lag_s)", unit="s",
-                                   ge=0)
+    actuation_delay_s: float = param(0.09, "vehicle dead time from command to first "
+                                     "motion (paper t_r: 60-100 ms; PX4 SITL: 85-92 ms; "
+                                     "`doa-daemon identify` measures it)", unit="s", ge=0,
+                                     le=1.0)
+    actuation_lag_s: float = param(0.09, "extra effective lag of the vehicle's lateral "
+                                   "response after the dead time: moving D takes "
+                                   "delay + lag + sqrt(2 D / lateral_accel) (PX4 SITL: "
+                                   "0.09 s; 0 for a double integrator)", unit="s", ge=0,
+                                   le=1.0)
+    lateral_accel_mps2: float = param(
+        5.0, "lateral acceleration the vehicle achieves on a full-authority command, "
+        "which the timing plans with (PX4 SITL: 6 m/s^2 peak and 5.3 m/s^2 effective "
+        "for a 15 m/s^2 command; `doa-daemon identify` measures it). It is not a_max, "
+        "the command limit", unit="m/s^2", gt=0)
+    timing_margin: float = param(
+        1.3, "k_t: the trigger fires when the obstacle could arrive within k_t times the "
+        "time the configured vehicle needs to evade, and the barrier plans to clear it "
+        "within 1/k_t of the time left; the reserve covers a vehicle slower than "
+        "configured (30 % slower needs about 16 % more time)", ge=1.0, le=3.0)
+    pass_margin_s: float = param(0.2, "a threat keeps the manoeuvre going until this long "
+                                 "after its predicted closest approach", unit="s", ge=0,
+                                 le=2.0)
+    max_prediction_s: float = param(
+        1.0, "longest a threat whose track is lost is predicted (and evaded) on its last "
+        "state", unit="s", gt=0, le=5.0)
+    reidentify_gate_m: float = param(
+        1.0, "a new track within this distance (plus three standard deviations) of a lost "
+        "threat's prediction is that threat, not a new trigger", unit="m", ge=0)
+    max_threats: int = param(4, "threats one manoeuvre remembers (buffer size)", ge=1,
+                             le=32)
+    no_return_gain_per_s: float = param(
+        4.0, "k_ret: until a threat has passed, the velocity away from its path may fall "
+        "to zero but not reverse, n . a >= -k_ret (n . v) (the largest braking is k_ret "
+        "times that speed)", unit="1/s", gt=0, le=100)
     decision_latency_s: float = param(0.025, "time until the next decision can act: one "
                                       "radar frame (10 ms) plus t_end (15 ms)", unit="s",
                                       ge=0)

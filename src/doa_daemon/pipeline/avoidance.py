@@ -90,15 +90,22 @@ class AvoidanceCommand:
     (eq. 2) at the most recent trigger (0 before the first); ``fallback``: the
     projection missed its budget and the safe fallback was used; ``residual``:
     largest remaining normalised constraint violation [m/s^2]; ``obstacle_id``:
-    track_id of the threat (-1: none). Extension of the contract:
-    ``widening_m``, the clearance widening applied to the threat [m].
+    track_id of the threat (-1: none). Extensions of the contract:
+    ``widening_m``, the clearance widening applied to the threat [m];
+    ``escape_ned`` (3,), the manoeuvre's escape direction (the side; zero when
+    idle); ``threats``, the threats the manoeuvre acts on, of which
+    ``predicted_threats`` are evaded on their last state (their track is lost).
     """
 
-    __slots__ = ("accel_ned_mps2", "active", "d_crit_m", "d_t_m", "fallback",
-                 "obstacle_id", "residual", "triggered", "widening_m")
+    __slots__ = ("accel_ned_mps2", "active", "d_crit_m", "d_t_m", "escape_ned", "fallback",
+                 "obstacle_id", "predicted_threats", "residual", "threats", "triggered",
+                 "widening_m")
 
     def __init__(self) -> None:
         self.accel_ned_mps2 = np.zeros(3)
+        self.escape_ned = np.zeros(3)
+        self.threats = 0
+        self.predicted_threats = 0
         self.active = False
         self.triggered = False
         self.d_t_m = 0.0
@@ -122,7 +129,9 @@ _COUNTER_NAMES = (
 )
 _TRIGGER_COUNTER_NAMES = ("nonfinite_tracks", "obstacles_considered", "obstacles_at_risk",
                           "obstacles_firing")
-_BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_max_reached")
+_BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_max_reached",
+                          "threats_reidentified", "steps_predicting_a_threat",
+                          "duplicate_tracks_of_a_threat", "sides_revised")
 
 
 class Avoider:
@@ -152,11 +161,13 @@ class Avoider:
         p[_t.P_DELTA] = cfg.prediction_step_s
         p[_t.P_T_ACT] = t_act
         p[_t.P_T_DEC] = cfg.decision_latency_s
-        p[_t.P_A_MAX] = cfg.a_max_mps2
         p[_t.P_SMD_GAMMA] = cfg.smd_lipschitz
         p[_t.P_SMD_L0], p[_t.P_SMD_L1], p[_t.P_SMD_L2] = cfg.smd_gains
         p[_t.P_SMD_EPS] = cfg.smd_regularisation
         p[_t.P_SMD_GAP] = cfg.smd_max_gap_s
+        p[_t.P_A_LAT] = cfg.lateral_accel_mps2
+        p[_t.P_MARGIN] = cfg.timing_margin
+        p[_t.P_D_MAX] = cfg.r_sum_m
         q = np.zeros(_b.N_QPARAMS)
         q[_b.Q_R_SUM] = cfg.r_sum_m
         q[_b.Q_D_CL] = cfg.clearance_offset_m
@@ -172,6 +183,12 @@ class Avoider:
         q[_b.Q_LATERAL] = 1.0 if cfg.lateral_only else 0.0
         q[_b.Q_SPEED_GAIN] = cfg.speed_barrier_gain
         q[_b.Q_AUTHORITY] = cfg.barrier_authority
+        q[_b.Q_A_LAT] = min(cfg.lateral_accel_mps2, cfg.a_max_mps2)
+        q[_b.Q_MARGIN] = cfg.timing_margin
+        q[_b.Q_PASS_MARGIN] = cfg.pass_margin_s
+        q[_b.Q_MAX_COAST] = cfg.max_prediction_s
+        q[_b.Q_REID_GATE] = cfg.reidentify_gate_m
+        q[_b.Q_RETURN_GAIN] = cfg.no_return_gain_per_s
         self._p, self._q = p, q
         self._dim = 2 if cfg.lateral_only else 3
         # trigger stage
@@ -181,10 +198,17 @@ class Avoider:
         self._smd_id = np.full(t, -1, dtype=np.int64)
         self._smd_t = np.zeros(t)
         self._tcount = np.zeros(_t.N_COUNTERS, dtype=np.int64)
-        # barrier stage
-        rows = t + 2 * 3 + 1
+        # barrier stage: rows for the track slots, the threats, the box and the speed
+        k = cfg.max_threats
+        rows = t + k + 2 * 3 + 1
         self._state = np.zeros(_b.N_STATE)
+        self._mem = np.zeros((k, _b.M_COLS))
+        self._mem_cov = np.zeros((k, 6, 6))
+        self._mem_obs = np.zeros((k, _t.N_COLS))
+        self._mem_mc = np.zeros((k, 3, 3))
+        self._work66 = np.zeros((6, 6))
         self._fired_prev = np.zeros(t, dtype=np.int8)
+        self._new_threat = np.zeros(t, dtype=np.int8)
         self._g = np.zeros((rows, 3))
         self._h = np.zeros(rows)
         self._row_slot = np.zeros(rows, dtype=np.int64)
@@ -220,7 +244,7 @@ class Avoider:
         self._obs.fill(0.0)
         self._smd_id.fill(-1)
         self._state.fill(0.0)
-        self._state[_b.S_THREAT_SLOT] = -1.0
+        self._mem.fill(0.0)
         self._fired_prev.fill(0)
         self._lam_store.fill(0.0)
         self._tcount.fill(0)
@@ -231,6 +255,8 @@ class Avoider:
         cmd.active = cmd.triggered = cmd.fallback = False
         cmd.d_t_m = cmd.d_crit_m = cmd.residual = cmd.widening_m = 0.0
         cmd.obstacle_id = -1
+        cmd.escape_ned.fill(0.0)
+        cmd.threats = cmd.predicted_threats = 0
 
     @property
     def counters(self) -> dict[str, int]:
@@ -287,10 +313,16 @@ class Avoider:
                           self._smd_z, self._smd_id, self._smd_t, self._p, obs,
                           self._miss_cov, self._tcount)
         t1 = time.perf_counter_ns()
-        m = _b.barrier_kernel(t_s, self._ego_vel, a_nom, obs, self._miss_cov,
-                              self._fired_prev, self._q, self._state, self._g,
-                              self._h, self._row_slot, self._row_dir, self._row_key,
-                              self._work3, self._bout, self._bcount)
+        miss_cov, fired_prev, new_threat = self._miss_cov, self._fired_prev, self._new_threat
+        if n < self.capacity:
+            miss_cov, fired_prev, new_threat = miss_cov[:n], fired_prev[:n], new_threat[:n]
+        m = _b.barrier_kernel(t_s, self._ego_pos, self._ego_vel, a_nom, obs, miss_cov,
+                              tracks.pos, tracks.vel, tracks.cov, fired_prev, self._q,
+                              self._p, self._state, self._mem, self._mem_cov,
+                              self._mem_obs, self._mem_mc, self._g, self._h,
+                              self._row_slot, self._row_dir, self._row_key,
+                              new_threat, self._work3, self._work66, self._bout,
+                              self._bcount)
         t2 = time.perf_counter_ns()
         if self._bout[_b.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
@@ -331,6 +363,9 @@ class Avoider:
                                     t_evade_s(cfg.r_sum_m, a_max))
         cmd.obstacle_id = int(bout[_b.O_THREAT_ID]) if cmd.active else -1
         cmd.widening_m = float(bout[_b.O_WIDEN]) if cmd.active else 0.0
+        cmd.escape_ned[:] = bout[_b.O_ESCAPE:_b.O_ESCAPE + 3]
+        cmd.threats = int(bout[_b.O_THREATS])
+        cmd.predicted_threats = int(bout[_b.O_PREDICTED])
         return cmd
 
     # --------------------------------------------------------------- warm-up

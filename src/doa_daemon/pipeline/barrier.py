@@ -1,33 +1,41 @@
-"""Acceleration control barrier (ACBF): one half-space per obstacle, and the hold.
+"""Acceleration control barrier (ACBF) with a committed manoeuvre: threats, side, rows.
 
-Given the trigger's per-obstacle table (:mod:`.trigger`), this stage turns each
-threatening obstacle into one linear constraint on the commanded acceleration a
-and runs the manoeuvre's hold logic. The projection (:mod:`.projection`) then
-finds the closest admissible a to the nominal one.
+Given the trigger's per-obstacle table (:mod:`.trigger`), this stage runs the
+manoeuvre: which obstacles are threats, which way the vehicle escapes, how long
+it keeps escaping, and one linear constraint on the commanded acceleration a per
+obstacle. The projection (:mod:`.projection`) then finds the closest admissible
+a to the nominal one.
 
 Barrier on the closest approach. A second-order distance barrier
 h = |r|^2 - R^2 cannot steer a lateral-only evasion of a head-on obstacle: its
 half-space normal r is along the line of sight, which the lateral plane is
 perpendicular to. So the barrier is placed on the miss vector m (the zero-effort
 miss, :mod:`.trigger`) along a unit normal n in the plane the UAV may accelerate
-in. With a constant correction Delta a = a - a_nom starting after the actuation
-delay and lag t_act and held until the closest approach t_ca, the miss grows by
+in. A constant correction Delta a = a - a_nom, starting after the actuation
+delay and lag t_act and held until the closest approach t_ca, grows the miss by
 1/2 T^2 Delta a with T = t_ca - t_act (Zarchan, "Tactical and Strategic Missile
 Guidance", ch. 2). Requiring the clearance along n to reach the effective
-clearance R_eff gives one half-space per obstacle,
+clearance R_eff within T / k_t (the trigger's timing margin k_t: the barrier
+keeps the same reserve for a slower vehicle) gives the achieved acceleration the
+vehicle needs, a_req = 2 k_t^2 (R_eff - n . m) / T^2. A real vehicle achieves
+only a_lat of a full-authority command (PX4: about 5.3 m/s^2 of 15), so the
+command asks for a_req through that ratio:
 
-    n . a >= n . a_nom + 2 (R_eff - n . m) / T^2.
+    n . a >= n . a_nom + min(cap, a_req a_max / a_lat),   cap = full authority along n
 
-That is the discrete-time CBF condition h(t_ca) >= 0 of the constant-
-acceleration prediction (Agrawal and Sreenath, RSS 2017, with gamma = 1
-evaluated at the closest approach). Its demand n . (a - a_nom) is capped at
-``barrier_authority`` times full authority along n: min(a_max, s_box), where
-s_box is the largest step from a_nom along n inside the box. The vehicle's tilt
-limit bounds |a_h| by a_max anyway, and demanding the box's corner would leave
-a sliver-shaped feasible set on which coordinate ascent zig-zags. A single
-barrier is therefore always feasible. When the clearance cannot be fully reached
-in time, it asks for (nearly) full authority, and for T <= 0 the demand is that
-cap.
+(a_lat = a_max for an ideal vehicle: the half-space n . Delta a >= a_req of the
+discrete-time CBF condition h(t_ca) >= 0 of the constant-acceleration
+prediction; Agrawal and Sreenath, RSS 2017, with gamma = 1 evaluated at the
+closest approach). The cap is ``barrier_authority`` times full authority along
+n, min(a_max, s_box) with s_box the largest step from a_nom along n inside the
+box. A single barrier is therefore always feasible. For T <= 0 the demand is the
+cap. Once the clearance is met the vehicle may brake, but not come back: until
+the threat has passed, the row is at least n . a >= -k_ret (n . v_evasive), a
+first-order barrier on the velocity along n (h = n . v_evasive >= 0), so the speed
+away from the ball's path may fall to zero and never reverse (no return towards
+the ball's path before it has gone by; an acceleration-only setpoint has no
+velocity feedback of its own). v_evasive is the velocity the manoeuvre has added,
+the vehicle's velocity minus its velocity when the manoeuvre began.
 
 Effective clearance (latency in T above, actuator limit in the cap, obstacle
 acceleration in the envelope term):
@@ -44,21 +52,46 @@ covariance (Calafiore and El Ghaoui, JOTA 130(1), 2006, thm. 3.1). The DR-CVaR
 term is the trigger's widening; the larger of the two is used, so both
 guarantees hold.
 
-Lateral-only mode (the letter's space constraint): the correction is
-restricted to the horizontal plane (N, E) and the vertical keeps the nominal
-altitude hold. n is the horizontal part of m, made perpendicular to the
-horizontal relative velocity and normalised. For one obstacle the correction is
-then perpendicular to the approach.
+Threats and commitment. An obstacle whose trigger fires becomes a *threat*, kept
+in a small memory (``max_threats`` rows) with its last state (position,
+velocity, covariance, acceleration envelope), its latched normal and its
+predicted time of closest approach. The memory, not the track, carries the
+manoeuvre (losing the ball at close range, or while the vehicle tilts away, is
+the normal case):
 
-Which side, and the hold. At the trigger the normal is latched to the current
-miss direction. If |m| ~ 0 (dead centre) it is the horizontal perpendicular
-z x v, to the right of the approach. Afterwards n follows the miss direction
-only while it stays on the latched side (m . n > 0): a noisy estimate that
-flips sides must not reverse a manoeuvre in progress. Other obstacles are
-constrained while their DR-CVaR loss is positive. Every obstacle is constrained
-only while 0 < t_ca <= H. A manoeuvre lasts at least t_min. It ends when no
-obstacle is constrained any more (all have passed or left the horizon), and at
-t_max at the latest. A new trigger restarts the hold.
+* each call the threat is refreshed from its track (same slot and id);
+* a lost track is looked for again: a confirmed, closing track within
+  ``reidentify_gate_m`` plus three standard deviations of the threat's predicted
+  position takes its place (a new track id is the same ball, not a new trigger);
+* otherwise the threat is predicted at constant velocity from its last state,
+  S(t) growing as in :mod:`.trigger`, and constrained on that prediction;
+* a threat is dropped ``pass_margin_s`` after it has passed the vehicle (it has
+  crossed the plane through the vehicle normal to its own velocity, whatever the
+  vehicle does meanwhile), or when it has gone ``max_prediction_s`` without a track.
+
+A track that fires within the gate of a threat that another track already
+backs is the same ball (a duplicate track) and does not become a second threat.
+
+Which side. At the start of a manoeuvre the escape direction e is chosen once:
+of the two horizontal perpendiculars of the firing threat's relative velocity,
+the one with the larger worst clearance over every risky obstacle (each
+obstacle's miss measured along its own perpendicular on that side). The choice
+is revisited at every frame, and the side changes only when the other side's
+worst clearance is ahead by twice the miss's standard deviation along the
+normal, and at least 0.3 m: a young track's miss is noisy and a coin-flip side
+must not chatter, but a 2 m pass-by first seen on the wrong side must not be
+chased into. The clearances include the vehicle's own velocity, so a reversal
+is chosen only when it still wins after the momentum already built up. Every
+obstacle row then takes the sign that agrees with e, so several obstacles give
+one consistent escape and a noisy estimate that flips sides never reverses a
+manoeuvre in progress. In lateral-only mode (the letter's space constraint) the
+correction is horizontal, n is the horizontal perpendicular of the relative
+velocity and the vertical keeps the nominal altitude hold. In full 3-D mode n
+is the miss direction, latched to its side.
+
+Other obstacles (not threats) are constrained while their DR-CVaR loss is
+positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; it ends when no
+threat is left and no obstacle is constrained, and at t_max at the latest.
 
 Rows are written in the coordinates u of the admissible subspace: (Delta a_N,
 Delta a_E) in lateral mode, Delta a in full 3-D mode. So the QP of the
@@ -84,13 +117,17 @@ from doa_daemon.pipeline.trigger import (
     C_LOSS,
     C_MISS,
     C_RANGE,
+    C_RANGE_RATE,
     C_TCA,
     C_VALID,
     C_VEL,
     C_VREL,
+    N_COLS,
+    evaluate_obstacle,
 )
 
 __all__ = [
+    "M_COLS",
     "N_OUT",
     "N_STATE",
     "barrier_kernel",
@@ -111,17 +148,36 @@ Q_HOLD_MAX = 10
 Q_LATERAL = 11
 Q_SPEED_GAIN = 12
 Q_AUTHORITY = 13
-N_QPARAMS = 14
+Q_A_LAT = 14         # achievable lateral acceleration a_lat [m/s^2]
+Q_MARGIN = 15        # timing margin k_t
+Q_PASS_MARGIN = 16   # a threat is kept this long past its closest approach [s]
+Q_MAX_COAST = 17     # longest a threat is predicted without a track [s]
+Q_REID_GATE = 18     # re-identification gate around a threat's prediction [m]
+Q_RETURN_GAIN = 19   # k_ret of the no-return row n . a >= -k_ret (n . v_ego) [1/s]
+N_QPARAMS = 20
 
 # manoeuvre state
 S_ACTIVE = 0
 S_T_START = 1
-S_THREAT_ID = 2
-S_THREAT_SLOT = 3
-S_N = 4            # latched normal, 3 entries
-S_D_T = 7          # range at the latest trigger [m]
-S_VREL_T = 8       # relative speed at the latest trigger [m/s]
-N_STATE = 9
+S_ESCAPE = 2       # escape direction e, 3 entries
+S_D_T = 5          # range at the latest trigger [m]
+S_VREL_T = 6       # relative speed at the latest trigger [m/s]
+S_THREAT_ID = 7    # track id of the manoeuvre's first threat (reporting)
+S_V_START = 8      # the vehicle's velocity when the manoeuvre began, 3 entries [m/s]
+N_STATE = 11
+
+# threat memory, one row per threat
+M_USED = 0
+M_ID = 1           # track id backing it (or last backing it)
+M_SLOT = 2         # its track slot, -1 while predicted without a track
+M_T = 3            # time of the stored state [s]
+M_POS = 4          # position, 3 entries [m]
+M_VEL = 7          # velocity, 3 entries [m/s]
+M_N = 10           # latched normal, 3 entries
+M_T_PASS = 13      # predicted time the threat passes the vehicle (absolute) [s]
+M_T_SEEN = 14      # last time a track backed it [s]
+M_ENV = 15         # acceleration envelope at the last refresh [m/s^2]
+M_COLS = 16
 
 # per-call outputs
 O_TRIGGERED = 0
@@ -132,9 +188,12 @@ O_THREAT_ID = 4
 O_WIDEN = 5
 O_D_T = 6
 O_VREL_T = 7
-N_OUT = 8
+O_THREATS = 8      # threats in memory
+O_PREDICTED = 9    # of which predicted without a track
+O_ESCAPE = 10      # escape direction, 3 entries (zero when idle)
+N_OUT = 13
 
-# row kinds in row_slot (>= 0: the obstacle's slot)
+# row kinds in row_slot (>= 0: an obstacle's track slot, or T + k for threat k)
 ROW_BOX = -1
 ROW_SPEED = -2
 
@@ -143,199 +202,537 @@ BK_TRIGGERS = 0
 BK_MANOEUVRES = 1
 BK_ENDED = 2
 BK_HOLD_MAX = 3
-N_BCOUNTERS = 4
+BK_REIDENTIFIED = 4   # a lost threat taken up again by another track
+BK_PREDICTED = 5      # calls with a threat predicted without a track
+BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
+BK_SIDE_REVISED = 7   # the escape side changed during a manoeuvre
+N_BCOUNTERS = 8
 
 _TINY = 1e-12
+#: below this horizontal approach speed the approach gives no direction [m/s]
+_SLOW_OBSTACLE_MPS = 0.5
+#: least advantage of the other side before a side not yet acted on is changed [m]
+_SIDE_HYSTERESIS_M = 0.3
 
 
 @numba.njit(cache=True)
-def _default_normal(obs_row: np.ndarray, out: np.ndarray) -> None:
-    """Unit horizontal perpendicular z x v = (-v_E, v_N, 0); East when v is vertical."""
-    a = -obs_row[C_VEL + 1]
-    b = obs_row[C_VEL]
-    nn = math.sqrt(a * a + b * b)
-    if nn > _TINY:
-        out[0] = a / nn
-        out[1] = b / nn
-    else:
-        out[0] = 0.0
-        out[1] = 1.0
+def _perpendicular(vx: float, vy: float, out: np.ndarray) -> bool:
+    """out = unit horizontal perpendicular z x v = (-v_E, v_N, 0); False when v_h ~ 0."""
+    nn = math.sqrt(vx * vx + vy * vy)
     out[2] = 0.0
+    if nn > _TINY:
+        out[0] = -vy / nn
+        out[1] = vx / nn
+        return True
+    out[0] = 0.0
+    out[1] = 1.0
+    return False
 
 
 @numba.njit(cache=True)
-def _miss_direction(obs_row: np.ndarray, d: int, out: np.ndarray) -> float:
-    """out = the admissible part of m, normalised; returns its norm (0: undefined).
+def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.ndarray,
+                     latched: np.ndarray, out: np.ndarray) -> None:
+    """The normal of one obstacle's row, on the manoeuvre's side.
 
-    Full mode (d = 3): m itself (m is perpendicular to v). Lateral mode (d = 2): the
-    horizontal part of m made perpendicular to the horizontal relative velocity
-    v_h. When the obstacle also moves vertically, the horizontal part of m can
-    point along the approach, where accelerating changes the time of the closest
-    approach, not the miss.
+    Lateral mode (d = 2): the horizontal perpendicular of the approach, the
+    obstacle's velocity relative to the vehicle's velocity *before* the manoeuvre
+    (the relative velocity minus ``v_evasive``, the velocity the manoeuvre itself
+    has added). The vehicle's own evasive motion must not turn the normal: the
+    perpendicular of the current relative velocity would rotate towards the
+    obstacle's direction of travel and steer the vehicle along the ball's path.
+    Signed to agree with ``latched`` when given (non-zero), else with the escape
+    direction (its miss decides when the perpendicular is across e). Full mode:
+    the miss direction, kept on the latched side.
     """
-    for j in range(3):
-        out[j] = obs_row[C_MISS + j] if j < d else 0.0
     if d == 2:
-        vx = obs_row[C_VEL]
-        vy = obs_row[C_VEL + 1]
-        vh = math.sqrt(vx * vx + vy * vy)
-        if vh > _TINY:
-            vx /= vh
-            vy /= vh
-            along = out[0] * vx + out[1] * vy
-            out[0] -= along * vx
-            out[1] -= along * vy
-    s = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    if s > _TINY:
+        vx = row[C_VEL] - v_evasive[0]
+        vy = row[C_VEL + 1] - v_evasive[1]
+        if vx * vx + vy * vy < _SLOW_OBSTACLE_MPS ** 2:
+            vx, vy = row[C_VEL], row[C_VEL + 1]
+        _perpendicular(vx, vy, out)
+        ref0, ref1 = latched[0], latched[1]
+        if ref0 * ref0 + ref1 * ref1 < 0.25:
+            ref0, ref1 = escape[0], escape[1]
+            if abs(out[0] * ref0 + out[1] * ref1) < 0.2:
+                ref0, ref1 = row[C_MISS], row[C_MISS + 1]
+        if out[0] * ref0 + out[1] * ref1 < 0.0:
+            out[0] = -out[0]
+            out[1] = -out[1]
+        return
+    s = 0.0
+    for j in range(3):
+        out[j] = row[C_MISS + j]
+        s += out[j] * out[j]
+    s = math.sqrt(s)
+    dot = out[0] * latched[0] + out[1] * latched[1] + out[2] * latched[2]
+    if s > _TINY and (dot > 0.0 or latched[0] ** 2 + latched[1] ** 2 + latched[2] ** 2 < 0.25):
         for j in range(3):
             out[j] /= s
-    return s
+        return
+    if latched[0] ** 2 + latched[1] ** 2 + latched[2] ** 2 >= 0.25:
+        for j in range(3):
+            out[j] = latched[j]
+        return
+    _perpendicular(row[C_VEL], row[C_VEL + 1], out)
+    if out[0] * escape[0] + out[1] * escape[1] < 0.0:
+        out[0] = -out[0]
+        out[1] = -out[1]
 
 
 @numba.njit(cache=True)
-def _constrained(obs: np.ndarray, i: int, horizon: float, is_threat: bool) -> bool:
-    if obs[i, C_VALID] < 0.5:
-        return False
-    t_ca = obs[i, C_TCA]
-    if not (t_ca > 0.0 and t_ca <= horizon):
-        return False
-    return is_threat or obs[i, C_LOSS] > 0.0
+def _side_score(obs: np.ndarray, mem: np.ndarray, mem_obs: np.ndarray,
+                v_evasive: np.ndarray, escape: np.ndarray, zero3: np.ndarray,
+                work: np.ndarray) -> float:
+    """Worst clearance when escaping along ``escape``: over the threats (whatever their
+    loss: a threat found to pass on the escape side must count) and the other closing
+    obstacles with a positive loss, each one's miss along its own normal on that side."""
+    worst = math.inf
+    for k in range(mem.shape[0]):
+        if mem[k, M_USED] < 0.5:
+            continue
+        _obstacle_normal(mem_obs[k], 2, v_evasive, escape, zero3, work)
+        c = work[0] * mem_obs[k, C_MISS] + work[1] * mem_obs[k, C_MISS + 1]
+        if c < worst:
+            worst = c
+    for i in range(obs.shape[0]):
+        if obs[i, C_VALID] < 0.5 or obs[i, C_LOSS] <= 0.0 or obs[i, C_RANGE_RATE] >= 0.0:
+            continue
+        backs_threat = False
+        for k in range(mem.shape[0]):
+            if mem[k, M_USED] > 0.5 and int(mem[k, M_SLOT]) == i:
+                backs_threat = True
+        if backs_threat:
+            continue
+        _obstacle_normal(obs[i], 2, v_evasive, escape, zero3, work)
+        c = work[0] * obs[i, C_MISS] + work[1] * obs[i, C_MISS + 1]
+        if c < worst:
+            worst = c
+    return worst
 
 
 @numba.njit(cache=True)
-def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.ndarray,
-                   miss_cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray,
-                   state: np.ndarray, g: np.ndarray, h: np.ndarray,
-                   row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
-                   work3: np.ndarray, out: np.ndarray, counters: np.ndarray) -> int:
-    """Hold logic and the projection's rows (module docstring); returns the row count.
+def _choose_escape(obs: np.ndarray, first: int, d: int, mem: np.ndarray,
+                   mem_obs: np.ndarray, work: np.ndarray, zero3: np.ndarray,
+                   escape: np.ndarray) -> None:
+    """The escape direction of a new manoeuvre (module docstring, "Which side");
+    ``mem`` holds no threat yet."""
+    for j in range(3):
+        escape[j] = 0.0
+    # the first threat's perpendicular, on the side of its miss
+    _obstacle_normal(obs[first], 2, zero3, zero3, zero3, work)
+    px, py = work[0], work[1]
+    if px * obs[first, C_MISS] + py * obs[first, C_MISS + 1] < 0.0:
+        px, py = -px, -py
+    escape[0], escape[1] = -px, -py
+    other = _side_score(obs, mem, mem_obs, zero3, escape, zero3, work)
+    escape[0], escape[1] = px, py
+    # ties (|m| ~ 0 on a single threat) keep the side of the miss
+    if other > _side_score(obs, mem, mem_obs, zero3, escape, zero3, work) + 1e-9:
+        escape[0], escape[1] = -px, -py
+    if d == 3:
+        # full mode: the miss direction of the first threat when it is defined
+        mn = math.sqrt(obs[first, C_MISS] ** 2 + obs[first, C_MISS + 1] ** 2
+                       + obs[first, C_MISS + 2] ** 2)
+        if mn > _TINY:
+            for j in range(3):
+                escape[j] = obs[first, C_MISS + j] / mn
 
-    ``a_nom`` must be finite and inside the box. g (M, 3), h (M,), row_slot (M,),
-    row_dir (M, 3): the rows, in the subspace coordinates (first d columns of g),
-    with the a-space direction of each obstacle row in row_dir. row_key (M,): a
-    stable identity per row for warm starts (obstacle: its slot; box face j, side s:
-    T + 2 j + s; speed barrier: T + 6), T the slot count. work3 (3,) scratch.
-    """
-    n_slots = obs.shape[0]
-    lateral = q[Q_LATERAL] > 0.5
-    d = 2 if lateral else 3
+
+@numba.njit(cache=True)
+def _store_threat(mem: np.ndarray, mem_cov: np.ndarray, mem_obs: np.ndarray,
+                  mem_mc: np.ndarray, k: int, slot: int, t_s: float, obs: np.ndarray,
+                  miss_cov: np.ndarray, pos: np.ndarray, vel: np.ndarray,
+                  cov: np.ndarray) -> None:
+    """Refresh threat k from track ``slot``: its state, table row, miss covariance,
+    envelope and pass time."""
+    mem[k, M_ID] = obs[slot, C_ID]
+    mem[k, M_SLOT] = slot
+    mem[k, M_T] = t_s
+    mem[k, M_T_SEEN] = t_s
+    for j in range(3):
+        mem[k, M_POS + j] = pos[slot, j]
+        mem[k, M_VEL + j] = vel[slot, j]
+    for a in range(6):
+        for b in range(6):
+            mem_cov[k, a, b] = cov[slot, a, b]
+    for j in range(N_COLS):
+        mem_obs[k, j] = obs[slot, j]
+    for a in range(3):
+        for b in range(3):
+            mem_mc[k, a, b] = miss_cov[slot, a, b]
+    mem[k, M_ENV] = obs[slot, C_ENV]
+    _update_pass_time(mem, k, t_s, obs[slot], vel[slot])
+
+
+@numba.njit(cache=True)
+def _update_pass_time(mem: np.ndarray, k: int, t_s: float, row: np.ndarray,
+                      v_obs: np.ndarray) -> None:
+    """Threat k's predicted pass time, while the obstacle is still ahead (once it is
+    behind, the last prediction stands and the threat expires pass_margin_s later)."""
+    ahead = _time_to_pass(row, v_obs)
+    if ahead > 0.0 or mem[k, M_T_PASS] == 0.0:
+        mem[k, M_T_PASS] = t_s + ahead
+
+
+@numba.njit(cache=True)
+def _time_to_pass(row: np.ndarray, v_obs: np.ndarray) -> float:
+    """Time until the obstacle crosses the plane through the vehicle normal to its own
+    velocity: (p_ego - p_obs) . v_obs / |v_obs|^2, with p_ego - p_obs = m - v t_ca
+    (whatever the vehicle itself does meanwhile); 0 once it is behind."""
+    vv = v_obs[0] ** 2 + v_obs[1] ** 2 + v_obs[2] ** 2
+    if not vv > _TINY:
+        return 0.0
+    t_ca = row[C_TCA]
+    s = 0.0
+    for j in range(3):
+        r_j = row[C_MISS + j] - row[C_VEL + j] * t_ca
+        s += r_j * v_obs[j]
+    return s / vv if s > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _predict_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
+                    ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom_norm: float,
+                    tp: np.ndarray, row: np.ndarray, mc: np.ndarray,
+                    work66: np.ndarray) -> None:
+    """Threat k's table row from its stored state predicted to ``t_s`` (constant velocity)."""
+    dt = t_s - mem[k, M_T]
+    if dt < 0.0:
+        dt = 0.0
+    c = mem_cov[k]
+    # S(dt) of the constant-velocity prediction: [[Spp + dt (Spv + Svp) + dt^2 Svv,
+    # Spv + dt Svv], [Svp + dt Svv, Svv]]
+    for a in range(3):
+        for b in range(3):
+            work66[a, b] = (c[a, b] + dt * (c[a, 3 + b] + c[3 + a, b])
+                            + dt * dt * c[3 + a, 3 + b])
+            work66[a, 3 + b] = c[a, 3 + b] + dt * c[3 + a, 3 + b]
+            work66[3 + a, b] = c[3 + a, b] + dt * c[3 + a, 3 + b]
+            work66[3 + a, 3 + b] = c[3 + a, 3 + b]
+    p0 = mem[k, M_POS] + mem[k, M_VEL] * dt
+    p1 = mem[k, M_POS + 1] + mem[k, M_VEL + 1] * dt
+    p2 = mem[k, M_POS + 2] + mem[k, M_VEL + 2] * dt
+    for j in range(N_COLS):
+        row[j] = 0.0
+    evaluate_obstacle(ego_pos[0] - p0, ego_pos[1] - p1, ego_pos[2] - p2,
+                      ego_vel[0] - mem[k, M_VEL], ego_vel[1] - mem[k, M_VEL + 1],
+                      ego_vel[2] - mem[k, M_VEL + 2], work66, mem[k, M_ENV], a_nom_norm,
+                      tp, row, mc)
+    row[C_VALID] = 1.0
+    row[C_ID] = mem[k, M_ID]
+
+
+@numba.njit(cache=True)
+def _near_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
+                 pos: np.ndarray, slot: int, gate_m: float) -> float:
+    """Distance of track ``slot`` from threat k's prediction, or inf outside the gate."""
+    dt = t_s - mem[k, M_T]
+    if dt < 0.0:
+        dt = 0.0
+    c = mem_cov[k]
+    var = 0.0
+    d2 = 0.0
+    for j in range(3):
+        var += c[j, j] + 2.0 * dt * c[j, 3 + j] + dt * dt * c[3 + j, 3 + j]
+        e = pos[slot, j] - (mem[k, M_POS + j] + mem[k, M_VEL + j] * dt)
+        d2 += e * e
+    d = math.sqrt(d2)
+    limit = gate_m + 3.0 * math.sqrt(var if var > 0.0 else 0.0)
+    return d if d <= limit else math.inf
+
+
+@numba.njit(cache=True)
+def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.ndarray,
+             v_evasive: np.ndarray, kappa_c: float, q: np.ndarray, passed: bool,
+             g: np.ndarray, h: np.ndarray, row_dir: np.ndarray, m: int) -> float:
+    """Write the half-space of one obstacle along ``n`` into row m; returns its widening."""
     r_sum = q[Q_R_SUM]
     a_max = q[Q_A_MAX]
+    c = 0.0
+    for j in range(3):
+        c += n[j] * row[C_MISS + j]
+    s2 = 0.0
+    for a in range(3):
+        for b in range(3):
+            s2 += n[a] * mc[a, b] * n[b]
+    sig = math.sqrt(s2) if s2 > 0.0 else 0.0
+    t_ca = row[C_TCA]
+    widen = kappa_c * sig
+    dr = q[Q_C_ALPHA] * sig + q[Q_W_THETA]
+    if dr > widen:
+        widen = dr
+    widen += 0.5 * row[C_ENV] * t_ca * t_ca
+    r_eff = r_sum + q[Q_D_CL] + widen
+    # full authority along n: a_max (the tilt limit bounds |a_h|), inside the box
+    cap = a_max
+    for j in range(d):
+        nj = n[j]
+        if nj > _TINY:
+            lim = (a_max - a_nom[j]) / nj
+        elif nj < -_TINY:
+            lim = (-a_max - a_nom[j]) / nj
+        else:
+            continue
+        if lim < cap:
+            cap = lim
+    if cap < 0.0:
+        cap = 0.0
+    cap *= q[Q_AUTHORITY]
+    # no return towards the obstacle's path before it has passed: the velocity the
+    # manoeuvre added along n may fall to zero but not reverse,
+    # n . a >= -k_ret (n . v_evasive) (a first-order CBF on h = n . v_evasive; braking is
+    # allowed, coming back is not)
+    floor = 0.0
+    for j in range(d):
+        floor -= q[Q_RETURN_GAIN] * n[j] * v_evasive[j] + n[j] * a_nom[j]
+    if passed:
+        demand = floor
+    else:
+        t_go = t_ca - q[Q_T_ACT]
+        demand = cap
+        if t_go > 0.0:
+            # the achieved acceleration needed, commanded through the vehicle's
+            # command-to-achieved ratio at full authority, a_max / a_lat
+            a_req = 2.0 * q[Q_MARGIN] ** 2 * (r_eff - c) / (t_go * t_go)
+            scaled = a_req * a_max / q[Q_A_LAT]
+            if scaled < demand:
+                demand = scaled
+        if demand < floor:
+            demand = floor
+    for j in range(3):
+        g[m, j] = n[j] if j < d else 0.0
+        row_dir[m, j] = n[j]
+    h[m] = demand
+    return widen
+
+
+@numba.njit(cache=True)
+def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: np.ndarray,
+                   obs: np.ndarray, miss_cov: np.ndarray, pos: np.ndarray, vel: np.ndarray,
+                   cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray, tp: np.ndarray,
+                   state: np.ndarray, mem: np.ndarray, mem_cov: np.ndarray,
+                   mem_obs: np.ndarray, mem_mc: np.ndarray, g: np.ndarray, h: np.ndarray,
+                   row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
+                   new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
+                   out: np.ndarray, counters: np.ndarray) -> int:
+    """Threats, side, hold and the projection's rows (module docstring); returns the rows.
+
+    ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
+    ``cov``: the tracks (to remember threats); ``tp``: the trigger's parameters (to
+    predict a threat without a track). ``a_nom`` must be finite and inside the box.
+    g (M, 3), h (M,), row_slot (M,), row_dir (M, 3): the rows, in the subspace
+    coordinates (first d columns of g), with the a-space direction of each
+    obstacle row in row_dir. row_key (M,): a stable identity per row for warm
+    starts (obstacle slot i: i; box face j, side s: T + 2 j + s; speed barrier:
+    T + 6; threat k: T + 7 + k). new_threat (T,) int8, work3 (3,), work66 (6, 6):
+    scratch.
+    """
+    n_slots = obs.shape[0]
+    n_mem = mem.shape[0]
+    lateral = q[Q_LATERAL] > 0.5
+    d = 2 if lateral else 3
     active = state[S_ACTIVE] > 0.5
+    a_nom_norm = math.sqrt(a_nom[0] ** 2 + a_nom[1] ** 2 + a_nom[2] ** 2)
+    escape = state[S_ESCAPE:S_ESCAPE + 3]
+    v_evasive = work66[3, :3]          # the velocity the manoeuvre has added
+    for j in range(3):
+        v_evasive[j] = ego_vel[j] - state[S_V_START + j] if active else 0.0
     for k in range(N_OUT):
         out[k] = 0.0
-    # ---- new triggers: a rising edge of the fire flag, or any fire while idle; the
-    # manoeuvre's own threat firing again neither re-latches nor counts
-    threat_slot = int(state[S_THREAT_SLOT])
-    best = -1
-    best_loss = -math.inf
+    # ---- 1. the threats of a manoeuvre in progress: refresh, re-identify, predict
+    if active:
+        for k in range(n_mem):
+            if mem[k, M_USED] < 0.5:
+                continue
+            s = int(mem[k, M_SLOT])
+            backed = (s >= 0 and obs[s, C_VALID] > 0.5 and obs[s, C_ID] == mem[k, M_ID])
+            if not backed:
+                mem[k, M_SLOT] = -1.0
+                best, best_d = -1, math.inf
+                for i in range(n_slots):
+                    if obs[i, C_VALID] < 0.5 or obs[i, C_RANGE_RATE] >= 0.0:
+                        continue
+                    taken = False
+                    for k2 in range(n_mem):
+                        if mem[k2, M_USED] > 0.5 and int(mem[k2, M_SLOT]) == i:
+                            taken = True
+                    if taken:
+                        continue
+                    dist = _near_threat(mem, mem_cov, k, t_s, pos, i, q[Q_REID_GATE])
+                    if dist < best_d:
+                        best, best_d = i, dist
+                if best >= 0:
+                    s = best
+                    backed = True
+                    counters[BK_REIDENTIFIED] += 1
+            if backed:
+                _store_threat(mem, mem_cov, mem_obs, mem_mc, k, s, t_s, obs, miss_cov,
+                              pos, vel, cov)
+            else:
+                _predict_threat(mem, mem_cov, k, t_s, ego_pos, ego_vel, a_nom_norm, tp,
+                                mem_obs[k], mem_mc[k], work66)
+                _update_pass_time(mem, k, t_s, mem_obs[k], mem[k, M_VEL:M_VEL + 3])
+            if (t_s > mem[k, M_T_PASS] + q[Q_PASS_MARGIN]
+                    or t_s - mem[k, M_T_SEEN] > q[Q_MAX_COAST]):
+                mem[k, M_USED] = 0.0
+    # ---- 2. new threats: a rising edge of the fire flag, or any fire while idle;
+    # the one with the largest loss decides the side of a new manoeuvre
+    first = -1
+    first_loss = -math.inf
+    n_new = 0
     for i in range(n_slots):
         fired = obs[i, C_VALID] > 0.5 and obs[i, C_FIRE] > 0.5
-        own = active and i == threat_slot and obs[i, C_ID] == state[S_THREAT_ID]
-        if fired and not own and (fired_prev[i] == 0 or not active):
-            if obs[i, C_LOSS] > best_loss:
-                best_loss = obs[i, C_LOSS]
-                best = i
+        rising = fired and (fired_prev[i] == 0 or not active)
         fired_prev[i] = 1 if fired else 0
-    if best >= 0:
+        new_threat[i] = 0
+        if not rising:
+            continue
+        known = False
+        for k in range(n_mem):
+            if mem[k, M_USED] < 0.5:
+                continue
+            if int(mem[k, M_SLOT]) == i:
+                known = True
+            elif _near_threat(mem, mem_cov, k, t_s, pos, i, q[Q_REID_GATE]) < math.inf:
+                known = True                       # a duplicate track of a threat
+                counters[BK_DUPLICATES] += 1
+        if known:
+            continue
+        new_threat[i] = 1
+        n_new += 1
+        if obs[i, C_LOSS] > first_loss:
+            first_loss = obs[i, C_LOSS]
+            first = i
+    if first >= 0:
         counters[BK_TRIGGERS] += 1
         if not active:
             counters[BK_MANOEUVRES] += 1
-        active = True
-        state[S_ACTIVE] = 1.0
-        state[S_T_START] = t_s
-        state[S_THREAT_ID] = obs[best, C_ID]
-        state[S_THREAT_SLOT] = best
-        state[S_D_T] = obs[best, C_RANGE]
-        state[S_VREL_T] = obs[best, C_VREL]
-        if _miss_direction(obs[best], d, work3) > _TINY:
+            for k in range(n_mem):
+                mem[k, M_USED] = 0.0
             for j in range(3):
-                state[S_N + j] = work3[j]
-        else:
-            _default_normal(obs[best], work3)
+                work3[j] = 0.0
+            _choose_escape(obs, first, d, mem, mem_obs, work66[0], work3, escape)
             for j in range(3):
-                state[S_N + j] = work3[j]
+                state[S_V_START + j] = ego_vel[j]
+                v_evasive[j] = 0.0
+            state[S_ACTIVE] = 1.0
+            state[S_THREAT_ID] = obs[first, C_ID]
+            active = True
+        state[S_T_START] = t_s                     # a new threat (re)starts the hold
+        for i in range(n_slots):
+            if new_threat[i] == 0:
+                continue
+            k_free = -1
+            for k in range(n_mem):
+                if mem[k, M_USED] < 0.5:
+                    k_free = k
+                    break
+            if k_free < 0:                         # full: replace the one passing first
+                k_free = 0
+                for k in range(1, n_mem):
+                    if mem[k, M_T_PASS] < mem[k_free, M_T_PASS]:
+                        k_free = k
+            mem[k_free, M_USED] = 1.0
+            mem[k_free, M_T_PASS] = 0.0
+            _store_threat(mem, mem_cov, mem_obs, mem_mc, k_free, i, t_s, obs, miss_cov,
+                          pos, vel, cov)
+            for j in range(3):
+                work3[j] = 0.0
+            _obstacle_normal(obs[i], d, v_evasive, escape, work3, work66[1])
+            for j in range(3):
+                mem[k_free, M_N + j] = work66[1, j]
+        state[S_D_T] = obs[first, C_RANGE]
+        state[S_VREL_T] = obs[first, C_VREL]
         out[O_TRIGGERED] = 1.0
+    elif active and lateral:
+        # the side changes when the newer estimate puts the other side clearly ahead:
+        # by twice the miss's std along the normal and at least _SIDE_HYSTERESIS_M
+        # (the clearances include the vehicle's own velocity, so a reversal is only
+        # chosen when it still wins after the momentum already built up)
+        k0 = -1
+        for k in range(n_mem):
+            if mem[k, M_USED] > 0.5 and mem[k, M_SLOT] >= 0.0:
+                k0 = k
+                break
+        if k0 >= 0:
+            for j in range(3):
+                work3[j] = 0.0
+            here = _side_score(obs, mem, mem_obs, v_evasive, escape, work3, work66[0])
+            escape[0], escape[1] = -escape[0], -escape[1]
+            there = _side_score(obs, mem, mem_obs, v_evasive, escape, work3, work66[0])
+            n = mem[k0, M_N:M_N + 3]
+            mc = mem_mc[k0]
+            s2 = 0.0
+            for a in range(2):
+                for b in range(2):
+                    s2 += n[a] * mc[a, b] * n[b]
+            margin = 2.0 * math.sqrt(s2 if s2 > 0.0 else 0.0)
+            if margin < _SIDE_HYSTERESIS_M:
+                margin = _SIDE_HYSTERESIS_M
+            if there > here + margin:
+                counters[BK_SIDE_REVISED] += 1
+                for k in range(n_mem):
+                    if mem[k, M_USED] > 0.5:
+                        for j in range(3):
+                            mem[k, M_N + j] = -mem[k, M_N + j]
+            else:
+                escape[0], escape[1] = -escape[0], -escape[1]
     if active and t_s - state[S_T_START] >= q[Q_HOLD_MAX]:
         counters[BK_HOLD_MAX] += 1
         active = False
         state[S_ACTIVE] = 0.0
+        for k in range(n_mem):
+            mem[k, M_USED] = 0.0
     out[O_D_T] = state[S_D_T]
     out[O_VREL_T] = state[S_VREL_T]
     out[O_THREAT_ID] = -1.0
     if not active:
         return 0
-    # ---- obstacle rows
-    threat = int(state[S_THREAT_SLOT])
-    if threat >= 0 and (obs[threat, C_VALID] < 0.5 or obs[threat, C_ID] != state[S_THREAT_ID]):
-        threat = -1                      # the threat's track is gone
+    # ---- 3. obstacle rows: the threats, then the other risky obstacles
     n_c = 0
+    for k in range(n_mem):
+        if mem[k, M_USED] > 0.5:
+            n_c += 1
     for i in range(n_slots):
-        if _constrained(obs, i, q[Q_H], i == threat):
+        if _other_constrained(obs, i, q[Q_H], mem, n_mem):
             n_c += 1
     eps = q[Q_ALPHA_TOTAL] / (n_c if n_c > 0 else 1)
     kappa_c = math.sqrt((1.0 - eps) / eps)
     m = 0
-    for i in range(n_slots):
-        if not _constrained(obs, i, q[Q_H], i == threat):
+    for k in range(n_mem):
+        if mem[k, M_USED] < 0.5:
             continue
-        mn = _miss_direction(obs[i], d, work3)
-        if i == threat:
-            dot = 0.0
-            for j in range(3):
-                dot += work3[j] * state[S_N + j]
-            if mn > _TINY and dot > 0.0:
-                for j in range(3):
-                    state[S_N + j] = work3[j]
-            for j in range(3):
-                work3[j] = state[S_N + j]
-        elif mn <= _TINY:
-            _default_normal(obs[i], work3)
-        # clearance along n, its std, effective clearance
-        c = 0.0
+        row = mem_obs[k]
+        passed = not (row[C_TCA] > 0.0) or t_s >= mem[k, M_T_PASS]
+        latched = mem[k, M_N:M_N + 3]
+        _obstacle_normal(row, d, v_evasive, escape, latched, work3)
         for j in range(3):
-            c += work3[j] * obs[i, C_MISS + j]
-        mc = miss_cov[i]
-        s2 = 0.0
-        for a in range(3):
-            for b in range(3):
-                s2 += work3[a] * mc[a, b] * work3[b]
-        sig = math.sqrt(s2) if s2 > 0.0 else 0.0
-        t_ca = obs[i, C_TCA]
-        widen = kappa_c * sig
-        dr = q[Q_C_ALPHA] * sig + q[Q_W_THETA]
-        if dr > widen:
-            widen = dr
-        widen += 0.5 * obs[i, C_ENV] * t_ca * t_ca
-        r_eff = r_sum + q[Q_D_CL] + widen
-        # full authority along n: a_max (the tilt limit bounds |a_h|), inside the box
-        cap = a_max
-        for j in range(d):
-            nj = work3[j]
-            if nj > _TINY:
-                lim = (a_max - a_nom[j]) / nj
-            elif nj < -_TINY:
-                lim = (-a_max - a_nom[j]) / nj
-            else:
-                continue
-            if lim < cap:
-                cap = lim
-        if cap < 0.0:
-            cap = 0.0
-        cap *= q[Q_AUTHORITY]
-        t_go = t_ca - q[Q_T_ACT]
-        demand = cap
-        if t_go > 0.0:
-            need = 2.0 * (r_eff - c) / (t_go * t_go)
-            if need < demand:
-                demand = need
-        for j in range(3):
-            g[m, j] = work3[j] if j < d else 0.0
-            row_dir[m, j] = work3[j]
-        h[m] = demand
+            latched[j] = work3[j]
+        widen = _row_for(row, mem_mc[k], work3, d, a_nom, v_evasive, kappa_c, q, passed, g,
+                         h, row_dir, m)
+        row_slot[m] = n_slots + k
+        row_key[m] = n_slots + 7 + k
+        out[O_THREATS] += 1.0
+        if mem[k, M_SLOT] < 0.0:
+            out[O_PREDICTED] += 1.0
+        if out[O_THREAT_ID] < 0.0:
+            out[O_THREAT_ID] = mem[k, M_ID]
+            out[O_WIDEN] = widen
+        m += 1
+    if out[O_PREDICTED] > 0.0:
+        counters[BK_PREDICTED] += 1
+    zero = work66[2, :3]
+    for j in range(3):
+        zero[j] = 0.0
+    for i in range(n_slots):
+        if not _other_constrained(obs, i, q[Q_H], mem, n_mem):
+            continue
+        _obstacle_normal(obs[i], d, v_evasive, escape, zero, work3)
+        widen = _row_for(obs[i], miss_cov[i], work3, d, a_nom, v_evasive, kappa_c, q, False,
+                         g, h, row_dir, m)
         row_slot[m] = i
         row_key[m] = i
-        if i == threat or out[O_THREAT_ID] < 0.0:
+        if out[O_THREAT_ID] < 0.0:
             out[O_THREAT_ID] = obs[i, C_ID]
             out[O_WIDEN] = widen
         m += 1
@@ -345,7 +742,10 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
         state[S_ACTIVE] = 0.0
         return 0
     out[O_ACTIVE] = 1.0
-    # ---- actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
+    for j in range(3):
+        out[O_ESCAPE + j] = escape[j]
+    # ---- 4. actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
+    a_max = q[Q_A_MAX]
     for j in range(d):
         for side in range(2):
             sgn = 1.0 if side == 0 else -1.0
@@ -356,7 +756,7 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
             row_slot[m] = ROW_BOX
             row_key[m] = n_slots + 2 * j + side
             m += 1
-    # ---- speed barrier: -v[:d] . u >= v . a_nom - k_v (v_max^2 - |v|^2) / 2
+    # ---- 5. speed barrier: -v[:d] . u >= v . a_nom - k_v (v_max^2 - |v|^2) / 2
     vv = ego_vel[0] ** 2 + ego_vel[1] ** 2 + ego_vel[2] ** 2
     gg = 0.0
     for j in range(d):
@@ -372,3 +772,18 @@ def barrier_kernel(t_s: float, ego_vel: np.ndarray, a_nom: np.ndarray, obs: np.n
         m += 1
     out[O_ROWS] = m
     return m
+
+
+@numba.njit(cache=True)
+def _other_constrained(obs: np.ndarray, i: int, horizon: float, mem: np.ndarray,
+                       n_mem: int) -> bool:
+    """A risky obstacle that is not a threat: DR-CVaR loss positive, 0 < t_ca <= H."""
+    if obs[i, C_VALID] < 0.5 or not (obs[i, C_LOSS] > 0.0):
+        return False
+    t_ca = obs[i, C_TCA]
+    if not (t_ca > 0.0 and t_ca <= horizon):
+        return False
+    for k in range(n_mem):
+        if mem[k, M_USED] > 0.5 and int(mem[k, M_SLOT]) == i:
+            return False
+    return True

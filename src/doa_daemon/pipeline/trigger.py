@@ -48,18 +48,26 @@ exact, so the relative covariance is the obstacle's.
    and the obstacle cannot come within R_sum before
    t_hit = 2 rho / (-r' + sqrt(r'^2 + 2 abar_rel rho)), with rho = |r| - R_sum.
    This bound is exact for a head-on approach. The displacement needed to clear
-   the worst case is D = min(L, R_sum): a dead-centre hit needs R_sum in any
-   lateral direction. At full authority a_max after the actuation delay and lag
-   t_act that takes t_need = t_act + sqrt(2 D / a_max). The trigger fires when
+   the worst case is D = min(L, R_sum): the DR-CVaR penetration L, at most R_sum,
+   which a dead-centre hit needs in any lateral direction (section III's t_evade
+   plans for the same R_sum). The vehicle's response is modelled as it is
+   measured (notes/px4-offboard.md; ``doa-daemon identify`` fits it): nothing for
+   the actuation delay and lag t_act, then the *achievable* lateral acceleration
+   a_lat, which for PX4 is far below the commanded a_max (6 m/s^2 peak for a
+   15 m/s^2 command). Moving D then takes t_need = t_act + sqrt(2 D / a_lat),
+   which fits the PX4 SITL response to 3 ms for D = 0.5..2 m
+   (sim/vehicle.PX4_SITL: t_act 0.18 s, a_lat 5.3 m/s^2). The trigger fires when
 
-       L > 0   and   r' < 0   and   t_hit <= t_need + t_dec,
+       L > 0   and   r' < 0   and   t_hit <= k_t t_need + t_dec,
 
    t_dec being the time until the next decision can act (one frame plus t_end),
-   and r' < 0 restricting it to closing obstacles.
-   So the trigger fires at the last decision from which the worst-case evasion
-   is still feasible. A ball that passes 3 m away at up to ~10 m/s never meets
-   the timing condition; a ball aimed at the UAV meets it with at least
-   R_sum + v (t_act + t_evade) to spare, which exceeds section III's d_crit.
+   r' < 0 restricting it to closing obstacles, and k_t >= 1 the timing margin:
+   the decision is not a bet on the last feasible moment of the model, it keeps
+   (k_t - 1) t_need in hand for a vehicle slower than configured (a vehicle 30 %
+   slower than the PX4 fit needs 16 % more time for the same displacement).
+   A ball that passes 3 m away is not a risk once its track has converged; a ball
+   aimed at the UAV fires with R_sum + v k_t t_need to spare, beyond section III's
+   d_crit.
 
 The per-obstacle results go into a (T, N_COLS) table (columns C_*) and the
 miss covariance S(t_ca) into (T, 3, 3), which the barrier (:mod:`.barrier`)
@@ -81,6 +89,7 @@ __all__ = [
     "C_TCA", "C_THIT", "C_TNEED", "C_VALID", "C_VEL", "C_VREL", "C_WIDEN", "N_COLS",
     "NEVER_S",
     "cantelli_kappa",
+    "evaluate_obstacle",
     "gaussian_cvar_coefficient",
     "trigger_kernel",
 ]
@@ -114,14 +123,16 @@ P_TAU = 3
 P_DELTA = 4
 P_T_ACT = 5
 P_T_DEC = 6
-P_A_MAX = 7
-P_SMD_GAMMA = 8
-P_SMD_L0 = 9
-P_SMD_L1 = 10
-P_SMD_L2 = 11
-P_SMD_EPS = 12
-P_SMD_GAP = 13
-N_PARAMS = 14
+P_SMD_GAMMA = 7
+P_SMD_L0 = 8
+P_SMD_L1 = 9
+P_SMD_L2 = 10
+P_SMD_EPS = 11
+P_SMD_GAP = 12
+P_A_LAT = 13       # achievable lateral acceleration a_lat [m/s^2]
+P_MARGIN = 14      # timing margin k_t
+P_D_MAX = 15       # largest displacement the timing plans for, R_sum [m]
+N_PARAMS = 16
 
 # counters written by the kernel (the owner's trigger counter array)
 K_NONFINITE_TRACKS = 0
@@ -180,6 +191,88 @@ def _sigma_max(cov: np.ndarray, t: float) -> float:
 
 
 @numba.njit(cache=True)
+def evaluate_obstacle(r0: float, r1: float, r2: float, v0: float, v1: float, v2: float,
+                      ci: np.ndarray, env: float, a_nom_norm: float, p: np.ndarray,
+                      row: np.ndarray, mc: np.ndarray) -> bool:
+    """Fill one obstacle's table row from its relative kinematics; True when it fires.
+
+    r = p_ego - p_obs and v = v_ego - v_obs (local NED), ``ci`` the obstacle's
+    (x, y, z, vx, vy, vz) covariance, ``env`` its acceleration envelope abar.
+    Writes every column but C_VALID, C_ID and C_FIRE (the caller's), and the miss
+    covariance S(t_ca) into ``mc`` (3, 3). Sections 1-3 of the module docstring.
+    """
+    r_sum = p[P_R_SUM]
+    c_alpha = p[P_C_ALPHA]
+    w_theta = p[P_W_THETA]
+    tau = p[P_TAU]
+    delta = p[P_DELTA]
+    n_grid = int(math.floor(tau / delta + 1e-9)) + 1
+    rn = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    rv = r0 * v0 + r1 * v1 + r2 * v2
+    vv = v0 * v0 + v1 * v1 + v2 * v2
+    rdot = rv / rn if rn > _TINY else 0.0
+    t_ca = -rv / vv if vv > _TINY else 0.0
+    if t_ca < 0.0:
+        t_ca = 0.0
+    elif t_ca > tau:
+        t_ca = tau
+    # ---- DR-CVaR loss over the grid and at t_ca
+    loss_max = -math.inf
+    widen_at = 0.0
+    for k in range(n_grid + 1):
+        t = k * delta if k < n_grid else t_ca
+        m0 = r0 + v0 * t
+        m1 = r1 + v1 * t
+        m2 = r2 + v2 * t
+        mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if mn > _TINY:
+            sig = _sigma_along(ci, t, m0 / mn, m1 / mn, m2 / mn)
+        else:
+            sig = _sigma_max(ci, t)
+        widen = c_alpha * sig + w_theta + 0.5 * env * t * t
+        loss = r_sum - mn + widen
+        if loss > loss_max:
+            loss_max = loss
+            widen_at = widen
+        if k == n_grid:
+            row[C_MISS] = m0
+            row[C_MISS + 1] = m1
+            row[C_MISS + 2] = m2
+            row[C_SIGMA] = sig
+    for a in range(3):
+        for b in range(3):
+            mc[a, b] = (ci[a, b] + t_ca * (ci[a, 3 + b] + ci[3 + a, b])
+                        + t_ca * t_ca * ci[3 + a, 3 + b])
+    # ---- timing: earliest possible entry into R_sum, time needed to evade
+    rho = rn - r_sum
+    abar = env + a_nom_norm
+    if rho <= 0.0:
+        t_hit = 0.0
+    else:
+        den = -rdot + math.sqrt(rdot * rdot + 2.0 * abar * rho)
+        t_hit = 2.0 * rho / den if den > _TINY else NEVER_S
+        if t_hit > NEVER_S:
+            t_hit = NEVER_S
+    need = loss_max if loss_max > 0.0 else 0.0
+    if need > p[P_D_MAX]:
+        need = p[P_D_MAX]
+    t_need = p[P_T_ACT] + math.sqrt(2.0 * need / p[P_A_LAT])
+    row[C_RANGE] = rn
+    row[C_RANGE_RATE] = rdot
+    row[C_VREL] = math.sqrt(vv)
+    row[C_TCA] = t_ca
+    row[C_ENV] = env
+    row[C_LOSS] = loss_max
+    row[C_WIDEN] = widen_at
+    row[C_THIT] = t_hit
+    row[C_TNEED] = t_need
+    row[C_VEL] = v0
+    row[C_VEL + 1] = v1
+    row[C_VEL + 2] = v2
+    return loss_max > 0.0 and rdot < 0.0 and t_hit <= p[P_MARGIN] * t_need + p[P_T_DEC]
+
+
+@numba.njit(cache=True)
 def trigger_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray,
                    a_nom: np.ndarray, status: np.ndarray, track_id: np.ndarray,
                    pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, cov: np.ndarray,
@@ -193,12 +286,6 @@ def trigger_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray,
     those that are non-finite are counted. The ego state and ``a_nom`` must be
     finite (the owner checks). Updates the differentiator state of each slot.
     """
-    r_sum = p[P_R_SUM]
-    c_alpha = p[P_C_ALPHA]
-    w_theta = p[P_W_THETA]
-    tau = p[P_TAU]
-    delta = p[P_DELTA]
-    n_grid = int(math.floor(tau / delta + 1e-9)) + 1
     a_nom_norm = math.sqrt(a_nom[0] ** 2 + a_nom[1] ** 2 + a_nom[2] ** 2)
     n_fire = 0
     n_slots = status.shape[0]
@@ -223,82 +310,14 @@ def trigger_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray,
                      p[P_SMD_L2], p[P_SMD_EPS])
         smd_id[i] = track_id[i]
         smd_t[i] = t_s
-        env = smd_envelope(z)
-        # ---- relative kinematics
-        r0 = ego_pos[0] - pos[i, 0]
-        r1 = ego_pos[1] - pos[i, 1]
-        r2 = ego_pos[2] - pos[i, 2]
-        v0 = ego_vel[0] - vel[i, 0]
-        v1 = ego_vel[1] - vel[i, 1]
-        v2 = ego_vel[2] - vel[i, 2]
-        rn = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-        rv = r0 * v0 + r1 * v1 + r2 * v2
-        vv = v0 * v0 + v1 * v1 + v2 * v2
-        rdot = rv / rn if rn > _TINY else 0.0
-        t_ca = -rv / vv if vv > _TINY else 0.0
-        if t_ca < 0.0:
-            t_ca = 0.0
-        elif t_ca > tau:
-            t_ca = tau
-        # ---- DR-CVaR loss over the grid and at t_ca
-        loss_max = -math.inf
-        widen_at = 0.0
-        ci = cov[i]
-        for k in range(n_grid + 1):
-            t = k * delta if k < n_grid else t_ca
-            m0 = r0 + v0 * t
-            m1 = r1 + v1 * t
-            m2 = r2 + v2 * t
-            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
-            if mn > _TINY:
-                sig = _sigma_along(ci, t, m0 / mn, m1 / mn, m2 / mn)
-            else:
-                sig = _sigma_max(ci, t)
-            widen = c_alpha * sig + w_theta + 0.5 * env * t * t
-            loss = r_sum - mn + widen
-            if loss > loss_max:
-                loss_max = loss
-                widen_at = widen
-            if k == n_grid:
-                obs[i, C_MISS] = m0
-                obs[i, C_MISS + 1] = m1
-                obs[i, C_MISS + 2] = m2
-                obs[i, C_SIGMA] = sig
-        mc = miss_cov[i]
-        for a in range(3):
-            for b in range(3):
-                mc[a, b] = (ci[a, b] + t_ca * (ci[a, 3 + b] + ci[3 + a, b])
-                            + t_ca * t_ca * ci[3 + a, 3 + b])
-        # ---- timing: earliest possible entry into R_sum, time needed to evade
-        rho = rn - r_sum
-        abar = env + a_nom_norm
-        if rho <= 0.0:
-            t_hit = 0.0
-        else:
-            den = -rdot + math.sqrt(rdot * rdot + 2.0 * abar * rho)
-            t_hit = 2.0 * rho / den if den > _TINY else NEVER_S
-            if t_hit > NEVER_S:
-                t_hit = NEVER_S
-        need = loss_max if loss_max > 0.0 else 0.0
-        if need > r_sum:
-            need = r_sum
-        t_need = p[P_T_ACT] + math.sqrt(2.0 * need / p[P_A_MAX])
-        fire = loss_max > 0.0 and rdot < 0.0 and t_hit <= t_need + p[P_T_DEC]
+        fire = evaluate_obstacle(ego_pos[0] - pos[i, 0], ego_pos[1] - pos[i, 1],
+                                 ego_pos[2] - pos[i, 2], ego_vel[0] - vel[i, 0],
+                                 ego_vel[1] - vel[i, 1], ego_vel[2] - vel[i, 2],
+                                 cov[i], smd_envelope(z), a_nom_norm, p, obs[i],
+                                 miss_cov[i])
         obs[i, C_VALID] = 1.0
         obs[i, C_ID] = track_id[i]
-        obs[i, C_RANGE] = rn
-        obs[i, C_RANGE_RATE] = rdot
-        obs[i, C_VREL] = math.sqrt(vv)
-        obs[i, C_TCA] = t_ca
-        obs[i, C_ENV] = env
-        obs[i, C_LOSS] = loss_max
-        obs[i, C_WIDEN] = widen_at
-        obs[i, C_THIT] = t_hit
-        obs[i, C_TNEED] = t_need
-        obs[i, C_VEL] = v0
-        obs[i, C_VEL + 1] = v1
-        obs[i, C_VEL + 2] = v2
-        if loss_max > 0.0:
+        if obs[i, C_LOSS] > 0.0:
             counters[K_RISK] += 1
         if fire:
             obs[i, C_FIRE] = 1.0
