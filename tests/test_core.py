@@ -93,3 +93,23 @@ def test_nothing_is_placed_in_ned_or_anchored_before_the_first_ego_sample() -> N
     core.feed(data[20_000:], 2_000_000_000 + 20_000 * NS_PER_BYTE)
     assert core.frames > 0 and core.nominal.anchored
     np.testing.assert_allclose(core.nominal.pos_sp_ned_m, (0.0, 0.0, -1.5))
+
+
+def test_a_frame_held_by_the_parser_keeps_the_time_of_its_last_byte() -> None:
+    """radar_tlv rule 3: a frame ending in 0x02 waits for the next bytes; the tracker
+    must still see it at the time its own last byte arrived."""
+    from doa_daemon.radar_tlv import encode_frame
+
+    held = encode_frame("sdk3", 1, [[0.0, 3.0, 0.0, 1.0]] * 2, padding_fill=0x02)
+    nxt = encode_frame("sdk3", 2, [[0.0, 3.0, 0.0, 1.0]] * 2)
+    seen: list[int] = []
+
+    class _Observer:
+        def on_decision(self, core, frame, cmd, t_ns) -> None:
+            seen.append(t_ns)
+
+    core = Core(CFG, observer=_Observer(), live_clock=False)
+    core.set_ego(1, (0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    assert core.feed(held, 1_000_000_000) == 0             # held: 02 may begin a magic word
+    assert core.feed(nxt, 1_010_000_000) == 2
+    assert seen == [1_000_000_000, 1_010_000_000]

@@ -33,6 +33,7 @@ OTHER = "other-dialects"
 PADDED = ("sdk1", "sdk3", "area_scanner_44")
 VRES = RadarConfig.sdk1_velocity_resolution_mps
 UNITS32 = [float(np.float32(u)) for u in (0.01, 0.01, 0.00028, 0.00025, 0.04)]
+EXT32 = [float(np.float32(u)) for u in (0.0004, 0.0002, 0.25, 1.0)]
 
 
 # ------------------------------------------------------------------------- helpers
@@ -44,12 +45,16 @@ def chunked(data: bytes, rng: random.Random, max_chunk: int) -> Iterable[bytes]:
         i += k
 
 
+#: point limits wide enough for the encoder round trips (rule 5 has tests of its own)
+WIDE = {"max_point_range_m": 1e9, "max_point_speed_mps": 1e9}
+
+
 def parse(chunks: Iterable[bytes], **kwargs) -> tuple[list[Frame], StreamParser]:
     parser = StreamParser(**kwargs)
     frames = []
     for chunk in chunks:
         frames.extend(f.copy() for f in parser.feed(chunk, arrival_ns=0))
-    parser.flush()
+    frames.extend(f.copy() for f in parser.flush())
     return frames, parser
 
 
@@ -217,20 +222,32 @@ EXTRA_TYPES = {"sdk1": (2, 3, 5, 6, 9), "sdk3": (2, 3, 5, 6, 9, 1010),
 
 @st.composite
 def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
-    """Encoder arguments and the frame the parser must produce from them."""
+    """Encoder arguments and the frame the parser must produce from them.
+
+    ``spec["form"]``: the point TLV drawn (float/q type 1, compressed 1020 or type 6,
+    ext 301, spherical 1000, legacy type 6 of the 52-byte header).
+    """
     n = draw(st.integers(min_points, 12))
     spec: dict = {"frame_number": draw(st.integers(0, 2**32 - 1)), "kwargs": {}}
     kw = spec["kwargs"]
-    compressed = dialect == "people_counting_48" or (
-        dialect in ("sdk3", "area_scanner_44") and draw(st.booleans()))
-    if dialect == "sdk1":  # on the Q grid, so the round trip is exact
+    if dialect == "sdk1":
+        form = "q"
+    elif dialect == "overhead_52":
+        form = "legacy"
+    elif dialect == "people_counting_48":
+        form = draw(st.sampled_from(("compressed", "spherical")))
+    else:
+        form = draw(st.sampled_from(("float", "q", "compressed", "ext", "spherical")))
+    if form == "q":  # on the Q grid, so the round trip is exact
         q = draw(st.integers(6, 12))
         raw = np.array(draw(st.lists(st.tuples(*[st.integers(-30000, 30000)] * 4),
                                      min_size=n, max_size=n)), dtype=np.float64).reshape(-1, 4)
         pts = np.column_stack([raw[:, :3] / (1 << q), raw[:, 3] * VRES])
         kw["q_format"] = q
+        if dialect != "sdk1":  # a 40/44-byte header of SDK 2.x (xWR16xx) sends Q points
+            kw["version"] = draw(st.sampled_from((0x01020000, 0x02010004)))
         expected = pts.astype(np.float32)
-    elif compressed:  # from raw quantised values, so re-encoding finds them again
+    elif form == "compressed":  # from raw quantised values, so re-encoding finds them
         raw = np.array(draw(st.lists(st.tuples(
             st.integers(-120, 120), st.integers(-120, 120), st.integers(-30000, 30000),
             st.integers(1, 60000), st.integers(0, 60000)), min_size=n, max_size=n)),
@@ -240,18 +257,30 @@ def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
         pts = np.column_stack([r * np.sin(az) * np.cos(el), r * np.cos(az) * np.cos(el),
                                r * np.sin(el), raw[:, 2] * UNITS32[2]])
         kw["snr_db"] = raw[:, 4] * UNITS32[4]
-        kw["compressed"] = dialect != "people_counting_48"
+        if dialect != "people_counting_48":
+            kw["point_tlv"] = "compressed"
         kw["compressed_units"] = UNITS32
+        expected = pts.astype(np.float32)
+    elif form == "ext":  # the L-SDK point cloud, from raw quantised values
+        raw = np.array(draw(st.lists(st.tuples(
+            *[st.integers(-30000, 30000)] * 4, st.integers(0, 255), st.integers(0, 255)),
+            min_size=n, max_size=n)), dtype=np.float64).reshape(-1, 6)
+        pts = np.column_stack([raw[:, :3] * EXT32[0], raw[:, 3] * EXT32[1]])
+        kw.update(point_tlv="ext", ext_units=EXT32, snr_db=raw[:, 4] * EXT32[2],
+                  noise_db=raw[:, 5] * EXT32[3], ext_minor_points=draw(st.integers(0, n)))
         expected = pts.astype(np.float32)
     else:
         pts = np.array(draw(st.lists(st.tuples(*[FLOAT32] * 4), min_size=n, max_size=n)),
                        dtype=np.float64).reshape(-1, 4)
-        if dialect == "overhead_52":
+        if form in ("legacy", "spherical"):
             pts[:, 1] = np.abs(pts[:, 1]) + 0.5  # in front of the radar
+        if form == "legacy":
             kw["snr_db"] = np.array(draw(st.lists(st.floats(0, 60, width=32), min_size=n,
                                                   max_size=n)))
+        if form == "spherical":
+            kw["point_tlv"] = "spherical"
         expected = pts.astype(np.float32)
-    if dialect in PADDED and not compressed and draw(st.booleans()):
+    if form in ("float", "q") and dialect in PADDED and draw(st.booleans()):
         kw["snr_db"] = np.array(draw(st.lists(st.integers(-3000, 3000), min_size=n,
                                               max_size=n))) * 0.1
         kw["noise_db"] = np.array(draw(st.lists(st.integers(-3000, 3000), min_size=n,
@@ -264,6 +293,7 @@ def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
         kw["time_cpu_cycles"] = draw(st.integers(0, 2**32 - 1))
     spec["points"] = pts
     spec["expected"] = expected
+    spec["form"] = form
     return spec
 
 
@@ -281,6 +311,9 @@ def expected_side_info(dialect: str, spec: dict) -> tuple[np.ndarray, np.ndarray
     if "snr_db" not in kw or n == 0:
         return None
     snr = np.asarray(kw["snr_db"], dtype=np.float64)
+    if spec["form"] == "ext":
+        return (np.rint(snr / EXT32[2]) * EXT32[2]).astype(np.float32), \
+            (np.rint(np.asarray(kw["noise_db"]) / EXT32[3]) * EXT32[3]).astype(np.float32)
     if "noise_db" in kw:
         noise = np.asarray(kw["noise_db"], dtype=np.float64)
         return (np.rint(snr * 10) * 0.1).astype(np.float32), \
@@ -289,6 +322,10 @@ def expected_side_info(dialect: str, spec: dict) -> tuple[np.ndarray, np.ndarray
         return snr.astype(np.float32), np.full(n, np.nan, np.float32)
     return (np.rint(snr / UNITS32[4]) * UNITS32[4]).astype(np.float32), \
         np.full(n, np.nan, np.float32)
+
+
+POINT_TLV_OF_FORM = {"float": 1, "q": 1, "compressed": 1020, "ext": 301, "spherical": 1000,
+                     "legacy": 6}
 
 
 @pytest.mark.parametrize("dialect", DIALECTS)
@@ -307,17 +344,22 @@ def test_encode_then_parse_round_trips(dialect, data) -> None:
             acc = (acc & 0xFFFF) + (acc >> 16)
         assert ~acc & 0xFFFF == 0
     rng = random.Random(len(raw))
-    frames, parser = parse(chunked(raw, rng, 64), dialect=dialect)
+    frames, parser = parse(chunked(raw, rng, 64), dialect=dialect, **WIDE)
     assert len(frames) == 1 and parser.counters.dropped == {}
     f = frames[0]
     n = len(spec["points"])
+    form = spec["form"]
     assert (f.dialect, f.frame_number, f.n_points, f.total_packet_len) == (
         dialect, spec["frame_number"], n, len(raw))
-    side_tlv = 1 if "noise_db" in spec["kwargs"] else 0  # type 7 is sent even when empty
-    assert f.num_tlvs == len(spec["kwargs"]["extra_tlvs"]) + (1 if n else 0) + side_tlv
-    if dialect == "overhead_52":
+    side_tlv = 1 if "noise_db" in spec["kwargs"] and form != "ext" else 0  # 7 even if empty
+    point_tlv = 1 if n or form == "ext" else 0  # the L-SDK sends 301 even when empty
+    assert f.num_tlvs == len(spec["kwargs"]["extra_tlvs"]) + point_tlv + side_tlv
+    expected_type = 6 if dialect == "people_counting_48" and form == "compressed" else \
+        POINT_TLV_OF_FORM[form]
+    assert f.point_tlv_type == (expected_type if point_tlv else -1)
+    if form in ("legacy", "spherical"):
         np.testing.assert_allclose(f.points[:n], spec["expected"], rtol=2e-5, atol=2e-5)
-    elif spec["kwargs"].get("compressed") or dialect == "people_counting_48":
+    elif form in ("compressed", "ext"):
         np.testing.assert_allclose(f.points[:n], spec["expected"], rtol=1e-5, atol=1e-6)
     else:
         np.testing.assert_array_equal(f.points[:n], spec["expected"])
@@ -399,7 +441,7 @@ def corrupted_streams(draw, dialect: str):
 def reference_signatures(dialect: str, frames: Sequence[bytes]) -> list[tuple]:
     out = []
     for raw in frames:
-        got, _ = parse([raw], dialect=dialect)
+        got, _ = parse([raw], dialect=dialect, **WIDE)
         assert len(got) == 1
         out.append(signature(got[0]))
     return out
@@ -417,7 +459,7 @@ def check_corruption(dialect: str, data) -> None:
     actual, specs, frames, spans, stream, origin = data.draw(corrupted_streams(dialect))
     refs = reference_signatures(actual, frames)
     seed = data.draw(st.integers(0, 2**16))
-    got, parser = parse(chunked(stream, random.Random(seed), 300), dialect=dialect)
+    got, parser = parse(chunked(stream, random.Random(seed), 300), dialect=dialect, **WIDE)
     check_accounting(parser)
     where = {o: i for i, o in enumerate(origin) if o >= 0}
     starts = {a: k for k, (a, _) in enumerate(spans)}
@@ -436,6 +478,9 @@ def check_corruption(dialect: str, data) -> None:
     for k, (a, b) in enumerate(spans):
         pos = [where.get(i, -1) for i in range(a, b)]
         intact = pos[0] >= 0 and pos == list(range(pos[0], pos[0] + (b - a)))
+        # rule 3: a magic word beginning inside a frame (formed with the bytes after it)
+        # makes it not intact, whatever its own bytes
+        intact = intact and stream.find(MAGIC, pos[0] + 1, pos[0] + (b - a) + 7) < 0
         if intact and dialect != "auto":
             assert pos[0] in yielded, f"intact frame {k} of {len(spans)} lost"
     offsets = [f.stream_offset for f in got]
@@ -507,14 +552,44 @@ def test_points_beyond_max_points_are_counted_not_lost_silently() -> None:
     assert parser.counters.points_overflow == 6
 
 
-def test_non_finite_points_are_dropped_and_counted() -> None:
+def test_a_frame_with_a_non_finite_point_is_dropped_and_counted() -> None:
+    good = encode_frame("sdk3", 1, [[0, 1, 0, 0], [1, 2, 3, 4]], snr_db=[1.0, 2.0],
+                        noise_db=[0.0] * 2)
     pts = np.array([[0, 1, 0, 0], [np.nan, 1, 0, 0], [0, np.inf, 0, 0], [1, 2, 3, 4]], float)
-    raw = encode_frame("sdk3", 1, pts, snr_db=[1.0, 2.0, 3.0, 4.0], noise_db=[0.0] * 4)
-    frames, parser = parse([raw])
-    f = frames[0]
-    assert f.n_points == 2 and parser.counters.points_nonfinite == 2
-    np.testing.assert_array_equal(f.points[:2], pts[[0, 3]].astype(np.float32))
-    np.testing.assert_allclose(f.snr_db[:2], [1.0, 4.0])
+    bad = encode_frame("sdk3", 2, pts, snr_db=[1.0, 2.0, 3.0, 4.0], noise_db=[0.0] * 4)
+    frames, parser = parse([good + bad + good])
+    assert [f.frame_number for f in frames] == [1, 1]
+    c = parser.counters
+    assert c.dropped == {"nonfinite_point": 1} and c.points_nonfinite == 2
+    check_accounting(parser)
+
+
+@pytest.mark.parametrize(("point", "reason"), [
+    ([0.0, 50.5, 0.0, 1.0], "point_out_of_limits"),       # beyond max_point_range_m
+    ([30.0, 30.0, 30.0, 1.0], "point_out_of_limits"),     # |p| = 52 m
+    ([0.0, 5.0, 0.0, -40.5], "point_out_of_limits"),      # beyond max_point_speed_mps
+    ([0.0, -2.02e8, 0.0, 0.0], "point_out_of_limits"),    # issue 11's phantom point
+    ([0.0, 5.0, 0.0, np.nan], "nonfinite_point"),
+])
+def test_a_point_outside_the_profile_limits_drops_its_frame(point, reason) -> None:
+    ok = [[0.0, 49.9, 0.0, 39.9]]
+    stream = b"".join(encode_frame("sdk3", i, p) for i, p in enumerate([ok, [point], ok]))
+    frames, parser = parse([stream])
+    assert [f.frame_number for f in frames] == [0, 2]
+    assert parser.counters.dropped == {reason: 1}
+    if reason == "point_out_of_limits":
+        assert parser.counters.points_out_of_limits == 1
+        wide, _ = parse([stream], max_point_range_m=1e9, max_point_speed_mps=1e9)
+        assert [f.frame_number for f in wide] == [0, 1, 2]
+
+
+def test_the_config_limits_reach_the_parser() -> None:
+    radar = RadarConfig(max_point_range_m=5.0, max_point_speed_mps=2.0)
+    parser = StreamParser.from_config(radar)
+    assert list(parser.feed(encode_frame("sdk3", 1, [[0.0, 6.0, 0.0, 0.0]]))) == []
+    assert parser.counters.dropped == {"point_out_of_limits": 1}
+    with pytest.raises(ValueError, match="max_point_range_m"):
+        StreamParser(max_point_range_m=float("nan"))
 
 
 @pytest.mark.parametrize(("mutate", "reason"), [
@@ -532,7 +607,7 @@ def test_inconsistent_frames_are_dropped_by_reason(mutate, reason) -> None:
     assert frames == [] and parser.counters.dropped == {reason: 1}
 
 
-def test_auto_mode_locks_on_the_first_frame_only_one_header_explains() -> None:
+def test_auto_mode_breaks_a_tie_with_the_previous_frames_dialect() -> None:
     empty = encode_frame("area_scanner_44", 1)            # no TLVs: fits 36, 40 and 44
     full = encode_frame("area_scanner_44", 2, [[0.5, 2, 0, 1]], snr_db=[12.0],
                         num_static_obj=3)
@@ -541,6 +616,51 @@ def test_auto_mode_locks_on_the_first_frame_only_one_header_explains() -> None:
     assert frames[0].num_static_obj == 3 and frames[1].dialect == "area_scanner_44"
     assert parser.counters.dropped == {"ambiguous_dialect": 1}
     assert parser.counters.dialect == "area_scanner_44"
+
+
+def test_auto_mode_decides_the_dialect_per_frame() -> None:
+    """Issue 11 item 2: one 44-byte frame no longer makes the 199 SDK 3 frames after it
+    drop, nor do people-counting frames hide the L-SDK frames between them."""
+    pts = [[0.3, 2.5, 0.2, -1.0], [-0.4, 3.5, -0.1, 0.7]]
+    area = encode_frame("area_scanner_44", 0, pts, snr_db=[15.0, 16.0], noise_db=[1, 2])
+    sdk3 = [encode_frame("sdk3", i, pts, snr_db=[15.0, 16.0], noise_db=[1, 2])
+            for i in range(1, 200)]
+    frames, parser = parse([area + b"".join(sdk3)])
+    assert len(frames) == 200 and parser.counters.dropped == {}
+    assert parser.counters.frames_by_dialect == {"sdk3": 199, "area_scanner_44": 1}
+    assert parser.counters.dialect == "sdk3"
+    pc = [encode_frame("people_counting_48", i, pts, snr_db=[15.0, 16.0]) for i in range(3)]
+    lsdk = [encode_frame("sdk3", 100 + i, pts, point_tlv="ext", version=0x05030002,
+                         platform=0xA6432, snr_db=[13.5, 14.0], noise_db=[73.0, 70.0],
+                         num_detected_obj=0) for i in range(100)]
+    frames, parser = parse([pc[0] + b"".join(lsdk) + pc[1] + pc[2]])
+    assert [f.frame_number for f in frames] == [0, *range(100, 200), 1, 2]
+    assert parser.counters.frames_by_dialect == {"sdk3": 100, "people_counting_48": 3}
+    assert all(f.n_points == 2 for f in frames)
+
+
+def test_a_damaged_tlv_under_a_valid_sdk_header_says_what_happened() -> None:
+    """Issue 11 item 7: valid SDK 3.6 headers were reported as no_dialect."""
+    raw = bytearray(encode_frame("sdk3", 5, [[0.5, 2.0, 0.0, 1.0]], snr_db=[10.0],
+                                 version=0x03060000, extra_tlvs=[(2, bytes(64))]))
+    raw[40 + 8 + 16 + 8 + 4 + 4:40 + 8 + 16 + 8 + 4 + 8] = struct.pack("<I", 10_000)
+    frames, parser = parse([bytes(raw)])
+    assert frames == [] and parser.counters.dropped == {"tlv_overrun": 1}
+    raw = bytearray(encode_frame("sdk3", 5, [[0.5, 2.0, 0.0, 1.0]], snr_db=[10.0],
+                                 version=0x03060000))
+    raw[28:32] = struct.pack("<I", 3)   # numDetectedObj disagrees with the points
+    frames, parser = parse([bytes(raw)])
+    assert frames == [] and parser.counters.dropped == {"bad_payload": 1}
+
+
+def test_sdk2_xwr16xx_sends_q_format_points_under_the_40_byte_header() -> None:
+    pts = np.array([[0.5, 2.0, -0.25, 0.295 * 3]])
+    raw = encode_frame("sdk3", 9, pts, version=0x02010004, platform=0xA1642, q_format=8)
+    assert struct.unpack_from("<2I2H", raw, 40) == (1, 16, 1, 8)  # descriptor, not floats
+    for dialect in ("auto", "sdk3"):
+        (f,), parser = parse([raw], dialect=dialect)
+        np.testing.assert_array_equal(f.points[:1], pts.astype(np.float32))
+        assert f.dialect == "sdk3" and f.subframe_number == 0
 
 
 @pytest.mark.parametrize("dialect", DIALECTS)
@@ -618,3 +738,159 @@ def test_the_config_offers_exactly_the_parsers_dialects() -> None:
 
     (field,) = [f for f in dataclasses.fields(RadarConfig) if f.name == "dialect"]
     assert field.metadata["choices"] == ("auto", *DIALECTS)
+
+
+# ------------------------------------------------------- every capture, counted exactly
+#: (file, frames, drops, points): from the captures' README and session-a.index.csv
+CAPTURE_COUNTS = [
+    (f"{OOB}/clean-15-frames.bin", 15, {}, None),
+    (f"{OOB}/session-a.bin", 178, {"truncated": 4}, None),
+    (f"{OTHER}/awr6843-area-scanner-44B-header.bin", 1, {}, 26),
+    (f"{OTHER}/iwr6843-3d-people-counting-48B-header-3-frames.bin", 3, {}, 19),
+    (f"{OTHER}/iwr6843-3d-people-counting-48B-header-4th-truncated.bin", 3,
+     {"truncated_at_eof": 1}, 19),
+    (f"{OTHER}/iwr6843ods-overhead-52B-header-corrupt-tlv.bin", 0, {"tlv_overrun": 1}, 0),
+    (f"{OTHER}/iwrl6432-lsdk5.3-100-frames.bin", 100, {}, 404),
+]
+
+
+@pytest.mark.parametrize(("name", "frames", "dropped", "points"), CAPTURE_COUNTS)
+@pytest.mark.parametrize("chunk", [1, 61, 4096, 1 << 20])
+def test_every_real_capture_is_counted_exactly(captures, name, frames, dropped, points,
+                                               chunk) -> None:
+    data = (captures / name).read_bytes()
+    got, parser = parse(data[i:i + chunk] for i in range(0, len(data), chunk))
+    c = parser.counters
+    assert (len(got), c.frames, c.dropped) == (frames, frames, dropped)
+    if points is not None:
+        assert sum(f.n_points for f in got) == points
+    check_accounting(parser)
+
+
+def test_the_iwrl6432_lsdk_capture_yields_its_points(captures) -> None:
+    """Issue 11 item 3: TLV 301 decoded, 302 and 306 skipped by length."""
+    data = (captures / OTHER / "iwrl6432-lsdk5.3-100-frames.bin").read_bytes()
+    frames, parser = parse([data])
+    c = parser.counters
+    assert [f.frame_number for f in frames] == list(range(1, 101))
+    assert c.tlvs_seen == {301: 96, 302: 100, 306: 100} and c.tlvs_skipped == {302: 100,
+                                                                              306: 100}
+    assert c.frames_without_points == 4 and c.dialect == "sdk3"
+    assert {(f.version, f.platform) for f in frames} == {(0x05030002, 0xA6432)}
+    for f in frames:  # an independent decode of every TLV 301
+        pos = f.stream_offset + 40
+        for _ in range(f.num_tlvs):
+            tlv_type, length = struct.unpack_from("<2I", data, pos)
+            if tlv_type == 301:
+                u_xyz, u_dop, u_snr, u_noise, major, minor = struct.unpack_from(
+                    "<4f2H", data, pos + 8)
+                raw = np.frombuffer(data, dtype=[("p", "<i2", 4), ("s", "u1"), ("n", "u1")],
+                                    count=major + minor, offset=pos + 28)
+                assert f.n_points == major + minor and f.point_tlv_type == 301
+                xyz = raw["p"][:, :3] * np.float64(u_xyz)
+                np.testing.assert_array_equal(f.points[:f.n_points, :3],
+                                              xyz.astype(np.float32))
+                np.testing.assert_array_equal(f.points[:f.n_points, 3],
+                                              (raw["p"][:, 3] * np.float64(u_dop))
+                                              .astype(np.float32))
+                np.testing.assert_array_equal(f.snr_db[:f.n_points],
+                                              (raw["s"] * np.float64(u_snr)).astype(np.float32))
+                np.testing.assert_array_equal(f.noise_db[:f.n_points], (
+                    raw["n"] * np.float64(u_noise)).astype(np.float32))
+            pos += 8 + length
+    assert sum(f.n_points for f in frames) == 404 and all(f.has_side_info for f in frames
+                                                           if f.n_points)
+
+
+def test_a_stream_without_point_tlvs_gets_a_warning(captures) -> None:
+    from doa_daemon.radar_tlv import point_tlv_warning
+
+    stream = b"".join(encode_frame("sdk3", i, extra_tlvs=[(2, bytes(64)), (6, bytes(24))])
+                      for i in range(12))
+    _, parser = parse([stream])
+    text = point_tlv_warning(parser.counters)
+    assert text is not None and "no point cloud in 12 frames" in text and "2, 6" in text
+    _, parser = parse([(captures / OTHER / "iwrl6432-lsdk5.3-100-frames.bin").read_bytes()])
+    assert point_tlv_warning(parser.counters) is None  # 96 of its 100 frames carry points
+
+
+# ------------------------------------------------------------- rule 3: lost bytes
+def test_a_frame_one_byte_short_is_never_accepted(captures) -> None:
+    """Issue 11 item 1: a byte lost inside the last TLV (here the points, last) used to
+    be accepted with that TLV shifted and the next magic word's first byte as data."""
+    pts = np.array([[0.5, 2.0, 0.1, -1.0], [0.25, 3.0, -0.2, 0.5], [1.0, 4.0, 0.0, 2.0]])
+    frames = [encode_frame("sdk3", i, pts + i * 0.01, padding_fill=0x5A) for i in range(3)]
+    assert len(frames[1]) == 96 and struct.unpack_from("<I", frames[1], 44)[0] == 48
+    for lost in range(40, 96):            # every byte after the header, padding included
+        damaged = frames[0] + frames[1][:lost] + frames[1][lost + 1:] + frames[2]
+        for chunk in (1, 7, 4096):
+            got, parser = parse(damaged[i:i + chunk] for i in range(0, len(damaged), chunk))
+            assert [f.frame_number for f in got] == [0, 2], (lost, chunk)
+            assert parser.counters.dropped == {"truncated": 1}
+    data = (captures / OOB / "clean-15-frames.bin").read_bytes()
+    whole, _ = parse([data])
+    last = whole[7]
+    cut = last.stream_offset + last.total_packet_len - 3   # in the temperature TLV
+    got, parser = parse([data[:cut] + data[cut + 1:]])
+    assert [f.frame_number for f in got] == [n for n in range(138, 153) if n != 145]
+    assert parser.counters.dropped == {"truncated": 1}
+
+
+def test_a_frame_ending_like_a_magic_word_is_held_then_emitted() -> None:
+    raw = encode_frame("sdk3", 1, [[0.0, 2.0, 0.0, 0.0]] * 2, padding_fill=0x02)
+    assert raw[-1] == 0x02
+    nxt = encode_frame("sdk3", 2, [[0.0, 2.0, 0.0, 0.0]])
+    parser = StreamParser()
+    assert list(parser.feed(raw, arrival_ns=10)) == []            # held: 02 may begin one
+    (f,) = [g.copy() for g in parser.feed(nxt[:7], arrival_ns=20)]
+    assert f.frame_number == 1 and f.arrival_ns == 10              # stamped by its last byte
+    (g,) = list(parser.feed(nxt[7:], arrival_ns=30))
+    assert g.frame_number == 2 and g.arrival_ns == 30
+    parser = StreamParser()
+    assert list(parser.feed(raw, arrival_ns=10)) == []
+    (f,) = parser.flush()                                          # nothing followed
+    assert f.frame_number == 1 and f.arrival_ns == 10
+    assert parser.counters.dropped == {} and parser.counters.frames == 1
+    parser = StreamParser()                                        # a real magic word did
+    got = list(parser.feed(raw[:-1] + nxt, 0))
+    assert [x.frame_number for x in got] == [2] and parser.counters.dropped == {"truncated": 1}
+
+
+@st.composite
+def lossy_streams(draw):
+    """Back-to-back frames (what a radar sends) losing bytes anywhere, the way a UART
+    overrun loses them; the magic word after a damaged frame arrives whole (rule 3's
+    proviso: with that one gone too, the damage can end exactly on a frame boundary)."""
+    dialect = draw(st.sampled_from(DIALECTS))
+    specs = draw(st.lists(frame_specs(dialect), min_size=2, max_size=6))
+    frames = [encode(dialect, s) for s in specs]
+    damaged = draw(st.lists(st.booleans(), min_size=len(frames), max_size=len(frames)))
+    stream = bytearray()
+    sent = []
+    for k, raw in enumerate(frames):
+        keep = bytearray(raw)
+        head_ok = k == 0 or not damaged[k - 1]
+        if damaged[k]:
+            lo = 0 if head_ok else _MAGIC_LEN
+            for _ in range(draw(st.integers(1, 3))):
+                if len(keep) > lo:
+                    del keep[draw(st.integers(lo, len(keep) - 1))]
+        sent.append((raw, bytes(keep) == raw))
+        stream += keep
+    return dialect, frames, sent, bytes(stream)
+
+
+_MAGIC_LEN = 8
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
+@given(data=lossy_streams(), seed=st.integers(0, 2**16))
+def test_byte_loss_anywhere_never_yields_a_frame_with_changed_values(data, seed) -> None:
+    dialect, frames, sent, stream = data
+    refs = reference_signatures(dialect, frames)
+    got, parser = parse(chunked(stream, random.Random(seed), 200), dialect=dialect, **WIDE)
+    check_accounting(parser)
+    for f in got:
+        assert signature(f) in refs, "a damaged frame was accepted with changed values"
+    intact = [refs[k] for k, (_, whole) in enumerate(sent) if whole]
+    assert all(r in [signature(f) for f in got] for r in intact), "an intact frame was lost"

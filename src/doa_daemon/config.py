@@ -93,6 +93,14 @@ class RadarConfig:
     frame_slots: int = param(4, "frames the data-port parser keeps valid at once (a ring of "
                              "preallocated frames; a frame is overwritten after this many "
                              "newer ones)", ge=1, le=64)
+    max_point_range_m: float = param(
+        50.0, "a point farther from the radar than this is damage on the wire, and its "
+        "frame is dropped (point_out_of_limits); set it to your profile's maximum range "
+        "(`doa-daemon radar-profile`; the letter's AWR2944 profile: 29.3 m)", unit="m", gt=0)
+    max_point_speed_mps: float = param(
+        40.0, "a point whose |radial velocity| exceeds this is damage on the wire, and its "
+        "frame is dropped (point_out_of_limits); set it to your profile's maximum radial "
+        "velocity (the letter's AWR2944 profile: 16.2 m/s)", unit="m/s", gt=0)
 
 
 @dataclass(frozen=True)

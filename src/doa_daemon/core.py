@@ -128,6 +128,8 @@ class Core:
         for frame in self.parser.feed(data, t_ns):
             behind = self._bytes_fed - (frame.stream_offset + frame.total_packet_len)
             t_frame = t_ns - max(0, behind) * self._wire_ns_per_byte_x1000 // 1000
+            # a frame the parser held (radar_tlv rule 3) keeps the time of its last byte
+            t_frame = min(t_frame, frame.arrival_ns)
             frame.arrival_ns = max(t_frame, self.last_step_ns + 1)
             self._step(frame, frame.arrival_ns)
             n += 1
