@@ -52,3 +52,74 @@ def test_not_a_recording(tmp_path) -> None:
         list(read_recording(bad))
     with pytest.raises(InputError, match="cannot read"):
         list(read_recording(tmp_path / "absent.rec"))
+
+
+# ------------------------------------------------- issue 11: valid msgpack, bad records
+def _header(config: object = "[radar]\n", version: object = "x") -> bytes:
+    return msgpack.packb(["header", 0, "doa-daemon-recording/1", version, config, 0.0],
+                         use_bin_type=True)
+
+
+@pytest.mark.parametrize(("record", "message"), [
+    (["raw", 10], "'raw' record has 0 of its 1 fields (data)"),
+    (["raw", 10, "not bytes"], "'raw' record: data is 'not bytes', not bytes"),
+    (["raw", -1, b""], "'raw' record: t_ns is -1"),
+    (["raw", 2 ** 64 - 1, b""], "t_ns is 18446744073709551615"),
+    (["raw", 1.5, b""], "t_ns is 1.5"),
+    (["raw", True, b""], "t_ns is True"),
+    (["ego", 1, [0.0, 0.0], [0.0] * 3, [1.0, 0, 0, 0]],
+     "'ego' record: pos_ned_m is [0.0, 0.0], not a list of 3 finite numbers"),
+    (["ego", 1, [0.0] * 3, [0.0, float("nan"), 0.0], [1.0, 0, 0, 0]], "vel_ned_mps is"),
+    (["decision", 1, 7, [0.1, 0.2, 0.3], "yes", False, 3.0, 2.0, False, 4],
+     "'decision' record: active is 'yes', not true or false"),
+    (["tracks", 1, [[1, 0.0, 0.0]]], "rows is"),
+    (["latency", 1, [1, 2.5], 3], "stage_ns is [1, 2.5], not a list of integers"),
+    (["event", 1, None, ""], "'event' record: name is None, not a string"),
+    ([3, 1], "record is not [kind, t_ns, ...]"),
+    ({"raw": 1}, "record is not [kind, t_ns, ...]"),
+])
+def test_a_malformed_record_is_named_with_its_offset_and_number(tmp_path, record,
+                                                                message) -> None:
+    good = msgpack.packb(["coast", 5], use_bin_type=True)
+    path = tmp_path / "bad.rec"
+    path.write_bytes(_header() + good + msgpack.packb(record, use_bin_type=True))
+    with pytest.raises(InputError) as info:
+        list(read_recording(path))
+    text = str(info.value)
+    assert str(path) in text and message in text
+    assert f"(byte offset {len(_header()) + len(good)})" in text and "record 2:" in text
+
+
+def test_a_bad_header_field_is_named(tmp_path) -> None:
+    path = tmp_path / "bad.rec"
+    path.write_bytes(_header(config=7))
+    with pytest.raises(InputError, match="header record: config_toml is 7, not a string"):
+        list(read_recording(path))
+    path.write_bytes(_header(version=[1]))
+    with pytest.raises(InputError, match="header record: version is"):
+        list(read_recording(path))
+
+
+def test_unknown_kinds_and_extra_fields_pass_for_newer_writers(tmp_path) -> None:
+    path = tmp_path / "new.rec"
+    path.write_bytes(_header() + msgpack.packb(["coast", 5, "extra"]) +
+                     msgpack.packb(["covariance", 6, [[1.0]]]))
+    assert [r[0] for r in read_recording(path)] == ["coast", "covariance"]
+
+
+def test_a_big_recording_is_streamed_not_read_whole(tmp_path) -> None:
+    """Issue 11 item 6: --replay read a 200 MB recording whole (408 MB RSS)."""
+    import tracemalloc
+
+    path = tmp_path / "big.rec"
+    chunk = bytes(range(256)) * 16                  # 4 KiB
+    with Recorder(path, "") as rec:
+        for k in range(8000):                       # 32 MiB of raw records
+            rec.raw(k, chunk)
+    tracemalloc.start()
+    n = sum(len(r[2]) for r in read_recording(path))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert n == 8000 * len(chunk)
+    # msgpack's Unpacker keeps a buffer of about 4 MB whatever the file size
+    assert peak < 8 * 1024 * 1024, f"peak {peak / 1e6:.1f} MB while reading a 32 MiB file"

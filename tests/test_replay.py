@@ -6,6 +6,8 @@ import io
 
 import msgpack
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from doa_daemon.cli import main
 from doa_daemon.config import Config
@@ -102,3 +104,151 @@ def test_replay_can_drive_a_vehicle_over_mavlink(tmp_path) -> None:
     assert accel and all(m.type_mask in (TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION)
                          for m in setpoints)
     assert sum(d[1] for d in result.decisions) == len(accel)   # one per active frame
+
+
+# ---------------------------------------------------------------- issue 11
+def test_a_100_ms_capture_replays_at_100_ms(captures, tmp_path) -> None:
+    """Issue 11 item 4: the IWR1843 capture's timeCpuCycles say 100 ms, not 10 ms."""
+    out = io.StringIO()
+    result = replay(Config(), captures / "iwr1843-sdk3.5-oob" / "clean-15-frames.bin",
+                    record_dir=str(tmp_path), out=out, quiet=True)
+    assert result.frames == 15 and result.frame_period_s == pytest.approx(0.1, rel=1e-3)
+    assert "frame period 100.0 ms (100.0 ms from timeCpuCycles" in out.getvalue()
+    assert "radar.frame_period_s is 10 ms" in out.getvalue()
+    (rec,) = tmp_path.glob("*.rec")
+    times = [r[1] for r in read_recording(rec) if r[0] == "raw"]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert len(set(gaps)) == 1 and gaps[0] == pytest.approx(100_000_000, rel=1e-4)
+    forced = replay(Config(), captures / "iwr1843-sdk3.5-oob" / "clean-15-frames.bin",
+                    frame_period_s=0.05, out=io.StringIO(), quiet=True)
+    assert forced.frame_period_s == 0.05 and forced.frame_period_source == "--frame-period"
+
+
+def test_the_lsdk_capture_replays_with_its_points(captures) -> None:
+    out = io.StringIO()
+    result = replay(Config(), captures / "other-dialects" / "iwrl6432-lsdk5.3-100-frames.bin",
+                    out=out, quiet=True)
+    assert result.frames == 100 and result.warnings == []
+    assert "radar.frame_period_s (the frames carry no timeCpuCycles)" in out.getvalue()
+
+
+def test_a_capture_without_points_says_so(tmp_path) -> None:
+    from doa_daemon.radar_tlv import encode_frame
+
+    path = tmp_path / "no-points.bin"
+    path.write_bytes(b"".join(encode_frame("sdk3", i, extra_tlvs=[(2, bytes(64))])
+                              for i in range(30)))
+    out = io.StringIO()
+    result = replay(Config(), path, out=out, quiet=True)
+    assert result.frames == 30 and "warning: no point cloud in 30 frames" in out.getvalue()
+
+
+def test_split_frames_ends_each_read_inside_the_next_magic_word() -> None:
+    from doa_daemon.radar_tlv import MAGIC, encode_frame
+    from doa_daemon.replay import split_frames
+
+    frames = [encode_frame("sdk3", i, [[0.0, 2.0, 0.0, 0.0]]) for i in range(3)]
+    chunks = split_frames(b"junk" + b"".join(frames))
+    assert b"".join(chunks) == b"junk" + b"".join(frames)
+    assert [len(c) for c in chunks] == [4 + len(frames[0]) + 7, len(frames[1]),
+                                        len(frames[2]) - 7]
+    assert chunks[0].endswith(MAGIC[:7])
+
+
+def test_a_malformed_recording_is_an_input_error_not_a_traceback(tmp_path) -> None:
+    header = msgpack.packb(["header", 0, "doa-daemon-recording/1", "x", "[radar\n", 0.0])
+    bad = tmp_path / "bad-toml.rec"
+    bad.write_bytes(header)
+    with pytest.raises(InputError, match=r"bad-toml.rec \(byte offset 0\): header record: "
+                                         r"its configuration is not valid TOML"):
+        replay(Config(), bad, out=io.StringIO())
+    header = msgpack.packb(["header", 0, "doa-daemon-recording/1", "x", "", 0.0])
+    bad = tmp_path / "bad-ego.rec"
+    bad.write_bytes(header + msgpack.packb(["ego", 5, [0.0], [0.0] * 3, [1.0, 0, 0, 0]]))
+    assert main(["--replay", str(bad)]) == 2
+
+
+# ------------------------------- property: valid msgpack, malformed content, never a trace
+MSGPACK_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2 ** 63), 2 ** 64 - 1)
+    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
+    | st.binary(max_size=40),
+    lambda children: st.lists(children, max_size=5)
+    | st.dictionaries(st.text(max_size=4), children, max_size=3),
+    max_leaves=8)
+KINDS = ("raw", "ego", "coast", "anchor", "decision", "tracks", "latency", "event", "header")
+TOML_TEXTS = st.sampled_from((
+    "[radar]\nmax_points = 'many'\n", "[radar\n", "radar = 3\n", "[radar]\nmax_points = -1\n",
+    "[nowhere]\nx = 1\n", "[radar]\nframe_period_s = 1e400\n", "[detection]\neps_m = [1]\n",
+    "[mounting]\nrotation_body_from_radar = [[1, 0], [0, 1]]\n", "", "\x00"))
+
+
+@pytest.fixture(scope="module")
+def tiny_recording() -> list:
+    """A small real recording's records (header first): 40 frames of the sample throw."""
+    from doa_daemon.config import to_toml
+    from doa_daemon.replay import split_frames
+
+    chunks = split_frames(SAMPLE_PATH.read_bytes())[:40]
+    records: list = [["header", 0, "doa-daemon-recording/1", "0.1.0", to_toml(Config()), 0.0],
+                     ["ego", 1_000_000_000, [0.0, 0.0, -1.5], [0.0, 0.0, 0.0],
+                      [1.0, 0.0, 0.0, 0.0]], ["anchor", 1_000_000_001]]
+    for k, c in enumerate(chunks):
+        t = 1_010_000_000 + k * 10_000_000
+        records += [["raw", t, c], ["decision", t, k, [0.0, 0.0, 0.0], False, False, 0.0, 0.0,
+                                    False, -1], ["latency", t, [1, 2, 3], -1]]
+    records += [["coast", 1_500_000_000], ["tracks", 1_500_000_000, [[1, 1.0, 2.0, 3.0, 0.0,
+                                                                       0.0, 0.0]]],
+                ["event", 1_500_000_000, "trigger", "obstacle 1"]]
+    return records
+
+
+@st.composite
+def mutated(draw, records: list) -> list:
+    import copy
+
+    out = copy.deepcopy(records)
+    for _ in range(draw(st.integers(1, 3))):
+        i = draw(st.integers(0, len(out) - 1))
+        rec = out[i]
+        op = draw(st.sampled_from(("field", "delete", "append", "kind", "whole", "toml",
+                                   "time")))
+        if op == "whole":
+            out[i] = draw(MSGPACK_VALUES)
+        elif not isinstance(rec, list) or not rec:
+            continue
+        elif op == "field":
+            rec[draw(st.integers(0, len(rec) - 1))] = draw(MSGPACK_VALUES)
+        elif op == "delete":
+            del rec[draw(st.integers(0, len(rec) - 1))]
+        elif op == "append":
+            rec.append(draw(MSGPACK_VALUES))
+        elif op == "kind":
+            rec[0] = draw(st.sampled_from(KINDS))
+        elif op == "toml":
+            if isinstance(out[0], list) and len(out[0]) > 4:
+                out[0][4] = draw(TOML_TEXTS)
+        elif len(rec) > 1:
+            rec[1] = draw(st.sampled_from((0, -5, 2 ** 63, 2 ** 64 - 1, 1.5, 10 ** 12)))
+    return out
+
+
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_malformed_recording_never_ends_in_a_traceback(tiny_recording, tmp_path_factory,
+                                                         data) -> None:
+    """Issue 10 item 8: TOMLDecodeError, IndexError, TypeError, AttributeError and
+    ValueError came out of --replay for 40 of 5,000 such mutations."""
+    from doa_daemon.capture import summarise
+    from doa_daemon.errors import DoaError
+
+    records = data.draw(mutated(tiny_recording))
+    path = tmp_path_factory.mktemp("mut") / "m.rec"
+    path.write_bytes(b"".join(msgpack.packb(r, use_bin_type=True) for r in records))
+    for run in (lambda: replay(Config(), path, out=io.StringIO(), quiet=True),
+                lambda: summarise(path)):
+        try:
+            run()
+        except DoaError as exc:
+            assert str(path) in str(exc)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from doa_daemon.config import Config
+from doa_daemon.errors import InputError
 
 # The pipeline (numpy, Numba) is imported inside the functions: registering the
 # command must not slow down `doa-daemon config`.
@@ -43,10 +44,12 @@ def chain_frames(throws: int, capture: str | None = None,
     from doa_daemon.sim.scene import ThrowScene, scene_frames
 
     if capture is not None:
-        from doa_daemon.replay import split_frames
+        from doa_daemon.replay import iter_frame_chunks
 
-        chunks = split_frames(Path(capture).read_bytes())
-        return [((k + 1) * frame_period_s, c) for k, c in enumerate(chunks)]
+        path = Path(capture)
+        if not path.is_file():
+            raise InputError(str(path), "no such file" if not path.exists() else "not a file")
+        return [((k + 1) * frame_period_s, c) for k, c in enumerate(iter_frame_chunks(path))]
     frames = []
     for j in range(throws):
         scene = ThrowScene(seed=j + 1)
@@ -74,7 +77,8 @@ def run_chain_bench(cfg: Config, frames: list[tuple[float, bytes]], repeats: int
     warm = Chain(cfg)
     warm.warm_up()
     warm_up_s = time.perf_counter() - t0
-    triggers = frames_run = 0
+    triggers = frames_run = points_run = 0
+    parser = None
     for rep in range(repeats):
         parser = StreamParser.from_config(cfg.radar)
         chain = Chain(cfg)
@@ -89,12 +93,16 @@ def run_chain_bench(cfg: Config, frames: list[tuple[float, bytes]], repeats: int
                 stats.record_frame(chain.stage_times, -1)
                 if rep == repeats - 1:
                     frames_run += 1
+                    points_run += frame.n_points
                     triggers += bool(cmd.triggered)
                     if on_frame is not None:
                         on_frame(chain, frame, t_s)
-    summary = stats.summary(window=False)
-    return {"frames": frames_run, "repeats": repeats, "triggers": triggers,
-            "warm_up_s": warm_up_s, "stages": summary}
+    summary = stats.summary(window=False) if frames_run else {}
+    c = parser.counters if parser is not None else None
+    return {"frames": frames_run, "points": points_run, "repeats": repeats,
+            "triggers": triggers, "warm_up_s": warm_up_s, "stages": summary,
+            "dropped": dict(c.dropped) if c else {},
+            "tlvs_seen": dict(c.tlvs_seen) if c else {}}
 
 
 def format_report(result: dict[str, Any]) -> str:
@@ -117,10 +125,25 @@ def format_report(result: dict[str, Any]) -> str:
     lines.append(f"t_end mean {t_end * 1e3:.1f} us: {PAPER_TABLE_IV_MS['laptop']['t_end'] / t_end:.0f}x "
                  f"below the letter's laptop, {PAPER_TABLE_IV_MS['pi4b']['t_end'] / t_end:.0f}x "
                  f"below its Pi 4B (published figures, other machines)")
+    if "frame_period_s" in result:
+        lines.append(f"capture frame period {result['frame_period_s'] * 1e3:.1f} ms "
+                     f"({result['frame_period_source']})")
     lines.append(f"{result['frames']} frames x {result['repeats']} repeats, "
                  f"{result['triggers']} triggers; warm-up {result['warm_up_s']:.2f} s; "
                  f"{platform.machine()}, Python {platform.python_version()}")
     return "\n".join(lines)
+
+
+def check_capture_result(capture: str, result: dict[str, Any]) -> None:
+    """Raise InputError when a capture gave no frame, or only frames without points."""
+    if result["frames"] == 0:
+        reasons = ", ".join(f"{k} {v}" for k, v in result["dropped"].items()) or "no magic word"
+        raise InputError(capture, f"no valid frame to measure ({reasons}); "
+                         "`doa-daemon inspect` says more")
+    if result["points"] == 0:
+        seen = ", ".join(str(t) for t in sorted(result["tlvs_seen"])) or "none"
+        raise InputError(capture, f"its {result['frames']} frames carry no points (TLV types "
+                         f"{seen}): a latency measured on empty frames would say nothing")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -130,7 +153,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--throws", type=int, default=5, help="simulated throws (2 s each)")
     p.add_argument("--capture", metavar="FILE", help="use a raw TLV capture instead")
     p.add_argument("--frame-period", type=float, default=None, metavar="S",
-                   help="the capture's frame period (default: radar.frame_period_s)")
+                   help="the capture's frame period (default: from its timeCpuCycles, "
+                        "else radar.frame_period_s)")
     p.add_argument("--repeats", type=int, default=3, help="passes over the frames")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--config", metavar="FILE", default=None,
@@ -140,9 +164,21 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run_bench_command(args: argparse.Namespace, cfg: Config) -> int:
+    """``bench``; a capture that yields no frame, or frames without points, is an
+    InputError naming it (a latency of empty frames would measure nothing)."""
     period = args.frame_period if args.frame_period else cfg.radar.frame_period_s
+    how = "--frame-period" if args.frame_period else "radar.frame_period_s"
+    if args.capture is not None:
+        from doa_daemon.replay import capture_period
+
+        if not Path(args.capture).is_file():
+            chain_frames(1, args.capture)  # raises the InputError naming the file
+        period, how = capture_period(cfg, args.capture, args.frame_period)
     frames = chain_frames(max(1, args.throws), args.capture, period)
     result = run_chain_bench(cfg, frames, repeats=max(1, args.repeats))
+    if args.capture is not None:
+        result["frame_period_s"], result["frame_period_source"] = period, how
+        check_capture_result(args.capture, result)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")

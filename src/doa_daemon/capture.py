@@ -2,12 +2,22 @@
 
 For someone debugging a radar: which dialect it speaks, the header's SDK version and
 platform, how many frames are complete, points per frame, the TLV types seen, where
-the frame counter jumps, and which bytes were skipped or frames dropped and why. When
+the frame counter jumps, the frame period (derived from timeCpuCycles and the
+platform's clock), the radar's own processing margins, CPU load and temperatures (the
+stats and temperature TLVs), and which bytes were skipped or frames dropped and why.
+``--frames`` adds a table of every frame (number, points, TLV types, period). When
 nothing parses at all it says what usually causes that (the CLI port instead of the
-data port, or the wrong baud rate).
+data port, or the wrong baud rate). A ``--record`` recording is read as the data-port
+bytes it holds, with their recorded arrival times.
 
     summary = summarise("session.bin")        # a JSON-ready dict
     doa-daemon inspect session.bin --json     # the same on stdout
+
+Frame period from timeCpuCycles: the header's u32 counter of the CPU that built the
+frame, so T_f = ((c_k+1 - c_k) mod 2**32) / f_clk over consecutive frame numbers, the
+median of all such pairs. :data:`CPU_CLOCK_HZ` gives f_clk per platform; only the
+IWR1843 value is checked against a real capture (20.0e6 cycles per 100 ms frame at
+200 MHz), the others follow TI's demo sources and are marked as such in the output.
 """
 
 from __future__ import annotations
@@ -17,13 +27,17 @@ import dataclasses
 import json
 import statistics
 import sys
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from doa_daemon.config import RadarConfig, load_config
 from doa_daemon.errors import InputError
 
-__all__ = ["add_parser", "format_summary", "run_inspect", "summarise"]
+__all__ = ["CPU_CLOCK_HZ", "FramePeriod", "add_parser", "capture_frame_period",
+           "format_summary", "frame_period_from_cycles", "iter_capture_bytes",
+           "run_inspect", "summarise"]
 
 READ_CHUNK_BYTES = 65536   # file read size; the parser accepts any chunking
 
@@ -32,7 +46,12 @@ PLATFORMS = {0xA1443: "xWR14xx", 0xA1642: "xWR16xx", 0xA1843: "xWR18xx", 0xA6843
 SDK_TLV_NAMES = {1: "detected points", 2: "range profile", 3: "noise profile",
                  4: "azimuth static heat map", 5: "range-Doppler heat map", 6: "stats",
                  7: "side info", 8: "azimuth-elevation heat map", 9: "temperature stats",
-                 1020: "compressed points"}
+                 301: "L-SDK point cloud", 302: "L-SDK range profile (major)",
+                 303: "L-SDK range profile (minor)", 304: "L-SDK range-azimuth map (major)",
+                 305: "L-SDK range-azimuth map (minor)", 306: "L-SDK stats",
+                 307: "L-SDK presence", 308: "L-SDK target list", 309: "L-SDK target index",
+                 1000: "spherical points", 1010: "target list", 1011: "target index",
+                 1012: "target height", 1020: "compressed points", 1021: "presence"}
 AREA_SCANNER_TLV_NAMES = {**SDK_TLV_NAMES, 8: "static points", 9: "static side info",
                           10: "target list", 11: "target index"}
 PEOPLE_COUNTING_TLV_NAMES = {6: "point cloud", 7: "target list", 8: "target index",
@@ -50,6 +69,10 @@ ALL_DROPPED_HINT = (
     "{m:,} magic word(s) but no valid frame (dropped: {reasons}): a TI stream in another "
     "dialect, or damaged on the wire (baud rate, UART wiring, a reset while sending).")
 CONFIGURED_DIALECT_HINT = " The dialect was configured as {d}: try --dialect auto."
+LIMITS_HINT = (
+    "{n:,} frame(s) dropped for points beyond radar.max_point_range_m = {r:g} m or "
+    "radar.max_point_speed_mps = {v:g} m/s: damage on the wire, or a radar profile that "
+    "reaches further (raise them to its limits, see doa-daemon radar-profile).")
 
 
 def version_text(version: int) -> str:
@@ -90,44 +113,220 @@ def _gaps(numbers: list[int], offsets: list[int]) -> list[dict[str, int | str]]:
     return gaps
 
 
+#: CPU clock that counts a platform's timeCpuCycles [Hz], by (platform, SDK major or
+#: None for any) -> (Hz, what, checked against a real capture)
+CPU_CLOCK_HZ: dict[tuple[int, int | None], tuple[float, str, bool]] = {
+    (0xA1443, None): (200e6, "xWR14xx R4F", False),
+    (0xA1642, 1): (600e6, "xWR16xx C674x DSP (SDK 1.x/2.x: the DSS builds the header)", False),
+    (0xA1642, 2): (600e6, "xWR16xx C674x DSP (SDK 1.x/2.x: the DSS builds the header)", False),
+    (0xA1642, None): (200e6, "xWR16xx R4F", False),
+    (0xA1843, None): (200e6, "xWR18xx R4F", True),
+    (0xA6843, None): (200e6, "xWR68xx R4F", False),
+    (0x2944, None): (300e6, "AWR294x R5F", False),
+    (0x2943, None): (300e6, "AWR294x R5F", False),
+}
+_PERIOD_MIN_S, _PERIOD_MAX_S = 1e-3, 10.0   # a derived period outside this is not one
+_PERIOD_PROBE_FRAMES = 64                     # frames read to derive a capture's period
+
+
+@dataclass(frozen=True)
+class FramePeriod:
+    """A frame period derived from timeCpuCycles (module docstring)."""
+
+    period_s: float
+    clock_hz: float
+    clock: str            # which CPU's counter
+    checked: bool         # the clock is confirmed by a real capture
+    pairs: int            # consecutive frame pairs it is the median of
+    spread_s: float       # median absolute deviation of those pairs' periods
+
+    def describe(self) -> str:
+        return (f"{self.period_s * 1e3:.1f} ms from timeCpuCycles ({self.pairs} frame pairs, "
+                f"{self.clock} at {self.clock_hz / 1e6:g} MHz"
+                + ("" if self.checked else ", clock not yet checked on a real capture")
+                + ")")
+
+
+def cpu_clock(platform: int, version: int) -> tuple[float, str, bool] | None:
+    major = (version >> 24) & 0xFF
+    return CPU_CLOCK_HZ.get((platform, major)) or CPU_CLOCK_HZ.get((platform, None))
+
+
+def frame_period_from_cycles(frames: Iterable[tuple[int, int, int, int]]
+                             ) -> FramePeriod | None:
+    """The frame period from (frame_number, time_cpu_cycles, platform, version) rows.
+
+    Uses pairs of consecutive frame numbers with non-zero cycle counts on a platform of
+    known clock; None when there are none (L-SDK xWRL6432 frames carry 0) or the median
+    is not a plausible frame period.
+    """
+    periods: list[float] = []
+    clock = None
+    prev: tuple[int, int, int, int] | None = None
+    for row in frames:
+        number, cycles, platform, version = row
+        if (prev is not None and number == prev[0] + 1 and cycles > 0 and prev[1] > 0
+                and platform == prev[2]):
+            found = cpu_clock(platform, version)
+            if found is not None:
+                clock = found
+                periods.append(((cycles - prev[1]) % (1 << 32)) / found[0])
+        prev = row
+    if not periods or clock is None:
+        return None
+    median = statistics.median(periods)
+    if not _PERIOD_MIN_S <= median <= _PERIOD_MAX_S:
+        return None
+    spread = statistics.median(abs(p - median) for p in periods)
+    return FramePeriod(median, clock[0], clock[1], clock[2], len(periods), spread)
+
+
+def iter_capture_bytes(path: str | Path, chunk: int = READ_CHUNK_BYTES
+                       ) -> Iterator[tuple[bytes, int | None]]:
+    """(bytes, arrival_ns) of a raw capture (arrival None) or of a recording's raw
+    records, streamed. Raises :class:`InputError` naming the file."""
+    from doa_daemon.recording import is_recording, read_recording
+
+    path = Path(path)
+    if is_recording(path):
+        for record in read_recording(path):
+            if record[0] == "raw":
+                yield record[2], record[1]
+        return
+    with _open(path) as f:
+        while block := f.read(chunk):
+            yield block, None
+
+
+def capture_frame_period(path: str | Path, radar: RadarConfig | None = None,
+                         max_frames: int = _PERIOD_PROBE_FRAMES) -> FramePeriod | None:
+    """Derive the frame period from the first ``max_frames`` frames of a raw capture."""
+    from doa_daemon.radar_tlv import StreamParser
+
+    parser = (StreamParser.from_config(radar) if radar is not None else StreamParser())
+    rows: list[tuple[int, int, int, int]] = []
+    for block, _ in iter_capture_bytes(path):
+        for frame in parser.feed(block, arrival_ns=0):
+            rows.append((frame.frame_number, frame.time_cpu_cycles, frame.platform,
+                         frame.version))
+        if len(rows) >= max_frames:
+            break
+    return frame_period_from_cycles(rows)
+
+
+class _Spread:
+    """min / median / max of a quantity over the frames that carried it."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, list[float]] = {}
+
+    def add(self, fields: dict[str, Any], prefix: str = "") -> None:
+        for key, value in fields.items():
+            if isinstance(value, dict):
+                self.add(value, f"{prefix}{key}.")
+            elif isinstance(value, bool) or value is None:
+                continue
+            else:
+                self.values.setdefault(prefix + key, []).append(float(value))
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        return {k: {"min": min(v), "median": statistics.median(v), "max": max(v), "n": len(v)}
+                for k, v in self.values.items()}
+
+
 def summarise(path: str | Path, dialect: str | None = None, *,
-              chunk: int = READ_CHUNK_BYTES, config: str | Path | None = None) -> dict[str, Any]:
-    """Parse the capture at ``path`` and describe it (a JSON-ready dict).
+              chunk: int = READ_CHUNK_BYTES, config: str | Path | None = None,
+              frames_table: bool = False) -> dict[str, Any]:
+    """Parse the capture (or recording) at ``path`` and describe it (a JSON-ready dict).
 
     ``dialect`` overrides the configuration's ``radar.dialect`` (``auto`` detects it).
-    Raises :class:`InputError` naming the file when it cannot be read.
+    ``frames_table`` adds ``frames_table``, one row per frame. Raises
+    :class:`InputError` naming the file when it cannot be read.
     """
-    from doa_daemon.radar_tlv import HEADER_BYTES, MAGIC, StreamParser  # Numba: load late
+    from doa_daemon.radar_tlv import (HEADER_BYTES, MAGIC, StreamParser, decode_stats_tlv,
+                                      point_tlv_warning, tlv_payloads)
+    from doa_daemon.recording import is_recording
 
     radar = load_config(config).radar
     path = Path(path)
+    if path.is_dir():
+        raise InputError(str(path), "is a directory, expected a capture file")
+    if not path.exists():
+        raise InputError(str(path), "no such file")
     effective = radar.dialect if dialect is None else dialect
     parser = StreamParser(
         effective, max_points=radar.max_points,
         max_frame_bytes=radar.max_frame_bytes, max_tlvs=radar.max_tlvs,
-        sdk1_velocity_resolution_mps=radar.sdk1_velocity_resolution_mps, slots=1)
+        sdk1_velocity_resolution_mps=radar.sdk1_velocity_resolution_mps, slots=1,
+        max_point_range_m=radar.max_point_range_m,
+        max_point_speed_mps=radar.max_point_speed_mps)
+    recording = is_recording(path)
     numbers: list[int] = []
     offsets: list[int] = []
     points: list[int] = []
+    cycles: list[tuple[int, int, int, int]] = []
+    arrivals: list[int] = []
+    table: list[dict[str, Any]] = []
+    stats = _Spread()
+    temperature = _Spread()
     overflow_frames = 0
     first: dict[str, Any] | None = None
-    with _open(path) as f:
-        while block := f.read(chunk):
-            for frame in parser.feed(block, arrival_ns=0):
-                if first is None:
-                    first = frame.header()
-                numbers.append(frame.frame_number)
-                offsets.append(frame.stream_offset)
-                points.append(frame.n_points)
-                overflow_frames += frame.points_overflow > 0
-    parser.flush()
+    clock = None
+
+    def take(frame: Any) -> None:
+        nonlocal first, overflow_frames, clock
+        if first is None:
+            first = frame.header()
+        numbers.append(frame.frame_number)
+        offsets.append(frame.stream_offset)
+        points.append(frame.n_points)
+        cycles.append((frame.frame_number, frame.time_cpu_cycles, frame.platform,
+                       frame.version))
+        arrivals.append(frame.arrival_ns)
+        overflow_frames += frame.points_overflow > 0
+        raw = parser.frame_bytes(frame)
+        types: list[int] = []
+        for tlv_type, payload in tlv_payloads(raw, frame.dialect) if raw else ():
+            types.append(tlv_type)
+            decoded = decode_stats_tlv(tlv_type, payload, frame.dialect)
+            if decoded is None:
+                continue
+            if tlv_type == 9:
+                if decoded["report_valid"]:
+                    temperature.add(decoded["temperatures_c"])
+            else:
+                stats.add(decoded)
+        if frames_table:
+            if clock is None:
+                clock = cpu_clock(frame.platform, frame.version)
+            row: dict[str, Any] = {"index": len(numbers) - 1,
+                                   "frame_number": frame.frame_number,
+                                   "offset": frame.stream_offset, "points": frame.n_points,
+                                   "tlv_types": types, "period_ms": None}
+            if len(cycles) > 1 and clock is not None:
+                prev = cycles[-2]
+                if frame.frame_number == prev[0] + 1 and prev[1] > 0 < frame.time_cpu_cycles:
+                    row["period_ms"] = round(
+                        ((frame.time_cpu_cycles - prev[1]) % (1 << 32)) / clock[0] * 1e3, 3)
+            if recording and len(arrivals) > 1:
+                row["arrival_gap_ms"] = round((arrivals[-1] - arrivals[-2]) / 1e6, 3)
+            table.append(row)
+
+    for block, arrival_ns in iter_capture_bytes(path, chunk):
+        for frame in parser.feed(block, arrival_ns=0 if arrival_ns is None else arrival_ns):
+            take(frame)
+    for frame in parser.flush():
+        take(frame)
     c = parser.counters
     names = TLV_NAMES.get(c.dialect or "", SDK_TLV_NAMES)
+    period = frame_period_from_cycles(cycles)
     summary: dict[str, Any] = {
         "file": str(path),
+        "kind": "recording" if recording else "capture",
         "bytes": c.bytes_in,
         "dialect": c.dialect,
         "dialect_detected": effective == "auto",
+        "frames_by_dialect": c.frames_by_dialect,
         "header_bytes": HEADER_BYTES.get(c.dialect) if c.dialect else None,
         "version": version_text(first["version"]) if first else None,
         "platform": platform_text(first["platform"]) if first else None,
@@ -136,19 +335,33 @@ def summarise(path: str | Path, dialect: str | None = None, *,
         "dropped": c.dropped,
         "points_per_frame": ({"min": min(points), "median": statistics.median(points),
                               "max": max(points), "total": sum(points)} if points else None),
+        "frames_without_points": c.frames_without_points,
         "tlv_types": {str(t): {"count": n, "name": names.get(t, "unknown"),
                                "decoded": t not in c.tlvs_skipped}
                       for t, n in sorted(c.tlvs_seen.items())},
         "frame_numbers": {"first": numbers[0], "last": numbers[-1]} if numbers else None,
         "frame_number_gaps": _gaps(numbers, offsets),
+        "frame_period": (None if period is None else {
+            "ms": round(period.period_s * 1e3, 3), "spread_ms": round(period.spread_s * 1e3, 3),
+            "pairs": period.pairs, "clock_mhz": period.clock_hz / 1e6, "clock": period.clock,
+            "clock_checked": period.checked}),
+        "arrival_period_ms": (round(statistics.median(
+            b - a for a, b in zip(arrivals, arrivals[1:])) / 1e6, 3)
+            if recording and len(arrivals) > 1 else None),
+        "radar_stats": stats.summary() or None,
+        "temperatures_c": temperature.summary() or None,
         "bytes_framed": c.bytes_framed,
         "bytes_skipped": c.bytes_skipped,
         "checksum_failures": c.checksum_failures,
         "points_overflow": c.points_overflow,
         "frames_with_overflow": overflow_frames,
         "points_nonfinite": c.points_nonfinite,
+        "points_out_of_limits": c.points_out_of_limits,
+        "warning": point_tlv_warning(c),
         "hint": None,
     }
+    if frames_table:
+        summary["frames_table"] = table
     if c.dialect is None and c.dialect_hint:
         summary["dialect_hint"] = c.dialect_hint
     if c.bytes_in == 0:
@@ -159,15 +372,30 @@ def summarise(path: str | Path, dialect: str | None = None, *,
         reasons = ", ".join(f"{k} {v}" for k, v in c.dropped.items())
         summary["hint"] = ALL_DROPPED_HINT.format(m=c.magic_words, reasons=reasons) + (
             CONFIGURED_DIALECT_HINT.format(d=effective) if effective != "auto" else "")
+    elif c.points_out_of_limits:
+        summary["hint"] = LIMITS_HINT.format(
+            n=c.dropped.get("point_out_of_limits", 0), r=radar.max_point_range_m,
+            v=radar.max_point_speed_mps)
     return summary
+
+
+def _spread_text(values: dict[str, float], unit: str) -> str:
+    if values["min"] == values["max"]:
+        return f"{values['min']:g}{unit}"
+    return f"{values['min']:g}..{values['max']:g}{unit} (median {values['median']:g})"
 
 
 def format_summary(s: dict[str, Any]) -> str:
     """The summary as lines a person reads while debugging a radar."""
-    lines = [f"{s['file']}: {s['bytes']:,} bytes"]
+    lines = [f"{s['file']}: {s['bytes']:,} bytes" + (
+        " of data-port bytes in a doa-daemon recording" if s.get("kind") == "recording"
+        else "")]
     if s["dialect"]:
         how = "detected" if s["dialect_detected"] else "configured"
         lines.append(f"dialect: {s['dialect']} ({s['header_bytes']}-byte header, {how})")
+        if len(s.get("frames_by_dialect") or {}) > 1:
+            lines.append("frames by dialect: " + ", ".join(
+                f"{d} {n:,}" for d, n in s["frames_by_dialect"].items()))
     else:
         hint = s.get("dialect_hint")
         lines.append("dialect: not identified" + (
@@ -183,11 +411,24 @@ def format_summary(s: dict[str, Any]) -> str:
     ppf = s["points_per_frame"]
     if ppf:
         lines.append(f"points per frame: min {ppf['min']}, median {ppf['median']:g}, "
-                     f"max {ppf['max']} ({ppf['total']:,} in all)")
+                     f"max {ppf['max']} ({ppf['total']:,} in all; "
+                     f"{s['frames_without_points']:,} frames without a point TLV)")
     if s["tlv_types"]:
         lines.append("TLV types: " + ", ".join(
             f"{t} {v['name']} x{v['count']:,}" + ("" if v["decoded"] else " (skipped)")
             for t, v in s["tlv_types"].items()))
+    fp = s.get("frame_period")
+    if fp:
+        lines.append(f"frame period: {fp['ms']:g} ms from timeCpuCycles (spread "
+                     f"{fp['spread_ms']:g} ms over {fp['pairs']:,} frame pairs; "
+                     f"{fp['clock']} at {fp['clock_mhz']:g} MHz"
+                     + ("" if fp["clock_checked"] else ", clock not checked on a real capture")
+                     + ")")
+    elif s["frames"]:
+        lines.append("frame period: not in the stream (timeCpuCycles 0 or of an unknown "
+                     "clock): replay uses --frame-period or radar.frame_period_s")
+    if s.get("arrival_period_ms") is not None:
+        lines.append(f"recorded arrival period: median {s['arrival_period_ms']:g} ms")
     fn = s["frame_numbers"]
     if fn:
         lines.append(f"frame numbers: {fn['first']} .. {fn['last']}, "
@@ -199,21 +440,47 @@ def format_summary(s: dict[str, Any]) -> str:
         else:
             lines.append(f"  after {gap['after']}: the counter restarts at {gap['next']} "
                          f"(radar reset?), at byte {gap['offset']:,}")
+    rs = s.get("radar_stats")
+    if rs:
+        lines.append("radar stats: " + "; ".join(
+            f"{k.replace('_', ' ')} {_spread_text(v, '')}" for k, v in rs.items()))
+    tc = s.get("temperatures_c")
+    if tc:
+        lines.append("temperatures [deg C]: " + "; ".join(
+            f"{k} {_spread_text(v, '')}" for k, v in tc.items()))
     lines.append(f"bytes skipped: {s['bytes_skipped']:,} (outside complete frames)")
     lines.append(f"checksum failures: {s['checksum_failures']:,}")
     if s["points_overflow"]:
         lines.append(f"points overflow: {s['points_overflow']:,} points beyond "
                      f"radar.max_points in {s['frames_with_overflow']:,} frames")
     if s["points_nonfinite"]:
-        lines.append(f"non-finite points dropped: {s['points_nonfinite']:,}")
+        lines.append(f"non-finite points: {s['points_nonfinite']:,} (their frames dropped)")
+    if s.get("points_out_of_limits"):
+        lines.append(f"points out of limits: {s['points_out_of_limits']:,} (their frames "
+                     "dropped)")
+    if s.get("warning"):
+        lines.append(f"warning: {s['warning']}")
     if s["hint"]:
         lines.append(f"hint: {s['hint']}")
+    table = s.get("frames_table")
+    if table is not None:
+        lines.append("")
+        lines.append(f"{'#':>6} {'frame':>8} {'offset':>10} {'points':>6} {'period ms':>9}"
+                     + ("  gap ms" if s.get("kind") == "recording" else "") + "  TLV types")
+        for row in table:
+            period = "" if row["period_ms"] is None else f"{row['period_ms']:.3f}"
+            gap = (f"  {row['arrival_gap_ms']:6.2f}" if "arrival_gap_ms" in row
+                   else ("        " if s.get("kind") == "recording" else ""))
+            lines.append(f"{row['index']:>6} {row['frame_number']:>8} {row['offset']:>10} "
+                         f"{row['points']:>6} {period:>9}{gap}  "
+                         + " ".join(str(t) for t in row["tlv_types"]))
     return "\n".join(lines) + "\n"
 
 
 def run_inspect(args: argparse.Namespace) -> int:
     """The ``inspect`` command: print the summary (``--json``: as JSON)."""
-    summary = summarise(args.file, args.dialect, config=args.config)
+    summary = summarise(args.file, args.dialect, config=args.config,
+                        frames_table=args.frames)
     if args.json:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
     else:
@@ -222,14 +489,18 @@ def run_inspect(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``inspect FILE [--json] [--dialect D] [--config FILE]``."""
+    """Register ``inspect FILE [--json] [--frames] [--dialect D] [--config FILE]``."""
     p = subparsers.add_parser(
-        "inspect", help="summarise a capture of the radar's data port",
-        description="Parse a capture of the radar's data UART and summarise it: dialect, "
-                    "frames, points per frame, TLV types, frame-number gaps, bytes "
-                    "skipped and frames dropped by reason.")
-    p.add_argument("file", metavar="FILE", help="raw bytes read from the data port")
+        "inspect", help="summarise a capture of the radar's data port (or a recording)",
+        description="Parse a capture of the radar's data UART, or the data-port bytes of "
+                    "a --record recording, and summarise it: dialect, frames, points per "
+                    "frame, TLV types, frame period, the radar's stats and temperatures, "
+                    "frame-number gaps, bytes skipped and frames dropped by reason.")
+    p.add_argument("file", metavar="FILE", help="raw bytes read from the data port, or a "
+                   "recording")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--frames", action="store_true",
+                   help="add a table of every frame: number, points, period, TLV types")
     dialects = next(f.metadata["choices"] for f in dataclasses.fields(RadarConfig)
                     if f.name == "dialect")
     p.add_argument("--dialect", choices=dialects, default=None,

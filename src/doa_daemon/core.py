@@ -135,6 +135,16 @@ class Core:
             n += 1
         return n
 
+    def flush(self, t_ns: int) -> int:
+        """End of a capture (replay): process the frame the parser held for the bytes
+        after it (radar_tlv rule 3), if any; returns the frames processed."""
+        n = 0
+        for frame in self.parser.flush():
+            frame.arrival_ns = max(min(frame.arrival_ns, t_ns), self.last_step_ns + 1)
+            self._step(frame, frame.arrival_ns)
+            n += 1
+        return n
+
     def coast(self, t_ns: int) -> None:
         """A frame period passed without a frame (radar silent): tracks coast."""
         if self.recorder is not None:

@@ -1292,6 +1292,7 @@ SDK_STATS_FIELDS = ("inter_frame_processing_time_us", "transmit_output_time_us",
 EXT_STATS_FIELDS = ("inter_frame_processing_time_us", "transmit_output_time_us",
                     "power_1v8_100uw", "power_3v3_100uw", "power_1v2_100uw",
                     "power_1v2_rf_100uw", "temp_rx_c", "temp_tx_c", "temp_pm_c", "temp_dig_c")
+_POWER_NOT_MEASURED = 0xFFFF
 #: rlRfTempData_t sensors after tempReportValid and time (TLV 9, SDK 3.x: 10 of them)
 TEMPERATURE_SENSORS = ("rx0", "rx1", "rx2", "rx3", "tx0", "tx1", "tx2", "pm", "dig0", "dig1")
 
@@ -1301,8 +1302,8 @@ def decode_stats_tlv(tlv_type: int, payload: bytes, dialect: str) -> dict[str, A
 
     - type 6, SDK: six u32 (SDK_STATS_FIELDS), 24 B;
     - type 306, L-SDK: u32 processing and UART times [us], u16 power of the 1.8 V,
-      3.3 V, 1.2 V and 1.2 V RF rails [100 uW], i16 Rx, Tx, PM, digital temperatures
-      [deg C], 24 B;
+      3.3 V, 1.2 V and 1.2 V RF rails [100 uW] (0xFFFF, not measured, reads None), i16
+      Rx, Tx, PM, digital temperatures [deg C], 24 B;
     - type 9, SDK: i32 tempReportValid (0: valid), u32 time [ms], then i16 sensor
       temperatures [deg C] (rx0-3, tx0-2, pm, dig0-1 on SDK 3.x; more on 4-TX devices).
     A payload of another size, or the type 6 point cloud of the people-counting
@@ -1315,7 +1316,9 @@ def decode_stats_tlv(tlv_type: int, payload: bytes, dialect: str) -> dict[str, A
     if tlv_type == TLV_EXT_STATS:
         if len(payload) != 24:
             return None
-        return dict(zip(EXT_STATS_FIELDS, struct.unpack("<2I4H4h", payload), strict=True))
+        values = struct.unpack("<2I4H4h", payload)
+        return {name: (None if name.startswith("power") and v == _POWER_NOT_MEASURED else v)
+                for name, v in zip(EXT_STATS_FIELDS, values, strict=True)}
     if tlv_type == TLV_TEMPERATURE and dialect in ("sdk1", "sdk3", "area_scanner_44"):
         if len(payload) < 8 or len(payload) % 2:
             return None

@@ -19,8 +19,10 @@ record; the reader reports the cut, never raises on it.
 
 from __future__ import annotations
 
+import math
+import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -30,9 +32,11 @@ import msgpack
 from doa_daemon import __version__
 from doa_daemon.errors import InputError
 
-__all__ = ["FORMAT", "Recorder", "RecordingInfo", "is_recording", "read_recording"]
+__all__ = ["FORMAT", "RECORD_FIELDS", "Recorder", "RecordingInfo", "is_recording",
+           "read_recording"]
 
 FORMAT = "doa-daemon-recording/1"
+_MAX_RECORD_BYTES = 1 << 26  # the reader's largest record (64 MiB); bigger is malformed
 _HEADER_KIND = msgpack.packb("header")  # b"\xa6header", after the fixarray marker
 
 
@@ -115,22 +119,105 @@ def is_recording(path: str | Path) -> bool:
     return len(head) > 8 and head[0] & 0xF0 == 0x90 and head[1:8] == _HEADER_KIND
 
 
+def _is_int(v: Any) -> bool:
+    return type(v) is int  # noqa: E721 - bool is an int subclass, and is not a number here
+
+
+def _is_number(v: Any) -> bool:
+    return (type(v) is float and math.isfinite(v)) or _is_int(v)  # noqa: E721
+
+
+def _vector(n: int) -> Callable[[Any], bool]:
+    def check(v: Any) -> bool:
+        return isinstance(v, list) and len(v) == n and all(_is_number(x) for x in v)
+    check.__doc__ = f"a list of {n} finite numbers"
+    return check
+
+
+def _int_list(v: Any) -> bool:
+    """a list of integers"""
+    return isinstance(v, list) and all(_is_int(x) for x in v)
+
+
+def _track_rows(v: Any) -> bool:
+    """a list of [track_id, x, y, z, vx, vy, vz] rows"""
+    return isinstance(v, list) and all(
+        isinstance(r, list) and len(r) >= 7 and _is_int(r[0])
+        and all(_is_number(x) for x in r[1:7]) for r in v)
+
+
+def _described(check: Callable[[Any], bool], what: str) -> Callable[[Any], bool]:
+    check.__doc__ = what
+    return check
+
+
+_BYTES = _described(lambda v: isinstance(v, bytes), "bytes")
+_STR = _described(lambda v: isinstance(v, str), "a string")
+_BOOL = _described(lambda v: isinstance(v, bool), "true or false")
+_INT = _described(_is_int, "an integer")
+_NUMBER = _described(_is_number, "a finite number")
+_T_NS_MAX = 1 << 63
+
+#: The fields after [kind, t_ns] of every record kind the Recorder writes. A record may
+#: carry more fields after these (a newer writer); a kind not listed is passed through.
+RECORD_FIELDS: dict[str, tuple[tuple[str, Callable[[Any], bool]], ...]] = {
+    "raw": (("data", _BYTES),),
+    "ego": (("pos_ned_m", _vector(3)), ("vel_ned_mps", _vector(3)),
+            ("q_ned_from_body", _vector(4))),
+    "coast": (),
+    "anchor": (),
+    "decision": (("frame_number", _INT), ("accel_ned_mps2", _vector(3)), ("active", _BOOL),
+                 ("triggered", _BOOL), ("d_t_m", _NUMBER), ("d_crit_m", _NUMBER),
+                 ("fallback", _BOOL), ("obstacle_id", _INT)),
+    "tracks": (("rows", _track_rows),),
+    "latency": (("stage_ns", _described(_int_list, "a list of integers")),
+                ("t_cm_ns", _INT)),
+    "event": (("name", _STR), ("detail", _STR)),
+}
+
+
+def _record_problem(record: Any) -> str | None:
+    """Why ``record`` is not a well-formed record (RECORD_FIELDS), or None."""
+    if not isinstance(record, list) or len(record) < 2 or not isinstance(record[0], str):
+        return "record is not [kind, t_ns, ...]"
+    kind, t_ns = record[0], record[1]
+    if not _is_int(t_ns) or not 0 <= t_ns < _T_NS_MAX:
+        return f"{kind!r} record: t_ns is {t_ns!r}, not an integer in 0..2^63"
+    fields = RECORD_FIELDS.get(kind)
+    if fields is None:
+        return None
+    if len(record) < 2 + len(fields):
+        names = ", ".join(name for name, _ in fields)
+        return f"{kind!r} record has {len(record) - 2} of its {len(fields)} fields ({names})"
+    for (name, check), value in zip(fields, record[2:], strict=False):
+        if not check(value):
+            shown = repr(value)
+            return (f"{kind!r} record: {name} is {shown[:60]}{'...' if len(shown) > 60 else ''}"
+                    f", not {check.__doc__}")
+    return None
+
+
 def read_recording(path: str | Path, info: RecordingInfo | None = None
                    ) -> Iterator[list[Any]]:
-    """Yield the records after the header; fill ``info`` from the header.
+    """Yield the records after the header, one at a time; fill ``info`` from the header.
 
-    A bad header or a malformed record raises :class:`InputError` naming the file
-    and the byte offset; a file cut inside its last record ends the iteration and
-    sets ``info.truncated_at``.
+    The file is streamed (msgpack's Unpacker reads it in blocks), so memory does not
+    grow with its size. Every record is checked against :data:`RECORD_FIELDS`: a bad
+    header or a malformed record, even one that is valid msgpack (a field of the wrong
+    type, a missing field, a non-finite number), raises :class:`InputError` naming the
+    file, the byte offset and the record number. A file cut inside its last record ends
+    the iteration and sets ``info.truncated_at``.
     """
     info = info if info is not None else RecordingInfo()
     source = str(path)
     try:
         f = open(path, "rb")  # noqa: SIM115
+        size = os.fstat(f.fileno()).st_size
     except OSError as exc:
         raise InputError(source, f"cannot read: {exc.strerror or exc}") from None
     with f:
-        unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=1 << 26)
+        unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=_MAX_RECORD_BYTES,
+                                    strict_map_key=False)
         offset = 0
         try:
             header = unpacker.unpack()
@@ -141,6 +228,11 @@ def read_recording(path: str | Path, info: RecordingInfo | None = None
         if (not isinstance(header, list) or len(header) < 6 or header[0] != "header"
                 or header[2] != FORMAT):
             raise InputError(source, f"not a {FORMAT} file", offset=0)
+        for index, name, check in ((3, "version", _STR), (4, "config_toml", _STR),
+                                   (5, "started_unix_s", _NUMBER)):
+            if not check(header[index]):
+                raise InputError(source, f"header record: {name} is {header[index]!r:.60}, "
+                                 f"not {check.__doc__}", offset=0)
         info.version, info.config_toml, info.started_unix_s = header[3], header[4], header[5]
         info.records = 1
         while True:
@@ -148,12 +240,14 @@ def read_recording(path: str | Path, info: RecordingInfo | None = None
             try:
                 record = unpacker.unpack()
             except msgpack.OutOfData:
-                if Path(path).stat().st_size > offset:
+                if size > offset:
                     info.truncated_at = offset
                 return
-            except (ValueError, msgpack.UnpackException) as exc:
-                raise InputError(source, f"malformed record ({exc})", offset=offset) from None
-            if not isinstance(record, list) or len(record) < 2 or not isinstance(record[0], str):
-                raise InputError(source, "record is not [kind, t_ns, ...]", offset=offset)
+            except (ValueError, TypeError, msgpack.UnpackException) as exc:
+                raise InputError(source, f"record {info.records}: malformed ({exc})",
+                                 offset=offset) from None
+            problem = _record_problem(record)
+            if problem is not None:
+                raise InputError(source, f"record {info.records}: {problem}", offset=offset)
             info.records += 1
             yield record

@@ -3,12 +3,19 @@
 Two kinds of input, told apart by their first bytes:
 
 - a raw capture of the data port (TI TLV bytes, e.g. from ``cat /dev/ttyACM1``):
-  split at its magic words, frame k is delivered at t_k = (k + 1) T_f (T_f from
-  ``radar.frame_period_s`` or ``--frame-period``), the ego state is the configured
-  hover (``daemon.replay_hover_ned_m``);
+  cut into one read per frame (each read ends 7 bytes into the next magic word, so the
+  parser sees at once that no magic word began inside the frame), frame k is delivered
+  at t_k = (k + 1) T_f, the ego state is the configured hover
+  (``daemon.replay_hover_ned_m``). T_f is ``--frame-period`` when given, else the period
+  the frames' timeCpuCycles show (``capture.capture_frame_period``: the IWR1843
+  captures run at 100 ms), else ``radar.frame_period_s``;
 - a recording of the daemon's own (``--record``): every input is applied in its
   recorded order with its recorded time, under the recorded configuration, so the
   commands come out bit for bit as they did; replay checks that and says so.
+
+Both are streamed: a file is read a block at a time and a recording's records one at a
+time, so memory does not grow with the file (the decisions, a few dozen bytes a frame,
+are kept for the comparison and the result).
 
 ``--mavlink CONNECTION`` sends each frame's command as it happens (the
 acceleration-only setpoint while a manoeuvre is in force, otherwise the nominal
@@ -26,9 +33,11 @@ import math
 import struct
 import sys
 import time
+import tomllib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -36,10 +45,13 @@ from doa_daemon.config import Config, config_from_mapping, to_toml
 from doa_daemon.core import Core
 from doa_daemon.errors import InputError
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
-from doa_daemon.radar_tlv import MAGIC
+from doa_daemon.radar_tlv import MAGIC, point_tlv_warning
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
 
-__all__ = ["ReplayResult", "replay", "split_frames"]
+__all__ = ["ReplayResult", "capture_period", "iter_frame_chunks", "replay", "split_frames"]
+
+READ_BLOCK_BYTES = 1 << 16
+_CUT_AFTER_MAGIC = len(MAGIC) - 1   # a read ends this far into the next magic word
 
 
 @dataclass
@@ -55,6 +67,9 @@ class ReplayResult:
     first_mismatch: int | None = None
     recording_truncated_at: int | None = None
     wall_s: float = 0.0
+    frame_period_s: float | None = None   # captures: the period used
+    frame_period_source: str = ""         # where it came from
+    warnings: list[str] = field(default_factory=list)
 
 
 def _decision_key(accel, active, triggered) -> tuple:
@@ -149,17 +164,54 @@ class _Printer:
             print(f"{head}  {e}", file=self.out)
 
 
+def _cut(blocks: Iterable[bytes]) -> Iterator[bytes]:
+    """One chunk per frame: a chunk ends 7 bytes into the magic word after the one it
+    starts with (bytes before the first magic word stay with the first chunk)."""
+    pending = bytearray()
+    scan = 0
+    first = True
+    for block in blocks:
+        pending += block
+        while True:
+            p = pending.find(MAGIC, scan)
+            if p < 0:
+                scan = max(0, len(pending) - len(MAGIC) + 1)
+                break
+            if first:
+                first = False
+                scan = p + 1
+                continue
+            cut = p + _CUT_AFTER_MAGIC
+            yield bytes(pending[:cut])
+            del pending[:cut]
+            scan = 0
+    if pending:
+        yield bytes(pending)
+
+
 def split_frames(data: bytes) -> list[bytes]:
-    """Cut a raw capture before each magic word (bytes before the first stay with it)."""
-    cuts = []
-    i = data.find(MAGIC)
-    while i >= 0:
-        cuts.append(i)
-        i = data.find(MAGIC, i + 1)
-    if not cuts:
-        return [data] if data else []
-    bounds = [0, *cuts[1:], len(data)]
-    return [data[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    """A raw capture in memory cut into one chunk per frame (as :func:`iter_frame_chunks`)."""
+    return list(_cut([data]))
+
+
+def iter_frame_chunks(path: str | Path, block: int = READ_BLOCK_BYTES) -> Iterator[bytes]:
+    """A raw capture file cut into one chunk per frame, read a block at a time."""
+    with open(path, "rb") as f:
+        yield from _cut(iter(lambda: f.read(block), b""))
+
+
+def capture_period(cfg: Config, path: str | Path, frame_period_s: float | None
+                   ) -> tuple[float, str]:
+    """(T_f, where it came from) for replaying a raw capture: ``--frame-period``, else
+    the timeCpuCycles of its frames, else ``radar.frame_period_s``."""
+    if frame_period_s is not None:
+        return frame_period_s, "--frame-period"
+    from doa_daemon.capture import capture_frame_period
+
+    derived = capture_frame_period(path, cfg.radar)
+    if derived is not None:
+        return derived.period_s, derived.describe()
+    return cfg.radar.frame_period_s, "radar.frame_period_s (the frames carry no timeCpuCycles)"
 
 
 async def _pace(start_wall: float, virtual_s: float, speed: float) -> None:
@@ -180,7 +232,7 @@ async def _with_output(mavlink: _MavlinkOutput | None, run) -> None:
             mavlink.close()
 
 
-async def _replay_capture(core: Core, data: bytes, cfg: Config, speed: float,
+async def _replay_capture(core: Core, chunks: Iterable[bytes], cfg: Config, speed: float,
                           frame_period_s: float) -> None:
     d = cfg.daemon
     yaw = math.radians(d.replay_hover_yaw_deg)
@@ -188,22 +240,63 @@ async def _replay_capture(core: Core, data: bytes, cfg: Config, speed: float,
     t0_ns = 1_000_000_000  # virtual clock starts at 1 s (0 means "never" for ego ages)
     core.set_ego(t0_ns, d.replay_hover_ned_m, (0.0, 0.0, 0.0), q)
     start = time.perf_counter()
-    for k, chunk in enumerate(split_frames(data)):
+    t_ns = t0_ns
+    for k, chunk in enumerate(chunks):
         t_ns = t0_ns + int(round((k + 1) * frame_period_s * 1e9))
         await _pace(start, (t_ns - t0_ns) / 1e9, speed)
         core.feed(chunk, t_ns)
-    core.parser.flush()
+    core.flush(t_ns)
 
 
-async def _replay_recording(core: Core, records, speed: float) -> None:
+class _Comparison:
+    """The recorded decisions against the replayed ones, as both arrive."""
+
+    def __init__(self, produced: list[tuple]) -> None:
+        self.produced = produced
+        self.recorded = 0
+        self.pending: list[tuple[int, tuple]] = []
+        self.mismatches = 0
+        self.first_mismatch: int | None = None
+
+    def add(self, key: tuple) -> None:
+        i = self.recorded
+        self.recorded += 1
+        if i < len(self.produced):
+            self._check(i, key)
+        else:
+            self.pending.append((i, key))
+
+    def _check(self, i: int, key: tuple) -> None:
+        if self.produced[i] != key:
+            self.mismatches += 1
+            if self.first_mismatch is None:
+                self.first_mismatch = i
+
+    def finish(self) -> tuple[int, int, int | None]:
+        """(compared, mismatches, first mismatch) once the input is done."""
+        for i, key in self.pending:
+            if i < len(self.produced):
+                self._check(i, key)
+        self.pending.clear()
+        compared = min(self.recorded, len(self.produced))
+        return (compared, self.mismatches + abs(self.recorded - len(self.produced)),
+                self.first_mismatch)
+
+
+async def _replay_recording(core: Core, records: Iterable[list[Any]], speed: float,
+                            printer: _Printer, comparison: _Comparison) -> None:
     start = time.perf_counter()
     t_first: int | None = None
     for record in records:
         kind, t_ns = record[0], record[1]
+        if kind == "decision":
+            comparison.add(_decision_key(record[3], record[4], record[5]))
+            continue
         if kind not in ("raw", "ego", "coast", "anchor"):
             continue
         if t_first is None:
             t_first = t_ns
+            printer.t0_ns = t_ns
         await _pace(start, (t_ns - t_first) / 1e9, speed)
         if kind == "raw":
             core.feed(record[2], t_ns)
@@ -213,26 +306,46 @@ async def _replay_recording(core: Core, records, speed: float) -> None:
             core.coast(t_ns)
         else:
             core.nominal.anchor(core.ego, t_ns * 1e-9)
+    # the recorded run never saw an end of stream: no held frame is processed here
     core.parser.flush()
+
+
+def _recorded_config(source: str, toml_text: str) -> Config:
+    """The configuration in a recording's header, or an InputError naming the file."""
+    try:
+        mapping = tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(source, f"header record: its configuration is not valid TOML ({exc})",
+                         offset=0) from None
+    return config_from_mapping(mapping, f"{source} (header)")
 
 
 def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
            frame_period_s: float | None = None, record_dir: str | None = None,
            out: TextIO | None = None, quiet: bool = False,
            use_recorded_config: bool = True, mavlink: str | None = None) -> ReplayResult:
-    """Run the frame path on ``path``; print events and the latency table to ``out``."""
+    """Run the frame path on ``path``; print events and the latency table to ``out``.
+
+    A bad file raises :class:`InputError` (a malformed recording names the byte offset
+    and the record), never another exception.
+    """
     out = out or sys.stdout
     source = str(path)
     if not Path(path).is_file():
         raise InputError(source, "no such file" if not Path(path).exists() else "not a file")
     kind = "recording" if is_recording(path) else "capture"
     info = RecordingInfo()
-    records = None
+    records: Iterator[list[Any]] = iter(())
+    period = how = None
     if kind == "recording":
-        records = list(read_recording(path, info))
+        records = read_recording(path, info)
+        first = next(records, None)   # reads (and checks) the header
+        if first is not None:
+            records = _prepend(first, records)
         if use_recorded_config and info.config_toml:
-            import tomllib
-            cfg = config_from_mapping(tomllib.loads(info.config_toml), f"{source} (header)")
+            cfg = _recorded_config(source, info.config_toml)
+    else:
+        period, how = capture_period(cfg, path, frame_period_s)
     recorder = None
     if record_dir:
         stamp = time.strftime("%Y%m%dT%H%M%S")
@@ -242,21 +355,27 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     printer = _Printer(out, 0, quiet, output)
     core = Core(cfg, recorder=recorder, observer=printer, live_clock=False)
     core.warm_up()
-    period = frame_period_s if frame_period_s is not None else cfg.radar.frame_period_s
-    result = ReplayResult(source, kind)
-    print(f"replay {source}: {kind}, frame period {period * 1e3:.1f} ms, "
+    result = ReplayResult(source, kind, frame_period_s=period, frame_period_source=how or "")
+    timing = (f"frame period {period * 1e3:.1f} ms ({how})" if period is not None
+              else "recorded timing")
+    print(f"replay {source}: {kind}, {timing}, "
           f"speed {'as fast as possible' if speed <= 0 else f'{speed:g}x'}"
           + (f", MAVLink to {mavlink}" if mavlink else ""), file=out)
+    if period is not None and frame_period_s is None and not math.isclose(
+            period, cfg.radar.frame_period_s, rel_tol=0.05):
+        print(f"note: radar.frame_period_s is {cfg.radar.frame_period_s * 1e3:g} ms; this "
+              f"capture's frames say {period * 1e3:.1f} ms, which replay uses "
+              "(--frame-period overrides)", file=out)
+    comparison = _Comparison(printer.decisions)
     t0 = time.perf_counter()
     try:
         if kind == "capture":
             printer.t0_ns = 1_000_000_000
-            data = Path(path).read_bytes()
-            asyncio.run(_with_output(output, _replay_capture(core, data, cfg, speed, period)))
+            asyncio.run(_with_output(output, _replay_capture(
+                core, iter_frame_chunks(path), cfg, speed, period)))
         else:
-            first = next((r[1] for r in records if r[0] in ("raw", "ego")), 0)
-            printer.t0_ns = first
-            asyncio.run(_with_output(output, _replay_recording(core, records, speed)))
+            asyncio.run(_with_output(output, _replay_recording(
+                core, records, speed, printer, comparison)))
     finally:
         if recorder is not None:
             recorder.close()
@@ -266,20 +385,17 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     result.decisions = printer.decisions
     result.recording_truncated_at = info.truncated_at
     if kind == "recording":
-        recorded = _decisions_of(records)
-        result.compared = min(len(recorded), len(result.decisions))
-        for i in range(result.compared):
-            if recorded[i] != result.decisions[i]:
-                result.mismatches += 1
-                if result.first_mismatch is None:
-                    result.first_mismatch = i
-        result.mismatches += abs(len(recorded) - len(result.decisions))
+        result.compared, result.mismatches, result.first_mismatch = comparison.finish()
+    warning = point_tlv_warning(core.parser.counters)
+    if warning:
+        result.warnings.append(warning)
     _print_summary(core, result, out)
     return result
 
 
-def _decisions_of(records) -> list[tuple]:
-    return [_decision_key(r[3], r[4], r[5]) for r in records if r[0] == "decision"]
+def _prepend(first: list[Any], rest: Iterator[list[Any]]) -> Iterator[list[Any]]:
+    yield first
+    yield from rest
 
 
 def _print_summary(core: Core, result: ReplayResult, out: TextIO) -> None:
@@ -296,4 +412,6 @@ def _print_summary(core: Core, result: ReplayResult, out: TextIO) -> None:
         if result.recording_truncated_at is not None:
             print(f"recording cut short at byte {result.recording_truncated_at} "
                   "(the run was killed): replayed up to there", file=out)
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=out)
     print("\n" + core.stats.table(), file=out)
