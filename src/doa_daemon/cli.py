@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     from doa_daemon.pipeline import bounds
 
     capture.add_parser(sub)
+    from doa_daemon.evaluation import command as evaluation_command
+
+    evaluation_command.add_parser(sub)
     bounds.add_parser(sub)
     p = bench_add_parser(sub)
     p.set_defaults(func=_with_config)

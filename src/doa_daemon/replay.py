@@ -48,7 +48,8 @@ from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.radar_tlv import MAGIC, point_tlv_warning
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
 
-__all__ = ["ReplayResult", "capture_period", "iter_frame_chunks", "replay", "split_frames"]
+__all__ = ["INPUT_KINDS", "ReplayResult", "apply_input", "capture_period", "iter_frame_chunks",
+           "recorded_config", "replay", "split_frames"]
 
 READ_BLOCK_BYTES = 1 << 16
 _CUT_AFTER_MAGIC = len(MAGIC) - 1   # a read ends this far into the next magic word
@@ -292,25 +293,38 @@ async def _replay_recording(core: Core, records: Iterable[list[Any]], speed: flo
         if kind == "decision":
             comparison.add(_decision_key(record[3], record[4], record[5]))
             continue
-        if kind not in ("raw", "ego", "coast", "anchor"):
+        if kind not in INPUT_KINDS:
             continue
         if t_first is None:
             t_first = t_ns
             printer.t0_ns = t_ns
         await _pace(start, (t_ns - t_first) / 1e9, speed)
-        if kind == "raw":
-            core.feed(record[2], t_ns)
-        elif kind == "ego":
-            core.set_ego(t_ns, record[2], record[3], record[4])
-        elif kind == "coast":
-            core.coast(t_ns)
-        else:
-            core.nominal.anchor(core.ego, t_ns * 1e-9)
+        apply_input(core, record)
     # the recorded run never saw an end of stream: no held frame is processed here
     core.parser.flush()
 
 
-def _recorded_config(source: str, toml_text: str) -> Config:
+INPUT_KINDS = ("raw", "ego", "coast", "anchor")
+
+
+def apply_input(core: Core, record: list[Any]) -> bool:
+    """Apply one recorded input record (INPUT_KINDS) to ``core`` as the run applied it;
+    False for a record that is not an input."""
+    kind, t_ns = record[0], record[1]
+    if kind == "raw":
+        core.feed(record[2], t_ns)
+    elif kind == "ego":
+        core.set_ego(t_ns, record[2], record[3], record[4])
+    elif kind == "coast":
+        core.coast(t_ns)
+    elif kind == "anchor":
+        core.nominal.anchor(core.ego, t_ns * 1e-9)
+    else:
+        return False
+    return True
+
+
+def recorded_config(source: str, toml_text: str) -> Config:
     """The configuration in a recording's header, or an InputError naming the file."""
     try:
         mapping = tomllib.loads(toml_text)
@@ -343,7 +357,7 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         if first is not None:
             records = _prepend(first, records)
         if use_recorded_config and info.config_toml:
-            cfg = _recorded_config(source, info.config_toml)
+            cfg = recorded_config(source, info.config_toml)
     else:
         period, how = capture_period(cfg, path, frame_period_s)
     recorder = None
