@@ -242,12 +242,13 @@ def test_a_malformed_recording_never_ends_in_a_traceback(tiny_recording, tmp_pat
     ValueError came out of --replay for 40 of 5,000 such mutations."""
     from doa_daemon.capture import summarise
     from doa_daemon.errors import DoaError
+    from doa_daemon.evaluation.flight import replay_flight
 
     records = data.draw(mutated(tiny_recording))
     path = tmp_path_factory.mktemp("mut") / "m.rec"
     path.write_bytes(b"".join(msgpack.packb(r, use_bin_type=True) for r in records))
     for run in (lambda: replay(Config(), path, out=io.StringIO(), quiet=True),
-                lambda: summarise(path)):
+                lambda: summarise(path), lambda: replay_flight(path)):  # evaluate, export
         try:
             run()
         except DoaError as exc:

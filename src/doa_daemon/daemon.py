@@ -38,6 +38,7 @@ from doa_daemon.core import Core
 from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
 from doa_daemon.px4.vehicle import VehicleMonitor
+from doa_daemon.radar_tlv import point_tlv_warning
 from doa_daemon.recording import Recorder
 from doa_daemon.sdnotify import Notifier
 from doa_daemon.serial_port import LoopSerial
@@ -216,6 +217,7 @@ class Daemon:
         self._last_heartbeat_ns = 0
         self._last_telemetry_ns = 0
         self._tel_row = -1
+        self._warned_no_points = False
         self._tick_late_max_ns = 0     # setpoint sent this long after its deadline
         self._ticks_late_0p5ms = 0     # (both per telemetry period)
         self._tel_summary: dict[str, dict[str, float]] = {}
@@ -428,6 +430,9 @@ class Daemon:
             return
         self._tel_row = -1
         p, c = self.core.parser.counters, self.codec.counters
+        if not self._warned_no_points and (warning := point_tlv_warning(p)):
+            self._warned_no_points = True   # once: the radar runs, but sends no points
+            self.log.warning("radar_no_points", detail=warning)
         self.log.info("latency", window=self._tel_summary, frames=self.core.frames,
                       steps_without_ego=self.core.steps_without_ego,
                       coasts=self.core.coasts, triggers=self.core.triggers,
