@@ -1046,9 +1046,10 @@ def point_tlv_warning(counters: ParserCounters) -> str | None:
     if c.frames < _NO_POINTS_WARN_FRAMES or c.frames_without_points < c.frames:
         return None
     seen = ", ".join(str(t) for t in sorted(c.tlvs_seen)) or "none"
+    known = ", ".join(map(str, POINT_TLV_TYPES))
     return (f"no point cloud in {c.frames:,} frames (TLV types seen: {seen}): the radar "
             "sends no detected points (guiMonitor detectedObjects 0?) or uses a point "
-            f"format this parser does not decode (it decodes TLV {', '.join(map(str, POINT_TLV_TYPES))})")
+            f"format this parser does not decode (it decodes TLV {known})")
 
 
 class StreamParser:

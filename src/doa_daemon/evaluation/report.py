@@ -19,12 +19,13 @@ def _triple(values: list[float], digits: int = 2) -> str:
 
 def _table2(ev: Evaluation) -> list[str]:
     truth = ev.truth_source is not None and ev.samples
+    kept = ev.table2[-1]["n"] if ev.table2 else 0
     out = ["### Table II: position error against the truth, per distance bin",
            "",
            "Errors of the detection stage's candidates in the radar frame's axes (x across,"
            " y boresight, z up) [m]; Mean is the signed bias; samples with |modified "
            f"z-score| > {ev.options.outlier_z:g} removed per ball size "
-           f"({ev.outliers_removed} of {ev.outliers_removed + (ev.table2[-1]['n'] if ev.table2 else 0)}).",
+           f"({ev.outliers_removed} of {ev.outliers_removed + kept}).",
            "",
            "| Dist. (m) | n | Mean (m) (x,y,z) | MAD (m) (x,y,z) | Std (m) (x,y,z) |",
            "|---|---|---|---|---|"]
