@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     from doa_daemon.sim import campaign
 
     capture.add_parser(sub)
+    from doa_daemon.evaluation import command as evaluation_command
+
+    evaluation_command.add_parser(sub)
     bounds.add_parser(sub)
     campaign.add_parser(sub)
     p = bench_add_parser(sub)

@@ -128,7 +128,19 @@ class Core:
         for frame in self.parser.feed(data, t_ns):
             behind = self._bytes_fed - (frame.stream_offset + frame.total_packet_len)
             t_frame = t_ns - max(0, behind) * self._wire_ns_per_byte_x1000 // 1000
+            # a frame the parser held (radar_tlv rule 3) keeps the time of its last byte
+            t_frame = min(t_frame, frame.arrival_ns)
             frame.arrival_ns = max(t_frame, self.last_step_ns + 1)
+            self._step(frame, frame.arrival_ns)
+            n += 1
+        return n
+
+    def flush(self, t_ns: int) -> int:
+        """End of a capture (replay): process the frame the parser held for the bytes
+        after it (radar_tlv rule 3), if any; returns the frames processed."""
+        n = 0
+        for frame in self.parser.flush():
+            frame.arrival_ns = max(min(frame.arrival_ns, t_ns), self.last_step_ns + 1)
             self._step(frame, frame.arrival_ns)
             n += 1
         return n
