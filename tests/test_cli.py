@@ -14,7 +14,7 @@ def test_every_command_is_registered() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert set(sub.choices) == {"config", "inspect", "bounds", "bench", "radar-profile",
-                                "configure-radar", "evaluate", "export", "sim"}
+                                "configure-radar", "evaluate", "export", "sim", "identify"}
 
 
 def test_version(capsys) -> None:

@@ -96,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     from doa_daemon import capture, radar_cli
     from doa_daemon.bench import add_parser as bench_add_parser
     from doa_daemon.pipeline import bounds
+    from doa_daemon import identify
     from doa_daemon.sim import campaign
 
     capture.add_parser(sub)
@@ -104,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation_command.add_parser(sub)
     bounds.add_parser(sub)
     campaign.add_parser(sub)
+    identify.add_parser(sub)
     p = bench_add_parser(sub)
     p.set_defaults(func=_with_config)
     for p in radar_cli.add_parser(sub):

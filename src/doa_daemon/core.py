@@ -30,6 +30,7 @@ from doa_daemon.px4.nominal import NominalController
 from doa_daemon.radar_tlv import Frame, StreamParser
 from doa_daemon.recording import Recorder
 from doa_daemon.telemetry import LatencyStats
+from doa_daemon.vehicle_response import ResponseMonitor
 
 __all__ = ["CommandSink", "Core", "FrameObserver"]
 
@@ -60,6 +61,7 @@ class Core:
         self.chain = Chain(cfg)
         self.ego = EgoState()
         self.nominal = NominalController(cfg.px4)
+        self.response = ResponseMonitor.from_config(cfg)
         self.stats = LatencyStats()
         self.sink = sink
         self.recorder = recorder
@@ -97,6 +99,7 @@ class Core:
 
     def ego_updated(self, t_ns: int) -> None:
         """The ego state changed (PX4 sample); record it in arrival order."""
+        self.response.ego(t_ns * 1e-9, self.ego.vel_ned_mps)
         if self.recorder is not None:
             self.recorder.ego(t_ns, self.ego.pos_ned_m, self.ego.vel_ned_mps,
                               self.ego.q_ned_from_body)
@@ -176,6 +179,7 @@ class Core:
         self.last_step_ns = t_ns
         if cmd.triggered:
             self.triggers += 1
+        self.response.command(t_s, cmd.accel_ned_mps2, cmd.active, a_nom)
         was_active = self.evasive_active
         self.evasive_active = bool(cmd.active)
         sent = False

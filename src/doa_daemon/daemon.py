@@ -230,6 +230,7 @@ class Daemon:
         self._busy_task: asyncio.Task | None = None
         self.setpoints_sent = 0
         self.evasive_suppressed = 0
+        self._response_warned = False
         self.guard = _Guard(self.log)
         self.gc_watch = GcWatch()
 
@@ -259,6 +260,13 @@ class Daemon:
     def manoeuvre_ended(self) -> None:
         self.log.info("manoeuvre_ended", triggers=self.core.triggers)
         self._send_nominal(time.monotonic_ns())
+        response = self.core.response
+        if response.optimistic and not self._response_warned:
+            self._response_warned = True
+            self.log.warning("vehicle_slower_than_configured", **response.report,
+                             hint="the vehicle moved less than the avoidance.* response "
+                                  "keys promise: run `doa-daemon identify` on a recording "
+                                  "of this flight and set the keys it prints")
 
     def _send_nominal(self, now_ns: int) -> None:
         if self.endpoint is None:

@@ -51,6 +51,7 @@ import sys
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -178,6 +179,7 @@ class SimSettings:
     release_s: float = 0.3           # the vehicle settles in its hold before the throw
     tail_s: float = 0.6              # flown past the last ball's nominal closest approach
     oracle_directions: int = 16
+    truth_period_s: float = 0.005    # ground-truth samples of a recorded throw
     radar: RadarModelParams = field(default_factory=RadarModelParams)
 
 
@@ -205,6 +207,7 @@ class ThrowOutcome:
     ended_before_pass: bool = False
     fallbacks: int = 0
     frames: int = 0
+    model_optimistic: bool = False         # the response monitor found the vehicle slower
 
 
 # ----------------------------------------------------------------------- throws
@@ -310,12 +313,35 @@ class _Sink:
 def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
               index: int, ball: Ball = BALLS["tennis"],
               settings: SimSettings | None = None,
-              dead_time_range_s: tuple[float, float] | None = None) -> ThrowOutcome:
+              dead_time_range_s: tuple[float, float] | None = None,
+              record_path: str | Path | None = None) -> ThrowOutcome:
     """Fly one throw of ``scenario`` against ``params`` (module docstring).
 
     ``dead_time_range_s``: draw the vehicle's dead time per throw from this range
     (the ``ideal`` model's 60-100 ms) instead of using ``params.dead_time_s``.
+    ``record_path``: write the run as the service records a flight (a msgpack
+    recording, ``doa-daemon --replay`` / ``evaluate`` / ``identify`` read it) and its
+    ground truth beside it (``<path>.truth.csv``, the vehicle and every ball at
+    200 Hz, :mod:`doa_daemon.evaluation.truth`).
     """
+    if record_path is not None:
+        from doa_daemon.config import to_toml
+        from doa_daemon.evaluation.truth import TruthWriter
+        from doa_daemon.recording import Recorder
+
+        path = Path(record_path)
+        with Recorder(path, to_toml(cfg)) as recorder, \
+                TruthWriter(path.with_name(path.name + ".truth.csv")) as truth:
+            return _fly_throw(cfg, scenario, params, seed, index, ball, settings,
+                              dead_time_range_s, recorder, truth)
+    return _fly_throw(cfg, scenario, params, seed, index, ball, settings, dead_time_range_s,
+                      None, None)
+
+
+def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
+               index: int, ball: Ball, settings: SimSettings | None,
+               dead_time_range_s: tuple[float, float] | None, recorder, truth
+               ) -> ThrowOutcome:
     settings = settings or SimSettings()
     rng = np.random.default_rng([seed, _stable_hash(scenario.name), index])
     if dead_time_range_s is not None:
@@ -332,7 +358,7 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
     autopilot = Autopilot(vehicle)
     core_ref: list = []
     sink = _Sink(autopilot, core_ref)
-    core = Core(cfg, sink=sink, live_clock=False)
+    core = Core(cfg, sink=sink, recorder=recorder, live_clock=False)
     core_ref.append(core)
     radar = RadarModel(cfg.mounting, settings.radar, seed=int(rng.integers(1 << 31)))
     radar.place_clutter(pos0, vehicle.q_ned_from_body(), floor_down_m=0.0)
@@ -343,6 +369,7 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
     tick_every = int(round(settings.tick_period_s / step))
     ego_every = int(round(settings.ego_period_s / step))
     latency_steps = int(round(settings.frame_latency_s / step))
+    truth_every = int(round(settings.truth_period_s / step))
     frame_phase = int(rng.integers(frame_every))
     t0_ns = 1_000_000_000               # virtual clock (0 means "never" for ego ages)
     traj = np.empty((n_steps, 3))
@@ -414,6 +441,11 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
                 autopilot.position_setpoint(core.nominal.pos_sp_ned_m,
                                             core.nominal.vel_sp_ned_mps)
         traj[k] = vehicle.pos
+        if truth is not None and k % truth_every == 0:
+            truth.vehicle(t_ns * 1e-9, vehicle.pos, vehicle.q_ned_from_body())
+            for b, th in enumerate(throws):
+                if t_s >= th.t0_s:
+                    truth.ball(t_ns * 1e-9, b, th.position(t_s), ball.radius_m)
         autopilot.advance(t_s, step)
 
     t_grid = step * np.arange(n_steps)
@@ -426,6 +458,7 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
     out.d_s_m = d_s
     out.collided = margin < 0.0
     out.frames = core.frames
+    out.model_optimistic = core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
     out.ball_track_ids = len(ball_ids)
     out.detected = not math.isnan(t_detect)
@@ -474,6 +507,7 @@ class CampaignRow:
     tracks_per_ball: float
     ended_before_pass: int
     fallbacks: int
+    model_warnings: int
 
     @property
     def collision_rate(self) -> float:
@@ -513,7 +547,8 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
         tracks_per_ball=(float(np.mean([o.ball_track_ids for o in outcomes]))
                          if outcomes else math.nan),
         ended_before_pass=sum(o.ended_before_pass for o in outcomes),
-        fallbacks=sum(o.fallbacks for o in outcomes))
+        fallbacks=sum(o.fallbacks for o in outcomes),
+        model_warnings=sum(o.model_optimistic for o in outcomes))
 
 
 _WORKER: dict = {}
@@ -526,24 +561,29 @@ def _worker_init(cfg: Config) -> None:
 
 
 def _worker_throw(args: tuple) -> ThrowOutcome:
-    scenario, params, seed, index, ball, settings, dead_range = args
+    scenario, params, seed, index, ball, settings, dead_range, record_path = args
     return run_throw(_WORKER["cfg"], scenario, params, seed, index, ball, settings,
-                     dead_range)
+                     dead_range, record_path)
 
 
 def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
                  throws: int, seed: int, *, slower_factor: float = 1.0,
                  ball: Ball = BALLS["tennis"], settings: SimSettings | None = None,
-                 jobs: int | None = None,
+                 jobs: int | None = None, record_dir: str | Path | None = None,
                  progress: Callable[[int, int], None] | None = None
                  ) -> tuple[list[CampaignRow], list[ThrowOutcome]]:
     """Every scenario ``throws`` times against the named vehicle model (``slower_factor``
-    times slower); rows in scenario order and every outcome."""
+    times slower); rows in scenario order and every outcome. ``record_dir``: write
+    every throw as a recording with its truth (:func:`run_throw`), named
+    ``<vehicle>-<scenario>-<index>.rec``."""
     settings = settings or SimSettings()
     params = slower(VEHICLE_MODELS[vehicle], slower_factor)
     dead_range = (tuple(x * slower_factor for x in IDEAL_DEAD_TIME_S)
                   if vehicle == "ideal" else None)
-    tasks = [(sc, params, seed, i, ball, settings, dead_range)
+    def record_path(sc: Scenario, i: int) -> Path | None:
+        return None if record_dir is None else Path(record_dir) / f"{vehicle}-{sc.name}-{i:03d}.rec"
+
+    tasks = [(sc, params, seed, i, ball, settings, dead_range, record_path(sc, i))
              for sc in scenarios for i in range(throws)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     outcomes: list[ThrowOutcome] = []
@@ -568,7 +608,7 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
     """A Markdown table of the campaign (one row per scenario)."""
     head = ("| scenario | vehicle | throws | saveable | collisions | saveable avoided | "
             "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
-            "side flips | tracks/ball | ended early |")
+            "side flips | tracks/ball | ended early | slower-vehicle warnings |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
     def pct(k: int, n: int) -> str:
@@ -583,7 +623,7 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
             f"{pct(r.collisions, r.n)} | {pct(r.saveable_avoided, r.saveable)} | "
             f"{pct(r.triggers, r.n)} | {num(r.d_t_median_m)} | "
             f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | {r.side_flips} | "
-            f"{num(r.tracks_per_ball, 1)} | {r.ended_before_pass} |")
+            f"{num(r.tracks_per_ball, 1)} | {r.ended_before_pass} | {r.model_warnings} |")
     return "\n".join(lines)
 
 
@@ -620,6 +660,9 @@ def add_parser(sub) -> object:
     p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="write every throw as a recording (doa-daemon --replay, evaluate, "
+                        "identify read it) with its ground truth (<name>.rec.truth.csv)")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML configuration (default: the paper's values)")
     p.set_defaults(func=_cmd_sim)
@@ -663,7 +706,8 @@ def _cmd_sim(args) -> int:
     for vehicle in vehicles:
         rows, outcomes = run_campaign(cfg, scenarios, vehicle, args.throws, args.seed,
                                       slower_factor=args.slower, ball=BALLS[args.ball],
-                                      jobs=args.jobs, progress=progress)
+                                      jobs=args.jobs, record_dir=args.record,
+                                      progress=progress)
         all_rows += rows
         all_outcomes += [(vehicle, o) for o in outcomes]
     if args.json:
