@@ -360,25 +360,36 @@ def test_the_threat_firing_again_does_not_re_latch_the_side() -> None:
     assert av.counters["triggers"] == 1
 
 
-def test_the_side_changes_only_when_the_other_side_is_clearly_ahead() -> None:
-    """A coin-flip side must not chatter, but a pass-by first seen on the wrong side must
-    not be chased into: the side changes once the estimate puts the ball on our side by
-    more than twice its std (and 0.3 m)."""
+def test_a_noisy_estimate_never_reverses_the_side() -> None:
     av = _avoider()
     tr = _tracks()
     _put(tr, 0, (6.0, 0.02, 0.0), (-6.0, 0.0, 0.0))         # nearly dead centre
     t0, cmd = _trigger(av, tr)
     side = np.sign(cmd.escape_ned[1])
-    # noise of +-0.1 m about the centre line: no change
-    for k in range(1, 8):
-        tr.pos[0] = (tr.pos[0, 0] - 0.06, -0.1 * side * (k % 2), 0.0)
+    for k in range(1, 30):                                   # +-0.3 m about the centre
+        tr.pos[0] = (tr.pos[0, 0] - 0.06, 0.3 * (-1) ** k, 0.0)
         cmd = av.step(t0 + 0.01 * k, Z, Z, Z, tr)
         assert np.sign(cmd.escape_ned[1]) == side
+        assert np.sign(cmd.accel_ned_mps2[1]) in (side, 0.0)
     assert av.counters["sides_revised"] == 0
-    # the ball turns out to drift well into our side: the side changes, once
-    tr.vel[0] = (-6.0, 2.0 * side, 0.0)
-    for k in range(8, 12):
-        tr.pos[0] = (tr.pos[0, 0] - 0.06, 0.3 * side, 0.0)
-        cmd = av.step(t0 + 0.01 * k, Z, Z, Z, tr)
-    assert np.sign(cmd.escape_ned[1]) == -side
+
+
+def test_a_threat_found_harmless_on_the_escape_side_is_not_chased() -> None:
+    """A 2 m pass-by first seen on the wrong side: once its loss is non-positive and its
+    miss lies behind its normal, its row turns round. It no longer asks to cross the
+    ball's path, and the no-return row brakes the motion towards it."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (6.0, 0.02, 0.0), (-6.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.escape_ned[1])
+    v_e = np.array([0.0, 0.5 * side, 0.0])                   # moving to the escape side
+    # the estimate converges: the ball drifts onto the escape side, 2 m away at CA
+    tr.vel[0] = (-6.0, 4.0 * side, 0.0)
+    tr.pos[0] = (4.0, 0.0, 0.0)
+    cmd = av.step(t0 + 0.01, Z, v_e, Z, tr)
+    assert av.obstacles[0, T.C_LOSS] <= 0.0
     assert av.counters["sides_revised"] == 1
+    # the command brakes the motion towards the ball's path (no further push)
+    assert cmd.accel_ned_mps2[1] * side < 0.0
+    assert cmd.active

@@ -49,15 +49,20 @@ def test_ball_thrown_at_a_hovering_vehicle_triggers_in_time(speed, seed) -> None
     assert r["finite"]
     assert r["triggers"], "no trigger for a ball thrown at the vehicle"
     t, d_t, d_crit = r["triggers"][0]
+    t_ca, _ = scene.throw().closest_approach(np.asarray(scene.vehicle_ned_m))
     assert d_t > d_crit, f"first trigger at d_t {d_t:.2f} m inside d_crit {d_crit:.2f} m"
     accel = np.array(r["accel"])
     a_max = Config().avoidance.a_max_mps2
-    assert np.all(np.linalg.norm(accel, axis=1) <= a_max + 1e-9)
-    # the ball passes 0.3 m to the vehicle's west (-E). The trigger fires on the first
-    # estimates, whose side is a coin flip at that miss; once the track has converged
-    # the evasion goes east (+E)
-    pushes = accel[np.abs(accel[:, 1]) > 1.0]
-    assert pushes[-1][1] > 0.0
+    assert np.all(np.abs(accel) <= a_max + 1e-9)           # the actuator box, per axis
+    # the ball passes 0.3 m to the vehicle's west. The trigger fires on the first
+    # estimates, whose side is a coin flip at that miss, and the side is latched: the
+    # evasion is a full-authority lateral push, east or west, never both while the ball
+    # comes in (this vehicle does not move: the ball then flies through it, and what
+    # the radar makes of that afterwards is not this test's business)
+    coming = accel[:int(0.9 * (t_ca - t) / 0.01)]
+    pushes = coming[np.abs(coming[:, 1]) > 1.0]
+    assert np.abs(pushes[0][1]) > 0.9 * a_max
+    assert len(set(np.sign(pushes[:, 1]))) == 1
 
 
 def test_ball_passing_three_metres_away_triggers_nothing() -> None:

@@ -8,16 +8,25 @@ carry the letter's stage names (Table IV):
   differentiator's acceleration envelope (:mod:`.differentiator`), the
   constant-velocity prediction over the grid 0, Delta, ..., tau, and the
   DR-CVaR clearance loss (Gaussian CVaR at alpha plus the type-2 Wasserstein
-  radius). It fires at the last decision from which the worst-case evasion is
-  still feasible. The timing uses the radar's precise range and range rate, so
-  that a young track's cross-range uncertainty cannot fire it early.
-* ``acbf`` (:mod:`.barrier`): one half-space per obstacle on the commanded
-  acceleration, built on the closest-approach miss vector. The effective
-  clearance is R_sum + d_cl, widened by the larger of the Cantelli tightening
-  at the per-obstacle risk alpha_total / N and the DR-CVaR widening, plus the
-  acceleration envelope. The latency enters as the time left after the
-  actuation delay. The stage also runs the manoeuvre hold (t_min to t_max) and,
-  in lateral-only mode, restricts the correction to the horizontal plane.
+  radius). It fires when the obstacle could arrive within k_t times the time
+  the configured vehicle needs to evade (its actuation delay and lag, then its
+  achievable lateral acceleration, not the commanded a_max): no bet on the last
+  feasible moment of a model. The timing uses the radar's precise range and
+  range rate, so that a young track's cross-range uncertainty cannot fire it
+  early.
+* ``acbf`` (:mod:`.barrier`): the manoeuvre. A firing obstacle becomes a
+  threat, remembered through track losses (re-identified when a new track takes
+  its place, predicted on its last state when none does) until it has passed
+  the vehicle; one escape side for all threats, changed only when the other side
+  is clearly ahead. One half-space per obstacle on the commanded acceleration,
+  built on the closest-approach miss vector: the effective clearance R_sum + d_cl,
+  widened by the larger of the Cantelli tightening at the per-obstacle risk
+  alpha_total / N and the DR-CVaR widening, plus the acceleration envelope,
+  reached within the time left after the actuation delay and lag (divided by
+  k_t), through the vehicle's command-to-achieved ratio; and no acceleration back
+  towards a threat's path before it has passed. The stage also runs the hold
+  (t_min to t_max) and, in lateral-only mode, restricts the correction to the
+  horizontal plane.
 * ``projection`` (:mod:`.projection`): the fixed-budget Gauss-Southwell
   (Hildreth) projection of the nominal acceleration onto the half-spaces, the
   actuator box and the speed barrier. The multipliers are warm-started from the
@@ -26,11 +35,12 @@ carry the letter's stage names (Table IV):
   violated obstacle normal.
 
 Roles of the letter's parameters: H (``horizon_s``) bounds the closest-approach
-times the barrier constrains; tau (``reaction_latency_s``) and Delta
-(``prediction_step_s``) span the trigger's prediction grid. The vehicle's
-actuation delay t_r (``actuation_delay_s``, the upper end of 60-100 ms) and
-lag (``actuation_lag_s``) enter the trigger's timing and the barrier's time
-to go.
+times at which obstacles other than the manoeuvre's threats are constrained; tau
+(``reaction_latency_s``) and Delta (``prediction_step_s``) span the trigger's
+prediction grid. The vehicle's response (``actuation_delay_s``,
+``actuation_lag_s``, ``lateral_accel_mps2``; ``doa-daemon identify`` measures
+them) and the timing margin k_t (``timing_margin``) enter the trigger's timing
+and the barrier's time to go.
 
 Owner API (the stage contract of docs/architecture.md)::
 

@@ -62,7 +62,9 @@ the normal case):
 * each call the threat is refreshed from its track (same slot and id);
 * a lost track is looked for again: a confirmed, closing track within
   ``reidentify_gate_m`` plus three standard deviations of the threat's predicted
-  position takes its place (a new track id is the same ball, not a new trigger);
+  position (at most three times the gate), moving alike (velocities within the
+  larger of 2 m/s and half the threat's speed), before the threat has passed,
+  takes its place (a new track id is the same ball, not a new trigger);
 * otherwise the threat is predicted at constant velocity from its last state,
   S(t) growing as in :mod:`.trigger`, and constrained on that prediction;
 * a threat is dropped ``pass_margin_s`` after it has passed the vehicle (it has
@@ -73,21 +75,24 @@ A track that fires within the gate of a threat that another track already
 backs is the same ball (a duplicate track) and does not become a second threat.
 
 Which side. At the start of a manoeuvre the escape direction e is chosen once:
-of the two horizontal perpendiculars of the firing threat's relative velocity,
-the one with the larger worst clearance over every risky obstacle (each
-obstacle's miss measured along its own perpendicular on that side). The choice
-is revisited at every frame, and the side changes only when the other side's
-worst clearance is ahead by twice the miss's standard deviation along the
-normal, and at least 0.3 m: a young track's miss is noisy and a coin-flip side
-must not chatter, but a 2 m pass-by first seen on the wrong side must not be
-chased into. The clearances include the vehicle's own velocity, so a reversal
-is chosen only when it still wins after the momentum already built up. Every
+of the two horizontal perpendiculars of the firing threat's approach, the one
+with the larger worst clearance over every risky obstacle (each obstacle's miss
+measured along its own perpendicular on that side). Every
 obstacle row then takes the sign that agrees with e, so several obstacles give
 one consistent escape and a noisy estimate that flips sides never reverses a
-manoeuvre in progress. In lateral-only mode (the letter's space constraint) the
-correction is horizontal, n is the horizontal perpendicular of the relative
-velocity and the vertical keeps the nominal altitude hold. In full 3-D mode n
-is the miss direction, latched to its side.
+manoeuvre in progress. (Revisiting the side on newer estimates was tried: a
+reversal lets the old commands still in the actuation pipe act first, the new
+side then looks worse and a reversal back follows, an oscillation through the
+vehicle's own delay; in the reference-EKF campaign it turned 0 of 500 unsafe
+throws into 11.) One exception: a threat whose DR-CVaR loss has become
+non-positive, i.e. that passes safely at the current relative motion, and whose
+miss lies on the other side of its normal, turns its row to that side. That is
+a 2 m pass-by first seen on the wrong side: its row no longer asks to cross the
+ball's path to clear it, and the no-return row then brakes the motion towards
+it. In lateral-only mode (the letter's space constraint) the correction is
+horizontal, n is the horizontal perpendicular of the approach and the vertical
+keeps the nominal altitude hold. In full 3-D mode n is the miss direction,
+latched to its side.
 
 Other obstacles (not threats) are constrained while their DR-CVaR loss is
 positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; it ends when no
@@ -205,14 +210,14 @@ BK_HOLD_MAX = 3
 BK_REIDENTIFIED = 4   # a lost threat taken up again by another track
 BK_PREDICTED = 5      # calls with a threat predicted without a track
 BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
-BK_SIDE_REVISED = 7   # the escape side changed during a manoeuvre
+BK_SIDE_REVISED = 7   # a threat's row turned to the side it is found to pass on
 N_BCOUNTERS = 8
 
 _TINY = 1e-12
+#: a re-identified track's velocity may differ from the threat's by this at least [m/s]
+_REID_DV_MIN_MPS = 2.0
 #: below this horizontal approach speed the approach gives no direction [m/s]
 _SLOW_OBSTACLE_MPS = 0.5
-#: least advantage of the other side before a side not yet acted on is changed [m]
-_SIDE_HYSTERESIS_M = 0.3
 
 
 @numba.njit(cache=True)
@@ -424,20 +429,36 @@ def _predict_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
 
 @numba.njit(cache=True)
 def _near_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
-                 pos: np.ndarray, slot: int, gate_m: float) -> float:
-    """Distance of track ``slot`` from threat k's prediction, or inf outside the gate."""
+                 pos: np.ndarray, vel: np.ndarray, slot: int, gate_m: float) -> float:
+    """Distance of track ``slot`` from threat k's prediction, or inf when it is not the
+    same ball: outside the gate, moving otherwise, or the threat has already passed.
+
+    The gate is ``gate_m`` plus three standard deviations of the predicted position,
+    at most 3 ``gate_m`` (a long prediction must not capture whatever comes along);
+    the velocities must agree within the larger of 2 m/s and half the threat's speed.
+    """
+    if t_s > mem[k, M_T_PASS]:
+        return math.inf
     dt = t_s - mem[k, M_T]
     if dt < 0.0:
         dt = 0.0
     c = mem_cov[k]
     var = 0.0
     d2 = 0.0
+    dv2 = 0.0
+    speed2 = 0.0
     for j in range(3):
         var += c[j, j] + 2.0 * dt * c[j, 3 + j] + dt * dt * c[3 + j, 3 + j]
         e = pos[slot, j] - (mem[k, M_POS + j] + mem[k, M_VEL + j] * dt)
         d2 += e * e
+        dv = vel[slot, j] - mem[k, M_VEL + j]
+        dv2 += dv * dv
+        speed2 += mem[k, M_VEL + j] ** 2
+    dv_max = max(_REID_DV_MIN_MPS, 0.5 * math.sqrt(speed2))
+    if dv2 > dv_max * dv_max:
+        return math.inf
     d = math.sqrt(d2)
-    limit = gate_m + 3.0 * math.sqrt(var if var > 0.0 else 0.0)
+    limit = gate_m + min(3.0 * math.sqrt(var if var > 0.0 else 0.0), 2.0 * gate_m)
     return d if d <= limit else math.inf
 
 
@@ -558,7 +579,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                             taken = True
                     if taken:
                         continue
-                    dist = _near_threat(mem, mem_cov, k, t_s, pos, i, q[Q_REID_GATE])
+                    dist = _near_threat(mem, mem_cov, k, t_s, pos, vel, i, q[Q_REID_GATE])
                     if dist < best_d:
                         best, best_d = i, dist
                 if best >= 0:
@@ -593,7 +614,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                 continue
             if int(mem[k, M_SLOT]) == i:
                 known = True
-            elif _near_threat(mem, mem_cov, k, t_s, pos, i, q[Q_REID_GATE]) < math.inf:
+            elif _near_threat(mem, mem_cov, k, t_s, pos, vel, i, q[Q_REID_GATE]) < math.inf:
                 known = True                       # a duplicate track of a threat
                 counters[BK_DUPLICATES] += 1
         if known:
@@ -644,39 +665,6 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         state[S_D_T] = obs[first, C_RANGE]
         state[S_VREL_T] = obs[first, C_VREL]
         out[O_TRIGGERED] = 1.0
-    elif active and lateral:
-        # the side changes when the newer estimate puts the other side clearly ahead:
-        # by twice the miss's std along the normal and at least _SIDE_HYSTERESIS_M
-        # (the clearances include the vehicle's own velocity, so a reversal is only
-        # chosen when it still wins after the momentum already built up)
-        k0 = -1
-        for k in range(n_mem):
-            if mem[k, M_USED] > 0.5 and mem[k, M_SLOT] >= 0.0:
-                k0 = k
-                break
-        if k0 >= 0:
-            for j in range(3):
-                work3[j] = 0.0
-            here = _side_score(obs, mem, mem_obs, v_evasive, escape, work3, work66[0])
-            escape[0], escape[1] = -escape[0], -escape[1]
-            there = _side_score(obs, mem, mem_obs, v_evasive, escape, work3, work66[0])
-            n = mem[k0, M_N:M_N + 3]
-            mc = mem_mc[k0]
-            s2 = 0.0
-            for a in range(2):
-                for b in range(2):
-                    s2 += n[a] * mc[a, b] * n[b]
-            margin = 2.0 * math.sqrt(s2 if s2 > 0.0 else 0.0)
-            if margin < _SIDE_HYSTERESIS_M:
-                margin = _SIDE_HYSTERESIS_M
-            if there > here + margin:
-                counters[BK_SIDE_REVISED] += 1
-                for k in range(n_mem):
-                    if mem[k, M_USED] > 0.5:
-                        for j in range(3):
-                            mem[k, M_N + j] = -mem[k, M_N + j]
-            else:
-                escape[0], escape[1] = -escape[0], -escape[1]
     if active and t_s - state[S_T_START] >= q[Q_HOLD_MAX]:
         counters[BK_HOLD_MAX] += 1
         active = False
@@ -705,6 +693,12 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         row = mem_obs[k]
         passed = not (row[C_TCA] > 0.0) or t_s >= mem[k, M_T_PASS]
         latched = mem[k, M_N:M_N + 3]
+        if not (row[C_LOSS] > 0.0) and (latched[0] * row[C_MISS] + latched[1] * row[C_MISS + 1]
+                                         + latched[2] * row[C_MISS + 2]) < 0.0:
+            # harmless now on the other side of our escape: its row turns to that side
+            counters[BK_SIDE_REVISED] += 1
+            for j in range(3):
+                latched[j] = -latched[j]
         _obstacle_normal(row, d, v_evasive, escape, latched, work3)
         for j in range(3):
             latched[j] = work3[j]
