@@ -52,3 +52,44 @@ def test_not_a_recording(tmp_path) -> None:
         list(read_recording(bad))
     with pytest.raises(InputError, match="cannot read"):
         list(read_recording(tmp_path / "absent.rec"))
+
+
+def test_a_full_disk_disables_the_recorder_once_and_never_raises() -> None:
+    """Issue 10 item 1: ENOSPC in a write must not reach the caller (the flight path).
+    /dev/full fails every flush with ENOSPC, as a full disk does."""
+    errors: list[str] = []
+    rec = Recorder("/dev/full", "[radar]\n", on_error=errors.append)
+    for i in range(5000):              # > the 64 KiB buffer: the flushes fail
+        rec.raw(i, bytes(100))
+        rec.ego(i, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    rec.flush()
+    rec.close()
+    assert len(errors) == 1 and "No space left on device" in errors[0]
+    assert rec.failed == errors[0]
+    assert rec.records_dropped > 0 and rec.records + rec.records_dropped == 1 + 2 * 5000
+
+
+def test_a_recording_cut_by_a_full_disk_reads_back_to_its_last_complete_record(
+        tmp_path) -> None:
+    import resource
+    import signal
+
+    path = tmp_path / "run.rec"
+    # RLIMIT_FSIZE: writes past the limit fail with EFBIG (SIGXFSZ ignored, as
+    # CPython does by default) -- a full disk without mounting one.
+    old = resource.getrlimit(resource.RLIMIT_FSIZE)
+    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, old[1]))
+    try:
+        errors: list[str] = []
+        rec = Recorder(path, "", on_error=errors.append)
+        for i in range(5000):
+            rec.raw(i, bytes(100))
+        rec.close()
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, old)
+        signal.signal(signal.SIGXFSZ, previous)
+    assert len(errors) == 1 and "errno 27" in errors[0]   # EFBIG
+    info = RecordingInfo()
+    records = list(read_recording(path, info))
+    assert 0 < len(records) < 5000 and all(r[0] == "raw" for r in records)

@@ -19,8 +19,9 @@ record; the reader reports the cut, never raises on it.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -37,19 +38,50 @@ _HEADER_KIND = msgpack.packb("header")  # b"\xa6header", after the fixarray mark
 
 
 class Recorder:
-    """Appends records to ``path``; buffered, one msgpack array per record."""
+    """Appends records to ``path``; buffered, one msgpack array per record.
 
-    def __init__(self, path: str | Path, config_toml: str) -> None:
+    Recording is optional: it must never take the flight path down. Opening the
+    file can raise ``OSError`` (the caller decides: the service logs it and runs
+    without a recording); after that nothing raises. The first failed write (a
+    full disk, ENOSPC; a file size limit, EFBIG; an I/O error) closes the file,
+    disables the recorder and is reported once through ``on_error(reason)``;
+    every record offered after that is counted in :attr:`records_dropped`. The
+    file then ends at its last complete record (the reader reports the cut).
+    """
+
+    def __init__(self, path: str | Path, config_toml: str,
+                 on_error: Callable[[str], None] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: BinaryIO = open(self.path, "wb", buffering=1 << 16)  # noqa: SIM115
         self._packer = msgpack.Packer(use_bin_type=True)
         self.records = 0
+        self.records_dropped = 0
+        self.failed: str | None = None   # the reason recording stopped, once it did
+        self.on_error = on_error
         self._write(["header", 0, FORMAT, __version__, config_toml, time.time()])
 
     def _write(self, record: list[Any]) -> None:
-        self._file.write(self._packer.pack(record))
+        if self.failed is not None:
+            self.records_dropped += 1
+            return
+        try:
+            self._file.write(self._packer.pack(record))
+        except (OSError, ValueError) as exc:  # ValueError: a closed file
+            self._fail(exc)
+            self.records_dropped += 1
+            return
         self.records += 1
+
+    def _fail(self, exc: BaseException) -> None:
+        reason = (f"{exc.strerror} (errno {exc.errno})" if isinstance(exc, OSError)
+                  and exc.strerror else str(exc) or type(exc).__name__)
+        self.failed = reason
+        # BufferedWriter.close() closes the descriptor even when its flush fails
+        with contextlib.suppress(OSError, ValueError):
+            self._file.close()
+        if self.on_error is not None:
+            self.on_error(reason)
 
     def raw(self, t_ns: int, data: bytes) -> None:
         self._write(["raw", t_ns, data])
@@ -81,11 +113,19 @@ class Recorder:
         self._write(["event", t_ns, name, detail])
 
     def flush(self) -> None:
-        self._file.flush()
+        if self.failed is None:
+            try:
+                self._file.flush()
+            except (OSError, ValueError) as exc:
+                self._fail(exc)
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.close()
+        """Flush and close; never raises (a failure is reported like a write's)."""
+        if self.failed is None and not self._file.closed:
+            try:
+                self._file.close()
+            except (OSError, ValueError) as exc:
+                self._fail(exc)
 
     def __enter__(self) -> Recorder:
         return self
