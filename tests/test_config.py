@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
+import typing
 
 import pytest
 from hypothesis import given, settings
@@ -125,3 +127,67 @@ def test_cli_config_prints_effective_configuration(tmp_path, capsys) -> None:
     path.write_text("[avoidance]\na_max_mps2 = 0\n")
     assert main(["config", "--config", str(path)]) == 2
     assert "avoidance.a_max_mps2" in capsys.readouterr().err
+
+
+# -- issue 10 item 3: nothing absurd gets past the loader -------------------------------
+def _float_keys() -> list[tuple[str, str]]:
+    keys = []
+    for section in dataclasses.fields(Config):
+        cls = type(getattr(Config(), section.name))
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if tp is float or (typing.get_origin(tp) is tuple
+                               and float in _leaf_types(tp)):
+                keys.append((section.name, f.name))
+    return keys
+
+
+def _leaf_types(tp) -> set:
+    if typing.get_origin(tp) is tuple:
+        return set().union(*(_leaf_types(a) for a in typing.get_args(tp) if a is not ...))
+    return {tp}
+
+
+def _shaped_like(default, x: float):
+    if isinstance(default, tuple):
+        if not default:
+            return [[x, 0.0, 0.0]]
+        return [_shaped_like(d, x) for d in default]
+    return x
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf, 1e300, -1e300])
+def test_every_float_key_rejects_infinity_and_absurd_magnitudes(value) -> None:
+    """45 float keys accepted inf (a_max = inf commanded (inf, inf, 0) m/s^2)."""
+    keys = _float_keys()
+    assert len(keys) >= 45
+    for section, key in keys:
+        default = getattr(getattr(Config(), section), key)
+        with pytest.raises(ConfigError, match=f"{section}.{key}"):
+            config_from_mapping({section: {key: _shaped_like(default, value)}})
+
+
+def test_inf_written_in_toml_and_a_400_digit_number_are_config_errors(tmp_path) -> None:
+    path = tmp_path / "doa.toml"
+    for text, key in (("[avoidance]\na_max_mps2 = inf\n", "avoidance.a_max_mps2"),
+                      ("[px4]\nheartbeat_timeout_s = inf\n", "px4.heartbeat_timeout_s"),
+                      ("[mounting]\noffset_body_m = [inf, 0, 0]\n", "mounting.offset_body_m"),
+                      ("[px4]\nego_timeout_s = " + "9" * 400 + "\n", "px4.ego_timeout_s"),
+                      ("[mounting]\noffset_body_m = [" + "9" * 400 + ", 0, 0]\n",
+                       "mounting.offset_body_m")):
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            load_config(path)
+
+
+def test_every_integer_key_has_an_upper_bound() -> None:
+    """Buffer sizes up to 2**62 were accepted: a MemoryError traceback at start."""
+    for section in dataclasses.fields(Config):
+        cls = type(getattr(Config(), section.name))
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if hints[f.name] is int:
+                assert f.metadata["le"] is not None, f"{section.name}.{f.name}"
+                with pytest.raises(ConfigError, match=f"{section.name}.{f.name}"):
+                    config_from_mapping({section.name: {f.name: 2**62}})

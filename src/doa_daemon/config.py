@@ -46,16 +46,27 @@ __all__ = [
 ]
 
 
+# Every number must be finite and at most this large in magnitude, unless its key
+# says otherwise (``max_abs``, which may be ``math.inf`` for a key that admits
+# infinity). An absurd magnitude is never a meaningful setting: 1e400 in TOML is
+# inf, and inf or 1e300 seconds turned a timeout into an OverflowError per tick.
+DEFAULT_MAX_ABS = 1e6
+
+
 def param(default: Any, doc: str, *, unit: str = "", ge: float | None = None,
           gt: float | None = None, le: float | None = None, lt: float | None = None,
-          choices: tuple[str, ...] | None = None, length: int | None = None) -> Any:
+          choices: tuple[str, ...] | None = None, length: int | None = None,
+          max_abs: float = DEFAULT_MAX_ABS) -> Any:
     """A config field: its default, what it is, its unit and its admissible range.
 
     Bounds apply to a number, or to every number of a (nested) tuple; ``length``
-    fixes the length of a tuple; ``choices`` lists the admissible strings.
+    fixes the length of a tuple; ``choices`` lists the admissible strings;
+    ``max_abs`` bounds the magnitude (finite by default, see DEFAULT_MAX_ABS).
+    Integer fields that size a buffer carry an upper bound (``le``) too, so that
+    no configuration can make start-up allocate absurd memory.
     """
     meta = {"doc": doc, "unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt,
-            "choices": choices, "length": length}
+            "choices": choices, "length": length, "max_abs": max_abs}
     return field(default=default, metadata=meta)
 
 
@@ -65,11 +76,11 @@ class RadarConfig:
     """The TI radar's two UARTs and its data-port wire format (paper IV-A)."""
 
     cli_port: str = param("/dev/ttyACM0", "configuration (CLI) UART device")
-    cli_baud: int = param(115200, "CLI port baud rate", unit="bit/s", gt=0)
+    cli_baud: int = param(115200, "CLI port baud rate", unit="bit/s", gt=0, le=4_000_000)
     data_port: str = param("/dev/ttyACM1", "data UART device (TLV frames)")
     data_baud: int = param(3125000, "data port baud rate; AWR294x MCU+ SDK >= 4.4 uses "
                            "3,125,000, older SDKs 852,272, xWR18xx/68xx 921,600",
-                           unit="bit/s", gt=0)
+                           unit="bit/s", gt=0, le=12_000_000)
     profile_cfg: str = param("", "radar .cfg sent over the CLI port at start "
                              "(empty: the radar is configured by someone else)")
     configure_on_start: bool = param(False, "send profile_cfg to the radar when the daemon starts")
@@ -109,7 +120,8 @@ class MountingConfig:
         "R_br, rows of the 3x3 rotation taking radar-frame vectors to the body frame "
         "(default: facing forward, upright)", ge=-1.0, le=1.0, length=3)
     offset_body_m: tuple[float, ...] = param(
-        (0.0, 0.0, 0.0), "t_b, the radar's origin in the body frame", unit="m", length=3)
+        (0.0, 0.0, 0.0), "t_b, the radar's origin in the body frame", unit="m", length=3,
+        ge=-10.0, le=10.0)
 
     def check(self) -> Iterator[tuple[str, str]]:
         rot = self.rotation_body_from_radar
@@ -140,15 +152,17 @@ class DetectionConfig:
     window_frames: int = param(1, "sliding window W of frames of dynamic points", ge=1, le=64)
     eps_m: float = param(0.5, "DBSCAN neighbourhood radius epsilon", unit="m", gt=0)
     min_points: int = param(2, "DBSCAN minPts, counting the point itself (scikit-learn's "
-                            "min_samples)", ge=1)
+                            "min_samples)", ge=1, le=65535)
     cluster_axes: str = param("xyz", "coordinates DBSCAN measures distance on",
                               choices=("xyz", "xy", "xz", "yz"))
     brute_force_max_points: int = param(
         24, "up to this many points DBSCAN searches neighbours by brute force, above it "
-        "on a grid (the measured crossover, benchmarks/bench_detection.py)", ge=0)
+        "on a grid (the measured crossover, benchmarks/bench_detection.py)", ge=0,
+        le=65536)
     max_window_points: int = param(1024, "points held by the sliding window (buffer size)",
-                                   ge=1)
-    max_candidates: int = param(32, "obstacle candidates per frame (buffer size)", ge=1)
+                                   ge=1, le=65536)
+    max_candidates: int = param(32, "obstacle candidates per frame (buffer size)", ge=1,
+                                le=1024)
     max_range_m: float = param(15.0, "points beyond this range are ignored (paper IV-A: "
                                "detection considered up to 15 m)", unit="m", gt=0)
     min_range_m: float = param(0.2, "points nearer than this are ignored (antenna leakage)",
@@ -168,7 +182,7 @@ class DetectionConfig:
     max_independent_points: int = param(
         1, "most points of a cluster counted as independent measurements when its "
         "position and radial velocity are averaged (1: a cluster is one measurement, "
-        "its points share the target's error)", ge=1)
+        "its points share the target's error)", ge=1, le=65535)
 
 
 # ------------------------------------------------------------------------- tracker
@@ -209,9 +223,9 @@ class TrackerConfig:
         "bounds the position jump in m and the velocity jump in m/s", unit="m, m/s", gt=0)
     safe_dominance: float = param(0.9, "SAFE gate: least probability of the winning model",
                                   gt=0.5, lt=1)
-    confirm_hits: int = param(1, "hits that confirm a track (paper: 1)", ge=1)
+    confirm_hits: int = param(1, "hits that confirm a track (paper: 1)", ge=1, le=1000)
     delete_misses: int = param(5, "consecutive missed frames that delete a track (paper: 5)",
-                               ge=1)
+                               ge=1, le=1000)
     max_dt_s: float = param(0.5, "longest prediction step; a longer gap between frames "
                             "deletes all tracks", unit="s", gt=0)
     covariance_ridge: float = param(1e-9, "ridge added to the diagonal before every Cholesky "
@@ -378,6 +392,26 @@ class Px4Config:
                                       "ATTITUDE_QUATERNION", unit="Hz", gt=0, le=500)
     telemetry_period_s: float = param(1.0, "period of the latency histogram publication",
                                       unit="s", gt=0)
+    evasive_timeout_s: float = param(
+        0.05, "an evasive acceleration is re-sent at most this long after the frame that "
+        "decided it; a manoeuvre whose decisions stop (radar silent, frames stalled) or "
+        "whose ego state is stale is replaced by a position hold where the vehicle is "
+        "(doa_daemon.px4.offboard)", unit="s", gt=0, le=1.0)
+    position_limit_m: float = param(
+        1000.0, "largest |N|, |E|, |D| of a position setpoint; the setpoint guard replaces "
+        "any beyond it (or non-finite) by a hold", unit="m", gt=0)
+    signing: str = param("off", "MAVLink 2 signing: 'off'; 'sign' (sign what we send, "
+                         "check signed input, accept unsigned); 'require' (also drop "
+                         "unsigned and wrongly signed input)",
+                         choices=("off", "sign", "require"))
+    signing_key_file: str = param("", "the 32-byte signing secret as 64 hex digits, in a "
+                                  "file nobody but its owner may read (mode 600 or 400)")
+    signing_state_dir: str = param("/var/lib/doa-daemon", "where the signing timestamp is "
+                                   "kept across restarts (the unit's StateDirectory)")
+    signing_link_id: int = param(0, "our MAVLink signing link id", ge=0, le=255)
+    peer_address: str = param("", "udpin only: accept the vehicle only from HOST:PORT "
+                              "(empty: the first source that sends a valid, and with "
+                              "signing authenticated, message of the target system)")
 
     def check(self) -> Iterator[tuple[str, str]]:
         try:
@@ -389,6 +423,16 @@ class Px4Config:
                 yield "waypoints_ned_m", f"waypoint {i} must have 3 coordinates (N, E, D)"
         if self.nominal == "waypoints" and not self.waypoints_ned_m:
             yield "waypoints_ned_m", "nominal = 'waypoints' needs at least one waypoint"
+        for i, wp in enumerate(self.waypoints_ned_m):
+            if any(abs(c) > self.position_limit_m for c in wp):
+                yield "waypoints_ned_m", (f"waypoint {i} lies beyond position_limit_m "
+                                          f"{self.position_limit_m}")
+        if self.signing != "off" and not self.signing_key_file:
+            yield "signing_key_file", f"signing = {self.signing!r} needs a key file"
+        if self.peer_address:
+            host, sep, port = self.peer_address.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+                yield "peer_address", f"{self.peer_address!r} is not HOST:PORT"
 
 
 @dataclass(frozen=True)
@@ -466,7 +510,11 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(source, key, f"expected a number, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(source, key, f"{str(value)[:20]}... ({len(str(value))} "
+                              "digits) is too large for a number") from None
         if math.isnan(value):
             raise ConfigError(source, key, "NaN is not a value")
         return value
@@ -492,7 +540,12 @@ def _check_field(value: Any, meta: Mapping[str, Any], key: str, source: str) -> 
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(source, key, f"{value!r} is not one of {', '.join(choices)}")
+    max_abs = meta.get("max_abs", DEFAULT_MAX_ABS)
     for v in _numbers(value):
+        if isinstance(v, float) and not abs(v) <= max_abs:  # integers: their `le`
+            what = ("is not finite" if math.isinf(v)
+                    else f"exceeds the largest magnitude {max_abs:g}")
+            raise ConfigError(source, key, f"{v} {what}")
         if meta.get("ge") is not None and not v >= meta["ge"]:
             raise ConfigError(source, key, f"{v} is below the minimum {meta['ge']}")
         if meta.get("gt") is not None and not v > meta["gt"]:
