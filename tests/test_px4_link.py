@@ -141,3 +141,172 @@ def test_loop_serial_reports_a_full_buffer_and_a_vanished_device() -> None:
     assert failed and not is_open
     with pytest.raises(OSError, match="/dev/absent"):
         LoopSerial("/dev/absent", 9600, print, print, time.monotonic_ns).open(None)
+
+
+# -- issue 10 item 5: a damaged signed frame must not swallow the next one ----------------
+ISSUE_10_ITEM_5 = bytes.fromhex(
+    "fd09010000010100000000000600020c810403356900010000000000dbfd1000000001012000000a"
+    "0000000000803f000000400000c0bf7b12")
+
+
+def test_a_signed_frame_missing_signature_bytes_does_not_swallow_the_next_frame() -> None:
+    """The issue's reproducer: a signed HEARTBEAT with 5 signature bytes lost, then
+    an intact LOCAL_POSITION_NED (which the old framing took as its signature)."""
+    for datagram in (True, False):
+        codec = MavlinkCodec(1, 191)
+        got = codec.decode(ISSUE_10_ITEM_5, datagram=datagram)
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+        assert (got[1].x, got[1].y, got[1].z) == (1.0, 2.0, -1.5)
+        assert codec.counters.signature_damaged == 1 and codec.counters.bad_bytes == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(lost=st.integers(1, 13), where=st.integers(0, 12), garbage=st.binary(max_size=20))
+def test_signed_frames_losing_signature_bytes_never_cost_the_frames_after_them(
+        lost, where, garbage) -> None:
+    from pymavlink.dialects.v20 import common as mav
+
+    signer = MavlinkCodec(1, 1)
+    signer.mav.signing.secret_key = bytes(range(32))
+    signer.mav.signing.sign_outgoing = True
+    signed = signer.encode(messages.heartbeat())
+    cut = len(signed) - 13 + min(where, 13 - lost)
+    damaged = signed[:cut] + signed[cut + lost:]
+    plain = MavlinkCodec(1, 1)
+    intact = [plain.encode(mav.MAVLink_local_position_ned_message(i, i, 0, 0, 0, 0, 0))
+              for i in range(3)]
+    stream = damaged + b"".join(intact) + garbage
+    for datagram in (True, False):
+        got = MavlinkCodec(1, 191).decode(stream, datagram=datagram)
+        assert [m.time_boot_ms for m in got if m.get_type() == "LOCAL_POSITION_NED"] == [
+            0, 1, 2]
+
+
+# -- issue 10 item 7: valid messages of ids the dialect lacks are not corruption ----------
+def _frame(msg_id: int, payload: bytes, crc_extra: int, seq: int = 0) -> bytes:
+    from pymavlink.dialects.v20 import common as mav
+
+    header = bytes([0xFD, len(payload), 0, 0, seq, 1, 1,
+                    msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16])
+    crc = mav.x25crc(header[1:] + payload + bytes([crc_extra])).crc
+    return header + payload + crc.to_bytes(2, "little")
+
+
+def test_px4_messages_the_dialect_lacks_are_counted_apart_not_as_bad_bytes() -> None:
+    """ids 8 LINK_NODE_STATUS, 436 CURRENT_MODE, 380 TIME_ESTIMATE_TO_TARGET, 411
+    CURRENT_EVENT_SEQUENCE: 52,172 'bad bytes' in 13 minutes against real PX4."""
+    from doa_daemon.px4.link import EXTRA_CRC
+
+    hb = MavlinkCodec(1, 1).encode(messages.heartbeat())
+    frames = [_frame(i, bytes(range(n)), EXTRA_CRC[i]) for i, n in
+              ((8, 36), (436, 9), (380, 8), (411, 3))]
+    for datagram in (True, False):
+        codec = MavlinkCodec(1, 191)
+        got = codec.decode(b"".join(f + hb for f in frames), datagram=datagram)
+        assert [m.get_type() for m in got] == ["HEARTBEAT"] * 4
+        assert codec.counters.bad_bytes == 0
+        assert codec.counters.unknown_messages == {8: 1, 436: 1, 380: 1, 411: 1}
+    # an id without a known CRC_EXTRA: accepted as unknown where it ends exactly at a
+    # checked frame or at the datagram's end
+    other = _frame(12345, bytes(7), 0)
+    codec = MavlinkCodec(1, 191)
+    assert [m.get_type() for m in codec.decode(other + hb, datagram=True)] == ["HEARTBEAT"]
+    assert codec.decode(other, datagram=True) == []
+    assert codec.counters.unknown_messages == {12345: 2} and codec.counters.bad_bytes == 0
+    # a corrupted one is line noise, and costs nothing after it
+    bad = bytearray(frames[0])
+    bad[20] ^= 0xFF
+    codec = MavlinkCodec(1, 191)
+    assert [m.get_type() for m in codec.decode(bytes(bad) + hb, datagram=True)] == ["HEARTBEAT"]
+    assert codec.counters.unknown_messages == {} and codec.counters.bad_bytes == len(bad)
+
+
+# -- issue 10 item 6: the UDP peer is pinned ----------------------------------------------
+def _udp_scenario(script, **endpoint_kw):
+    async def scenario():
+        received = []
+        ep = MavlinkEndpoint(parse_connection("udpin:127.0.0.1:0"), MavlinkCodec(1, 191),
+                             lambda m, t: received.append(m), lambda r: None,
+                             time.monotonic_ns, **endpoint_kw)
+        await ep.open()
+        port = ep.local_address[1]
+        socks = []
+
+        def sock():
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            socks.append(s)
+            return s
+
+        async def settle():
+            await asyncio.sleep(0.03)
+
+        try:
+            await script(ep, port, sock, settle, received)
+        finally:
+            ep.close()
+            for s in socks:
+                s.close()
+        return received
+
+    return asyncio.run(scenario())
+
+
+def test_udpin_pins_the_first_vehicle_and_ignores_every_other_source() -> None:
+    from pymavlink.dialects.v20 import common as mav
+
+    async def script(ep, port, sock, settle, received):
+        px4, intruder = sock(), sock()
+        vehicle, forger = MavlinkCodec(1, 1), MavlinkCodec(1, 1)
+        intruder.sendto(b"\x00", ("127.0.0.1", port))     # garbage first: not a vehicle
+        await settle()
+        assert ep.peer is None
+        px4.sendto(vehicle.encode(messages.heartbeat()), ("127.0.0.1", port))
+        await settle()
+        assert ep.peer == px4.getsockname()
+        for _ in range(20):                                # one byte per ms, and forgeries
+            intruder.sendto(b"\x01", ("127.0.0.1", port))
+            intruder.sendto(forger.encode(mav.MAVLink_local_position_ned_message(
+                0, 99.0, 0, 0, 0, 0, 0)), ("127.0.0.1", port))
+        await settle()
+        assert ep.peer == px4.getsockname()
+        assert ep.send(messages.heartbeat())
+        await settle()
+        assert px4.recv(1000)                               # the stream still goes to PX4
+        assert ep.codec.counters.foreign_datagrams == 41
+
+    received = _udp_scenario(script)
+    assert [m.get_type() for m in received] == ["HEARTBEAT"]
+
+
+def test_a_configured_peer_is_the_only_source_and_may_be_talked_to_first() -> None:
+    async def script(ep, port, sock, settle, received):
+        other = sock()
+        assert ep.send(messages.heartbeat())   # a fixed peer needs no hello
+        other.sendto(MavlinkCodec(1, 1).encode(messages.heartbeat()), ("127.0.0.1", port))
+        await settle()
+        assert ep.peer == ("127.0.0.1", 9)
+
+    assert _udp_scenario(script, peer=("127.0.0.1", 9)) == []
+
+
+def test_another_source_takes_over_only_while_the_link_is_lost() -> None:
+    lost = [False]
+
+    async def script(ep, port, sock, settle, received):
+        old, new = sock(), sock()
+        hb = MavlinkCodec(1, 1)
+        old.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        await settle()
+        new.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        await settle()
+        assert ep.peer == old.getsockname()
+        lost[0] = True                          # (PX4 restarted with a new port)
+        new.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        await settle()
+        assert ep.peer == new.getsockname()
+
+    pinned = []
+    received = _udp_scenario(script, may_repin=lambda: lost[0], on_peer=pinned.append)
+    assert len(received) == 2 and len(pinned) == 2

@@ -5,8 +5,11 @@ file descriptors and pymavlink only encodes and decodes (MAVLink 2, ``common``
 dialect). A connection string names the transport:
 
 - ``serial:/dev/serial0:921600``: a UART (the Pi's PL011 on a Pixhawk's TELEM2);
-- ``udpin:0.0.0.0:14540``: listen, answer whoever last sent to us (PX4 SITL's
-  offboard link sends from 14580 to 14540; mavlink-router endpoints alike);
+- ``udpin:0.0.0.0:14540``: listen; the peer is pinned (``px4.peer_address``, or
+  the first source that sends a valid message of the target system,
+  authenticated when there is a signing key) and datagrams from any other source
+  are counted and ignored (PX4 SITL's offboard link sends from 14580 to 14540;
+  mavlink-router endpoints alike);
 - ``udpout:127.0.0.1:14580``: send to a fixed address, accept replies from it.
 
 Nothing here raises on bad bytes: undecodable input is counted
@@ -23,9 +26,11 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from doa_daemon.config import ConnectionSpec, parse_connection
+from doa_daemon.px4.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, SigningClock
 from doa_daemon.serial_port import LoopSerial
 
-__all__ = ["LinkCounters", "MavlinkCodec", "MavlinkEndpoint", "mavlink", "parse_connection"]
+__all__ = ["EXTRA_CRC", "LinkCounters", "MavlinkCodec", "MavlinkEndpoint", "mavlink",
+           "parse_connection"]
 
 
 @dataclass
@@ -34,9 +39,15 @@ class LinkCounters:
     bytes_out: int = 0
     messages_in: int = 0
     messages_out: int = 0
-    bad_bytes: int = 0
+    bad_bytes: int = 0             # bytes that belong to no valid frame (line noise)
     writes_dropped: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
+    unknown_messages: dict[int, int] = field(default_factory=dict)  # valid, id not in dialect
+    unsigned_dropped: int = 0      # signing = require: valid but unsigned frames
+    bad_signature: int = 0         # signed frames whose signature does not match the key
+    replayed: int = 0              # correctly signed, but an old timestamp
+    signature_damaged: int = 0     # signed frames whose signature block was cut short
+    foreign_datagrams: int = 0     # udpin: datagrams from a source other than the peer
 
 
 class _Sink:
@@ -51,33 +62,124 @@ class _Sink:
 
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = 0x01
-_V2_HEADER, _V1_HEADER, _CRC, _SIGNATURE = 10, 6, 2, 13
+_V2_HEADER, _V1_HEADER, _CRC, _SIGNATURE = 10, 6, 2, SIGNATURE_BLOCK_LEN
+# CRC_EXTRA of messages PX4 sends that pymavlink's `common` dialect lacks (MAVLink's
+# message definitions): LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET,
+# CURRENT_EVENT_SEQUENCE, CURRENT_MODE. With it their CRC is checked and they are
+# counted as valid but unknown messages, never as line noise.
+EXTRA_CRC: dict[int, int] = {8: 117, 380: 232, 411: 106, 436: 193}
+_OK, _BAD, _SHORT, _UNCHECKED = 0, 1, 2, 3
+
+
+def _crc_extra(msg_id: int) -> int | None:
+    known = mavlink.mavlink_map.get(msg_id)
+    return known.crc_extra if known is not None else EXTRA_CRC.get(msg_id)
 
 
 class MavlinkCodec:
     """Encode our messages, decode theirs; robust to garbage (never raises).
 
-    Framing is ours, decoding pymavlink's: a candidate frame starts at a 0xFD (v2)
-    or 0xFE (v1) byte and is as long as its header says; pymavlink checks its CRC
-    (with the message's CRC_EXTRA) and unpacks it. A candidate that fails is a
-    false start: the scan resumes one byte later, so garbage costs at most the
-    bytes it occupies and never the valid messages after it (pymavlink's own
-    parser skips the whole claimed length). For datagram transports each datagram
-    is framed on its own: a frame never spans datagrams.
+    Framing and checking are ours, unpacking pymavlink's. A candidate frame
+    starts at a 0xFD (v2) or 0xFE (v1) byte and is as long as its header says;
+    its CRC (with the message's CRC_EXTRA) is checked here. A candidate that
+    fails is a false start: the scan resumes one byte later, so garbage costs at
+    most the bytes it occupies and never the valid messages after it (pymavlink's
+    own parser skips the whole claimed length). For datagram transports each
+    datagram is framed on its own: a frame never spans datagrams.
+
+    - A valid frame of a message id the dialect lacks is counted in
+      ``counters.unknown_messages`` (by id) and skipped, not counted as bad bytes:
+      its CRC is checked where its CRC_EXTRA is known (:data:`EXTRA_CRC`), else it
+      must end exactly where a checked frame or the datagram begins.
+    - A signed frame (incompat flag 0x01) whose 13-byte signature block was cut
+      short does not take the next frame's bytes as its signature: where a valid
+      frame begins inside the claimed signature block, the damaged frame ends
+      there (``signature_damaged``) and the next frame is decoded.
+    - With a signing key (``px4.signing`` = sign or require) outgoing frames are
+      signed and incoming signatures checked (:mod:`doa_daemon.px4.signing`); a
+      wrong or replayed signature drops the frame (``bad_signature``,
+      ``replayed``); ``require_signed`` also drops unsigned frames
+      (``unsigned_dropped``).
     """
 
-    def __init__(self, source_system: int, source_component: int) -> None:
+    def __init__(self, source_system: int, source_component: int, *,
+                 secret: bytes | None = None, clock: SigningClock | None = None,
+                 link_id: int = 0, require_signed: bool = False) -> None:
         self._sink = _Sink()
         self.mav = mavlink.MAVLink(self._sink, srcSystem=source_system,
                                    srcComponent=source_component)
+        # decoding uses a MAVLink object of its own, without a key: signatures are
+        # checked by our framing, so that a bad one is counted, not a decode error
+        self._decoder = mavlink.MAVLink(_Sink(), srcSystem=source_system,
+                                        srcComponent=source_component)
         self.counters = LinkCounters()
         self._buf = bytearray()
+        self.require_signed = require_signed
+        self.clock = clock
+        self.checker: SignatureChecker | None = None
+        if secret is not None:
+            self.clock = clock if clock is not None else SigningClock(None)
+            self.mav.signing.secret_key = secret
+            self.mav.signing.link_id = link_id
+            self.mav.signing.sign_outgoing = True
+            self.checker = SignatureChecker(secret, self.clock)
+        elif require_signed:
+            raise ValueError("require_signed needs a secret")
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
-        """Pack ``msg`` as MAVLink 2 with our ids and the next sequence number."""
+        """Pack ``msg`` as MAVLink 2 with our ids and the next sequence number
+        (signed with the next timestamp when there is a key)."""
+        if self.checker is not None:
+            self.mav.signing.timestamp = self.clock.now()
         self.mav.send(msg)
         self.counters.messages_out += 1
         return self._sink.last
+
+    # -- framing --------------------------------------------------------------------
+    @staticmethod
+    def _frame_at(buf: bytearray, i: int, n: int) -> tuple[int, int, int, int]:
+        """(verdict, body length, frame length with signature, message id) at ``i``."""
+        if buf[i] == _V2:
+            if n - i < _V2_HEADER:
+                return _SHORT, 0, 0, -1
+            flags = buf[i + 2]
+            if flags & ~_SIGNED:      # an incompat flag we do not know: not ours to read
+                return _BAD, 0, 0, -1
+            body = _V2_HEADER + buf[i + 1] + _CRC
+            size = body + (_SIGNATURE if flags & _SIGNED else 0)
+            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+        else:
+            if n - i < _V1_HEADER:
+                return _SHORT, 0, 0, -1
+            body = size = _V1_HEADER + buf[i + 1] + _CRC
+            msg_id = buf[i + 5]
+        if n - i < body:
+            return _SHORT, body, size, msg_id
+        extra = _crc_extra(msg_id)
+        if extra is None:
+            return _UNCHECKED, body, size, msg_id
+        crc = mavlink.x25crc(bytes(buf[i + 1:i + body - _CRC]) + bytes((extra,))).crc
+        if crc != buf[i + body - 2] | buf[i + body - 1] << 8:
+            return _BAD, body, size, msg_id
+        return _OK, body, size, msg_id
+
+    def _next_frame(self, buf: bytearray, lo: int, hi: int, n: int,
+                    datagram: bool) -> int | None:
+        """First j in [lo, hi) where a checked frame begins; -1 when a candidate there
+        is still incomplete on a stream (wait for more bytes); None when there is none."""
+        j = lo
+        while j < hi:
+            v2, v1 = buf.find(b"\xfd", j, hi), buf.find(b"\xfe", j, hi)
+            j = min(x for x in (v2, v1, hi) if x >= 0)
+            if j >= hi:
+                return None
+            verdict = self._frame_at(buf, j, n)[0] if n - j >= 3 else _SHORT
+            if verdict == _OK:
+                return j
+            if verdict == _SHORT and not datagram:
+                return -1
+            j += 1
+        return None
 
     def decode(self, data: bytes, datagram: bool = False) -> list[mavlink.MAVLink_message]:
         """All valid messages completed by ``data`` (bad bytes are counted, dropped)."""
@@ -94,35 +196,103 @@ class MavlinkCodec:
             i = start
             if n - i < 3:
                 break
-            if buf[i] == _V2:
-                size = _V2_HEADER + buf[i + 1] + _CRC + (_SIGNATURE if buf[i + 2] & _SIGNED else 0)
-            else:
-                size = _V1_HEADER + buf[i + 1] + _CRC
-            if n - i < size:
+            verdict, body, size, msg_id = self._frame_at(buf, i, n)
+            if verdict == _SHORT:
                 if datagram:  # nothing more will come: a false start
                     c.bad_bytes += 1
                     i += 1
                     continue
                 break
-            try:
-                msg = self.mav.decode(buf[i:i + size])
-            except Exception:  # noqa: BLE001 - MAVError, struct.error: a false start
-                msg = None
-            if msg is None or isinstance(msg, mavlink.MAVLink_unknown):
-                # No CRC to check an unknown message id against: treat it as a false
-                # start too, so a fake header can never hide the frames behind it.
+            if verdict == _BAD:
                 c.bad_bytes += 1
                 i += 1
                 continue
-            i += size
+            if verdict == _UNCHECKED:
+                # No CRC to check: a real message of an id we lack ends exactly
+                # where the datagram or a checked frame begins; anything else is a
+                # false start, so a fake header can never hide the frames behind it.
+                if i + size == n and datagram:
+                    ends_right = True
+                elif i + size >= n:
+                    if not datagram:
+                        break          # wait for what follows it
+                    ends_right = False
+                else:
+                    nxt = self._frame_at(buf, i + size, n)[0] if n - i - size >= 3 else _SHORT
+                    if nxt == _SHORT and not datagram:
+                        break
+                    ends_right = nxt == _OK
+                if not ends_right:
+                    c.bad_bytes += 1
+                    i += 1
+                    continue
+                c.unknown_messages[msg_id] = c.unknown_messages.get(msg_id, 0) + 1
+                i += size
+                continue
+            # a CRC-checked frame: [i, i + body) is intact
+            end, accept, authenticated = i + size, True, False
+            if size > body:   # signed
+                end, accept, authenticated = self._signature(buf, i, body, size, n, datagram)
+                if end < 0:
+                    break      # the signature block is not all here yet
+            elif self.require_signed:
+                c.unsigned_dropped += 1
+                accept = False
+            frame = buf[i:end]
+            i = end
+            if msg_id not in mavlink.mavlink_map:
+                c.unknown_messages[msg_id] = c.unknown_messages.get(msg_id, 0) + 1
+                continue
+            if not accept:
+                continue
+            if len(frame) < size:     # a cut signature: pymavlink wants the full block
+                frame += bytes(size - len(frame))
+            try:
+                msg = self._decoder.decode(frame)
+            except Exception:  # noqa: BLE001 - MAVError, struct.error: CRC-valid yet unreadable
+                c.bad_bytes += len(frame)
+                continue
             c.messages_in += 1
             c.by_type[msg.get_type()] = c.by_type.get(msg.get_type(), 0) + 1
+            msg.doa_authenticated = authenticated
             out.append(msg)
         if datagram:
             c.bad_bytes += n - i
             i = n
         del buf[:i]
         return out
+
+    def _signature(self, buf: bytearray, i: int, body: int, size: int, n: int,
+                   datagram: bool) -> tuple[int, bool, bool]:
+        """(end of the frame, accept it, authenticated) for a signed frame at ``i``
+        whose body is valid; end -1: wait for more bytes."""
+        c = self.counters
+        complete = n - i >= size
+        if complete and self.checker is not None:
+            system, component = buf[i + 5], buf[i + 6]
+            result = self.checker.check(buf[i:i + size], system, component)
+            if result == "ok":
+                return i + size, True, True
+            if result == "replayed":
+                c.replayed += 1
+                return i + size, False, False
+        # The signature is unchecked (no key) or wrong: was the block cut short and
+        # is the next frame inside it?
+        nxt = self._next_frame(buf, i + body, min(i + size, n), n, datagram)
+        if nxt == -1:
+            return -1, False, False
+        if nxt is not None:
+            c.signature_damaged += 1
+            return nxt, self.checker is None, False
+        if not complete:
+            if not datagram:
+                return -1, False, False
+            c.signature_damaged += 1
+            return n, self.checker is None, False
+        if self.checker is not None:
+            c.bad_signature += 1
+            return i + size, False, False
+        return i + size, True, False
 
 
 class MavlinkEndpoint:
@@ -132,11 +302,26 @@ class MavlinkEndpoint:
     receive time (``time.monotonic_ns``); ``send(msg)`` encodes and writes at once.
     ``on_error(reason)`` is called once when the transport fails (a serial device
     that disappears); the owner decides when to reopen.
+
+    UDP peer pinning (``udpin``): with ``peer`` the vehicle is that address and
+    nothing else; without, the first source whose datagram carries a valid
+    message of ``target_system`` (authenticated, when the codec has a key)
+    becomes the peer. Another source may take its place only while
+    ``may_repin()`` says so (the service: while the vehicle link is lost) and
+    only by the same test; ``on_peer(addr)`` reports each pinning. Everything
+    else from other sources is counted (``foreign_datagrams``) and ignored: it
+    can neither redirect the setpoint stream nor reach the vehicle monitor.
+    ``guard`` (a :class:`~doa_daemon.px4.guard.SetpointGuard`) checks every
+    outgoing message just before it is encoded.
     """
 
     def __init__(self, spec: ConnectionSpec, codec: MavlinkCodec,
                  on_message: Callable[[mavlink.MAVLink_message, int], None],
-                 on_error: Callable[[str], None], clock_ns: Callable[[], int]) -> None:
+                 on_error: Callable[[str], None], clock_ns: Callable[[], int], *,
+                 peer: tuple[str, int] | None = None, target_system: int = 1,
+                 target_component: int = 0, may_repin: Callable[[], bool] | None = None,
+                 on_peer: Callable[[tuple[str, int]], None] | None = None,
+                 guard=None) -> None:
         self.spec = spec
         self.codec = codec
         self._on_message = on_message
@@ -144,7 +329,12 @@ class MavlinkEndpoint:
         self._clock_ns = clock_ns
         self._serial: LoopSerial | None = None
         self._udp: asyncio.DatagramTransport | None = None
-        self._peer: tuple[str, int] | None = None
+        self._peer: tuple[str, int] | None = peer
+        self._fixed_peer = peer is not None
+        self._target = (target_system, target_component)
+        self._may_repin = may_repin
+        self._on_peer = on_peer
+        self.guard = guard
         self._loop: asyncio.AbstractEventLoop | None = None
         self.is_open = False
 
@@ -202,16 +392,44 @@ class MavlinkEndpoint:
         for msg in self.codec.decode(data, datagram):
             self._on_message(msg, t_ns)
 
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        return self._peer
+
+    def _from_target(self, msg) -> bool:
+        system, component = self._target
+        return (msg.get_srcSystem() == system
+                and (not component or msg.get_srcComponent() == component)
+                and (self.codec.checker is None or msg.doa_authenticated))
+
     def _datagram(self, data: bytes, addr) -> None:
-        if self.spec.kind == "udpin":
-            self._peer = addr
-        elif addr != self._peer:
+        addr = tuple(addr[:2])
+        if addr == self._peer:
+            self._deliver(data, self._clock_ns(), datagram=True)
             return
-        self._deliver(data, self._clock_ns(), datagram=True)
+        if (self.spec.kind != "udpin" or self._fixed_peer
+                or (self._peer is not None
+                    and not (self._may_repin is not None and self._may_repin()))):
+            self.codec.counters.foreign_datagrams += 1
+            return
+        # no peer yet (or the pinned one went silent): pin the first source that
+        # proves to be the vehicle; its datagram is delivered, any other dropped
+        t_ns = self._clock_ns()
+        msgs = self.codec.decode(data, datagram=True)
+        if not any(self._from_target(m) for m in msgs):
+            self.codec.counters.foreign_datagrams += 1
+            return
+        self._peer = addr
+        if self._on_peer is not None:
+            self._on_peer(addr)
+        for msg in msgs:
+            self._on_message(msg, t_ns)
 
     # -- output ----------------------------------------------------------------------
     def send(self, msg: mavlink.MAVLink_message) -> bool:
         """Encode and write ``msg`` now; False (counted) when it could not go out."""
+        if self.guard is not None:
+            msg = self.guard.filter(msg)
         buf = self.codec.encode(msg)
         counters = self.codec.counters
         if self._udp is not None:

@@ -1,0 +1,196 @@
+"""MAVLink 2 message signing: the secret key, timestamps, and checking signatures.
+
+The scheme is MAVLink's own (the MAVLink 2 message signing specification). A
+signed frame has the incompat flag 0x01 and ends with a 13-byte signature block
+
+    link_id (1 B) | timestamp (6 B, little endian) | signature (6 B)
+
+where ``timestamp`` counts 10 us units since 2015-01-01 00:00:00 UTC and
+``signature`` is the first 48 bits of SHA-256(secret_key + header + payload +
+CRC + link_id + timestamp). A receiver accepts a signed frame when the signature
+matches and its timestamp is newer than the last one accepted from the same
+(system, component, link id) stream; a stream it has not seen before must not
+be more than one minute behind its own timestamp.
+
+Our timestamps never go backwards: they advance with the monotonic clock from
+``max(wall clock, last persisted value + margin)``, and the value is written
+(atomically, a small file in ``px4.signing_state_dir``) once a second, so a
+restart, or a Pi whose clock starts in the past (no RTC), still continues
+above every timestamp sent before. Signing outgoing frames is pymavlink's
+(``MAVLink.signing``); the check of incoming ones is here, because the framing
+is ours (:mod:`doa_daemon.px4.link`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from doa_daemon.errors import ConfigError
+
+__all__ = ["EPOCH_2015_UNIX_S", "SIGNATURE_BLOCK_LEN", "SignatureChecker", "SigningClock",
+           "load_signing_key", "signature_of", "timestamp_from_unix"]
+
+EPOCH_2015_UNIX_S = 1_420_070_400          # 2015-01-01T00:00:00Z
+TIMESTAMP_UNITS_PER_S = 100_000             # 10 us units
+SIGNATURE_BLOCK_LEN = 13
+SIGNATURE_LEN = 6
+NEW_STREAM_MAX_LAG = 60 * TIMESTAMP_UNITS_PER_S   # one minute
+_TIMESTAMP_MAX = (1 << 48) - 1
+
+
+def timestamp_from_unix(unix_s: float) -> int:
+    """Signing timestamp (10 us units since 2015-01-01 UTC) of a Unix time."""
+    return max(0, int((unix_s - EPOCH_2015_UNIX_S) * TIMESTAMP_UNITS_PER_S))
+
+
+def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
+    """The 32-byte secret from ``path`` (64 hex digits, whitespace ignored).
+
+    Refused (ConfigError naming the key and the file) when the file can be read
+    or written by its group or by others: a key others can read is no secret.
+    """
+    try:
+        info = os.stat(path)
+        text = Path(path).read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(path, key, f"cannot read the signing key: "
+                          f"{getattr(exc, 'strerror', None) or exc}") from None
+    mode = stat.S_IMODE(info.st_mode)
+    if mode & 0o077:
+        raise ConfigError(path, key, f"mode {mode:04o} lets group or others at the signing "
+                          "key: chmod 600 it")
+    digits = "".join(text.split())
+    try:
+        secret = bytes.fromhex(digits)
+    except ValueError:
+        secret = b""
+    if len(secret) != 32:
+        raise ConfigError(path, key, "the signing key must be 64 hex digits (32 bytes), "
+                          "e.g. from: openssl rand -hex 32")
+    return secret
+
+
+def signature_of(secret: bytes, signed_part: bytes | bytearray | memoryview) -> bytes:
+    """The 6-byte signature of a frame's bytes up to and including its timestamp."""
+    h = hashlib.sha256(secret)
+    h.update(signed_part)
+    return h.digest()[:SIGNATURE_LEN]
+
+
+class SigningClock:
+    """Our outgoing timestamps: monotonic, persisted, never below a past run's.
+
+    ``now()`` gives the timestamp for the next frame (strictly increasing);
+    ``persist(now_mono_ns)`` writes it to ``state_path`` when a second has passed
+    since the last write (failures go to ``on_error`` once; signing goes on).
+    """
+
+    PERSIST_INTERVAL_NS = 1_000_000_000
+    # a restart continues this far above the persisted value: more than one
+    # persist interval of timestamps can have been sent after the last write
+    RESTART_MARGIN = 2 * TIMESTAMP_UNITS_PER_S
+
+    def __init__(self, state_path: str | Path | None, *,
+                 unix_s: Callable[[], float] = time.time,
+                 monotonic_ns: Callable[[], int] = time.monotonic_ns,
+                 on_error: Callable[[str], None] | None = None) -> None:
+        self.state_path = Path(state_path) if state_path else None
+        self._monotonic_ns = monotonic_ns
+        self.on_error = on_error
+        self.persist_failed = False
+        self.restored = self._read_state()
+        base = timestamp_from_unix(unix_s())
+        if self.restored is not None:
+            base = max(base, self.restored + self.RESTART_MARGIN)
+        self._base = base
+        self._mono0_ns = monotonic_ns()
+        self.last = base - 1
+        self._last_persist_ns: int | None = None
+
+    def _read_state(self) -> int | None:
+        if self.state_path is None:
+            return None
+        try:
+            value = int(self.state_path.read_text().strip())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            self._report(f"cannot read {self.state_path}: {exc}")
+            return None
+        return value if 0 <= value <= _TIMESTAMP_MAX else None
+
+    def _clock_value(self, now_mono_ns: int) -> int:
+        return self._base + (now_mono_ns - self._mono0_ns) // 10_000
+
+    def now(self) -> int:
+        ts = max(self._clock_value(self._monotonic_ns()), self.last + 1)
+        self.last = ts
+        return ts
+
+    def observe(self, timestamp: int) -> None:
+        """Never send below a timestamp accepted from the vehicle (the spec's rule)."""
+        if timestamp > self.last:
+            self.last = timestamp
+
+    def persist(self, now_mono_ns: int | None = None, force: bool = False) -> None:
+        if self.state_path is None:
+            return
+        now_mono_ns = self._monotonic_ns() if now_mono_ns is None else now_mono_ns
+        if (not force and self._last_persist_ns is not None
+                and now_mono_ns - self._last_persist_ns < self.PERSIST_INTERVAL_NS):
+            return
+        self._last_persist_ns = now_mono_ns
+        tmp = self.state_path.with_name(self.state_path.name + ".tmp")
+        try:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            value = max(self.last, self._clock_value(now_mono_ns), 0)
+            tmp.write_text(f"{value}\n")
+            os.replace(tmp, self.state_path)
+        except OSError as exc:
+            self._report(f"cannot write {self.state_path}: {exc.strerror or exc}")
+            return
+        self.persist_failed = False
+
+    def _report(self, reason: str) -> None:
+        if not self.persist_failed and self.on_error is not None:
+            self.on_error(reason)
+        self.persist_failed = True
+
+
+class SignatureChecker:
+    """Checks the signature block of incoming frames; keeps per-stream timestamps."""
+
+    def __init__(self, secret: bytes, clock: SigningClock | None = None) -> None:
+        self.secret = secret
+        self.clock = clock
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.local_timestamp = 0
+
+    def check(self, frame: bytes | bytearray | memoryview, system: int,
+              component: int) -> str:
+        """"ok", "bad_signature" or "replayed" (timestamp not newer, or a new stream
+        more than a minute behind). ``frame`` is the whole signed frame."""
+        n = len(frame)
+        expected = signature_of(self.secret, frame[:n - SIGNATURE_LEN])
+        if bytes(frame[n - SIGNATURE_LEN:]) != expected:
+            return "bad_signature"
+        link_id = frame[n - SIGNATURE_BLOCK_LEN]
+        ts = int.from_bytes(frame[n - 12:n - SIGNATURE_LEN], "little")
+        key = (system, component, link_id)
+        last = self.streams.get(key)
+        local = max(self.local_timestamp, self.clock.last if self.clock else 0)
+        if last is not None:
+            if ts <= last:
+                return "replayed"
+        elif ts + NEW_STREAM_MAX_LAG < local:
+            return "replayed"
+        self.streams[key] = ts
+        self.local_timestamp = max(self.local_timestamp, ts)
+        if self.clock is not None:
+            self.clock.observe(ts)
+        return "ok"

@@ -1,0 +1,136 @@
+"""MAVLink 2 signing: our framing's check against pymavlink's signer and verifier,
+the key file's permissions, timestamps that never go back (across restarts too)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from doa_daemon.errors import ConfigError
+from doa_daemon.px4 import messages
+from doa_daemon.px4.link import MavlinkCodec
+from doa_daemon.px4.signing import (
+    EPOCH_2015_UNIX_S,
+    SigningClock,
+    load_signing_key,
+    signature_of,
+    timestamp_from_unix,
+)
+
+KEY = bytes(range(100, 132))
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.buf = b""
+
+    def write(self, b) -> None:
+        self.buf = bytes(b)
+
+
+def _pymavlink(secret=KEY, system=1, component=1, timestamp=None):
+    """pymavlink as the peer: its own signer (and verifier)."""
+    link = mav.MAVLink(_Sink(), srcSystem=system, srcComponent=component)
+    link.signing.secret_key = secret
+    link.signing.sign_outgoing = True
+    link.signing.link_id = 3
+    link.signing.timestamp = timestamp or timestamp_from_unix(__import__("time").time())
+    return link
+
+
+def _sent(link, msg) -> bytes:
+    link.send(msg)
+    return link.file.buf
+
+
+def _ours(require=True) -> MavlinkCodec:
+    return MavlinkCodec(1, 191, secret=KEY, clock=SigningClock(None), require_signed=require)
+
+
+def test_frames_signed_by_pymavlink_are_accepted_and_ours_pass_pymavlink_s_check() -> None:
+    peer, ours = _pymavlink(), _ours()
+    got = ours.decode(_sent(peer, messages.heartbeat()) + _sent(peer, messages.heartbeat()))
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"]
+    assert all(m.doa_authenticated for m in got)
+    frame = ours.encode(messages.position_setpoint(5, 1, 1, (1.0, 2.0, -3.0), 0.0))
+    assert len(frame) == 65 + 13 and frame[2] & 0x01          # 78 B signed (px4-offboard.md)
+    assert frame[-6:] == signature_of(KEY, frame[:-6])
+    checker = mav.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    checker.signing.secret_key = KEY
+    msg = checker.decode(bytearray(frame))                     # raises on a bad signature
+    assert (msg.x, msg.y, msg.z) == (1.0, 2.0, -3.0)
+    assert checker.signing.goodsig_count == 1
+
+
+def test_require_drops_unsigned_wrongly_signed_and_replayed_frames() -> None:
+    ours = _ours()
+    unsigned = MavlinkCodec(1, 1).encode(messages.heartbeat())
+    forged = _sent(_pymavlink(secret=bytes(32)), messages.heartbeat())
+    genuine = _sent(_pymavlink(), messages.heartbeat())
+    got = ours.decode(unsigned + forged + genuine + genuine)     # the last one: a replay
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    c = ours.counters
+    assert (c.unsigned_dropped, c.bad_signature, c.replayed) == (1, 1, 1)
+    assert c.bad_bytes == 0
+
+
+def test_sign_mode_accepts_unsigned_input_but_never_a_wrong_signature() -> None:
+    ours = _ours(require=False)
+    unsigned = MavlinkCodec(1, 1).encode(messages.heartbeat())
+    forged = _sent(_pymavlink(secret=bytes(32)), messages.heartbeat())
+    got = ours.decode(unsigned + forged)
+    assert len(got) == 1 and not got[0].doa_authenticated
+    assert ours.counters.bad_signature == 1
+
+
+def test_a_new_stream_more_than_a_minute_old_is_a_replay() -> None:
+    ours = _ours()
+    now = timestamp_from_unix(__import__("time").time())
+    old = _sent(_pymavlink(timestamp=now - 61 * 100_000), messages.heartbeat())
+    assert ours.decode(old) == [] and ours.counters.replayed == 1
+    recent = _sent(_pymavlink(timestamp=now - 30 * 100_000), messages.heartbeat())
+    assert len(ours.decode(recent)) == 1
+
+
+def test_the_key_file_is_refused_when_group_or_others_can_read_it(tmp_path) -> None:
+    path = tmp_path / "key"
+    path.write_text(KEY.hex() + "\n")
+    os.chmod(path, 0o640)
+    with pytest.raises(ConfigError, match="px4.signing_key_file.*0640.*chmod 600"):
+        load_signing_key(str(path))
+    os.chmod(path, 0o600)
+    assert load_signing_key(str(path)) == KEY
+    path.write_text("abc")
+    with pytest.raises(ConfigError, match="64 hex digits"):
+        load_signing_key(str(path))
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_signing_key(str(tmp_path / "absent"))
+
+
+def test_timestamps_increase_and_survive_a_restart_with_a_clock_in_the_past(tmp_path) -> None:
+    state = tmp_path / "state" / "ts"
+    mono = [0]
+    clock = SigningClock(state, unix_s=lambda: EPOCH_2015_UNIX_S + 1e6,
+                         monotonic_ns=lambda: mono[0])
+    first = clock.now()
+    assert first == 1e6 * 100_000 and clock.now() == first + 1   # strictly increasing
+    mono[0] = 5_000_000_000
+    clock.persist()
+    sent = clock.now()
+    assert sent >= first + 5 * 100_000
+    # a restart on a Pi whose clock starts years behind (no RTC)
+    again = SigningClock(state, unix_s=lambda: EPOCH_2015_UNIX_S + 10.0,
+                         monotonic_ns=lambda: 0)
+    assert again.restored is not None and again.now() > sent
+
+
+def test_an_unwritable_state_dir_is_reported_once_and_signing_goes_on(tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    errors: list[str] = []
+    clock = SigningClock(blocker / "ts", on_error=errors.append)
+    for k in range(3):
+        clock.persist(now_mono_ns=k * 2_000_000_000)
+    assert len(errors) == 1 and clock.now() > 0
