@@ -18,6 +18,14 @@ Faults never end the process: a vanished serial port is reopened with exponentia
 backoff; a silent radar makes the tracks coast and expire and raises one warning;
 a vehicle whose heartbeat stops (``px4.heartbeat_timeout_s``) gets no evasive
 output until it is back; each such transition is logged once.
+
+Safety (issue 10): what the stream carries when PX4 is not in OFFBOARD, not
+armed, or a manoeuvre's decisions go stale is decided by
+:class:`~doa_daemon.px4.offboard.OffboardPolicy`; every outgoing setpoint passes
+the :class:`~doa_daemon.px4.guard.SetpointGuard`; recording failures disable the
+recording, never the stream; SIGTERM, SIGINT and SIGHUP all end the process in
+order with a position hold as the last setpoint (SIGUSR1 re-arms OFFBOARD
+requests after the pilot or a failsafe ended them).
 """
 
 from __future__ import annotations
@@ -35,8 +43,13 @@ import structlog
 from doa_daemon.clock import PeriodicTimer
 from doa_daemon.config import Config, to_toml
 from doa_daemon.core import Core
+from doa_daemon.errors import DoaError
 from doa_daemon.px4 import messages
+from doa_daemon.px4.guard import SetpointGuard
 from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
+from doa_daemon.px4.nominal import yaw_from_quaternion
+from doa_daemon.px4.offboard import EVASIVE, NOTHING, REANCHOR, TRACK, OffboardPolicy
+from doa_daemon.px4.signing import SigningClock, load_signing_key
 from doa_daemon.px4.vehicle import VehicleMonitor
 from doa_daemon.recording import Recorder
 from doa_daemon.sdnotify import Notifier
@@ -59,7 +72,8 @@ class _Guard:
         self.log = log
         self.errors: dict[str, int] = {}
 
-    def call(self, site: str, fn, *args) -> None:
+    def call(self, site: str, fn, *args) -> bool:
+        """Run ``fn(*args)``; False when it raised (logged, counted)."""
         try:
             fn(*args)
         except Exception:  # noqa: BLE001 - see the class docstring
@@ -67,6 +81,8 @@ class _Guard:
             self.errors[site] = n + 1
             if n == 0:
                 self.log.exception("internal_error", site=site)
+            return False
+        return True
 
 _EGO_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
 
@@ -81,6 +97,7 @@ def configure_logging(level: str = "info", json: bool = True, stream=None) -> No
     structlog.configure(
         processors=[structlog.processors.add_log_level,
                     structlog.processors.TimeStamper(fmt="iso", utc=True),
+                    structlog.processors.format_exc_info,   # keep tracebacks (exc_info)
                     renderer],
         wrapper_class=structlog.make_filtering_bound_logger(
             getattr(logging, level.upper())),
@@ -200,13 +217,13 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.boot_ns = time.monotonic_ns()
         record_dir = record_dir if record_dir is not None else cfg.daemon.record_dir
-        self.recorder = None
-        if record_dir:
-            stamp = time.strftime("%Y%m%dT%H%M%S")
-            self.recorder = Recorder(Path(record_dir) / f"doa-{stamp}.rec", to_toml(cfg))
+        self.recorder = self._open_recorder(record_dir) if record_dir else None
         self.core = Core(cfg, sink=self, recorder=self.recorder)
         self.vehicle = VehicleMonitor(cfg.px4, self.core.ego)
-        self.codec = MavlinkCodec(cfg.px4.source_system, cfg.px4.source_component)
+        self.policy = OffboardPolicy(cfg.px4)
+        self.setpoint_guard = SetpointGuard(cfg.avoidance.a_max_mps2, cfg.px4.position_limit_m,
+                                            self._on_guard_violation)
+        self.codec = self._make_codec(cfg)
         self.endpoint: MavlinkEndpoint | None = None
         self.radar: RadarPort | None = None
         self.timer: PeriodicTimer | None = None
@@ -228,13 +245,118 @@ class Daemon:
         self._busy_task: asyncio.Task | None = None
         self.setpoints_sent = 0
         self.evasive_suppressed = 0
+        self.evasive_stale = 0
         self.guard = _Guard(self.log)
         self.gc_watch = GcWatch()
+        self.stop_reason = ""
+
+    # -- safety wiring (issue 10) -------------------------------------------------------
+    def _open_recorder(self, record_dir: str) -> Recorder | None:
+        """The recording, or None (logged) where it cannot be opened: recording is
+        optional and never keeps the service from flying."""
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        path = Path(record_dir) / f"doa-{stamp}.rec"
+        try:
+            return Recorder(path, to_toml(self.cfg), on_error=self._on_recording_failed)
+        except OSError as exc:
+            self.log.error("recording_unavailable", path=str(path),
+                           reason=exc.strerror or str(exc), recording="disabled")
+            return None
+
+    def _on_recording_failed(self, reason: str) -> None:
+        self.log.error("recording_failed", path=str(self.recorder.path) if self.recorder
+                       else None, reason=reason, recording="disabled",
+                       records=self.recorder.records if self.recorder else 0)
+
+    def _make_codec(self, cfg: Config) -> MavlinkCodec:
+        px4 = cfg.px4
+        if px4.signing == "off":
+            return MavlinkCodec(px4.source_system, px4.source_component)
+        secret = load_signing_key(px4.signing_key_file)   # ConfigError: start-up fails
+        clock = SigningClock(Path(px4.signing_state_dir) / "mavlink-signing-timestamp",
+                             on_error=lambda reason: self.log.warning(
+                                 "signing_state_unavailable", reason=reason))
+        self.log.info("mavlink_signing", mode=px4.signing, link_id=px4.signing_link_id,
+                      restored_timestamp=clock.restored)
+        return MavlinkCodec(px4.source_system, px4.source_component, secret=secret,
+                            clock=clock, link_id=px4.signing_link_id,
+                            require_signed=px4.signing == "require")
+
+    def _on_guard_violation(self, reason: str, detail: str) -> None:
+        self.log.error("setpoint_guard", reason=reason, setpoint=detail,
+                       action="clipped" if reason.endswith("clipped") else "replaced by a hold")
+
+    def _observe_vehicle(self, now_ns: int) -> None:
+        st = self.vehicle.status
+        for event in self.policy.observe(st):
+            if event == "control_gained":
+                if self.core.ego.known:
+                    self.core.anchor(now_ns)   # hold where the vehicle is now
+                self.log.info("vehicle_control_gained", custom_mode=st.custom_mode,
+                              armed=st.armed, nominal="re-anchored here")
+            elif event == "control_lost":
+                self.log.warning("vehicle_control_lost", custom_mode=st.custom_mode,
+                                 armed=st.armed, offboard=st.offboard, link_up=st.link_up,
+                                 evasive_output="suppressed",
+                                 stream="position hold at the vehicle's position")
+            elif event == "mode_requests_ended":
+                self.log.warning("offboard_requests_ended", custom_mode=st.custom_mode,
+                                 reason="the pilot or a failsafe chose another mode",
+                                 until="restart or SIGUSR1")
+
+    def rearm_mode_requests(self) -> None:
+        enabled = self.policy.rearm_mode_requests()
+        self.log.info("offboard_requests_rearmed", enabled=enabled,
+                      allow_mode_switch=self.cfg.px4.allow_mode_switch)
+
+    def _send_track_hold(self, now_ns: int) -> None:
+        """A position hold at the vehicle's current position and heading."""
+        if self.endpoint is None or not self.core.ego.known:
+            return
+        px4, ego = self.cfg.px4, self.core.ego
+        self.setpoints_sent += self.endpoint.send(messages.position_setpoint(
+            self._boot_ms(now_ns), px4.target_system, px4.target_component,
+            ego.pos_ned_m, yaw_from_quaternion(ego.q_ned_from_body)))
+
+    def _send_stream(self, now_ns: int, deadline_ns: int) -> None:
+        """This tick's setpoint, as the offboard policy decides."""
+        core = self.core
+        choice = self.policy.select(now_ns, ego_known=core.ego.known,
+                                    ego_fresh=self.vehicle.ego_fresh(now_ns),
+                                    evasive_active=core.evasive_active,
+                                    evasive_stamp_ns=core.evasive_stamp_ns)
+        if choice == NOTHING:
+            return
+        if choice == TRACK:
+            self._send_track_hold(deadline_ns)
+            return
+        if choice == EVASIVE:
+            self._send_acceleration(core.evasive_accel, core.evasive_stamp_ns)
+            return
+        if choice == REANCHOR:
+            self.evasive_stale += 1
+            core.anchor(now_ns)
+            self.log.warning("evasive_command_stale",
+                             age_s=round((now_ns - core.evasive_stamp_ns) / 1e9, 3),
+                             ego_fresh=self.vehicle.ego_fresh(now_ns),
+                             action="position hold where the vehicle is")
+        self._send_nominal(deadline_ns)
+
+    def _send_final_hold(self) -> None:
+        """The last setpoint of an orderly exit: a hold where the vehicle is."""
+        if self.endpoint is None:
+            return
+        now = time.monotonic_ns()
+        self.core.evasive_active = False
+        if self.core.ego.known:
+            self._send_track_hold(now)
+        else:
+            self._send_nominal(now)
 
     # -- the command sink (called from the frame path) ------------------------------
     def _output_allowed(self, now_ns: int) -> bool:
         return (self.endpoint is not None and self.vehicle.status.link_up
-                and self.vehicle.ego_fresh(now_ns))
+                and self.policy.evasive_allowed(ego_fresh=self.vehicle.ego_fresh(now_ns)))
 
     def _boot_ms(self, t_ns: int) -> int:
         return (t_ns - self.boot_ns) // 1_000_000
@@ -256,7 +378,9 @@ class Daemon:
 
     def manoeuvre_ended(self) -> None:
         self.log.info("manoeuvre_ended", triggers=self.core.triggers)
-        self._send_nominal(time.monotonic_ns())
+        if self.endpoint is not None:
+            now = time.monotonic_ns()
+            self._send_stream(now, now)
 
     def _send_nominal(self, now_ns: int) -> None:
         if self.endpoint is None:
@@ -280,6 +404,13 @@ class Daemon:
 
     def _handle_mavlink(self, msg, t_ns: int) -> None:
         event = self.vehicle.on_message(msg, t_ns)
+        if event == "rejected":
+            if self.vehicle.rejected_samples == 1:
+                self.log.warning("ego_sample_rejected", message=msg.get_type(),
+                                 reason="not finite", ego="previous sample kept")
+            return
+        if msg.get_type() == "HEARTBEAT":
+            self._observe_vehicle(t_ns)
         if msg.get_type() in _EGO_MESSAGES and msg.get_srcSystem() == self.cfg.px4.target_system:
             self.core.ego_updated(t_ns)
         if event == "link_up":
@@ -289,7 +420,8 @@ class Daemon:
             self._request_streams()
         elif event == "mode":
             self.log.info("vehicle_mode", custom_mode=self.vehicle.status.custom_mode,
-                          offboard=self.vehicle.status.offboard)
+                          offboard=self.vehicle.status.offboard,
+                          armed=self.vehicle.status.armed)
 
     def _request_streams(self) -> None:
         px4 = self.cfg.px4
@@ -310,8 +442,18 @@ class Daemon:
 
     async def _open_mavlink(self, last_delay_s: float = 0.0) -> None:
         spec = parse_connection(self.cfg.px4.connection)
-        endpoint = MavlinkEndpoint(spec, self.codec, self._on_mavlink, self._on_mavlink_error,
-                                   time.monotonic_ns)
+        px4 = self.cfg.px4
+        peer = None
+        if px4.peer_address:
+            host, _, port = px4.peer_address.rpartition(":")
+            peer = (host, int(port))
+        endpoint = MavlinkEndpoint(
+            spec, self.codec, self._on_mavlink, self._on_mavlink_error, time.monotonic_ns,
+            peer=peer, target_system=px4.target_system, target_component=px4.target_component,
+            may_repin=lambda: not self.vehicle.status.link_up,
+            on_peer=lambda addr: self.log.info("mavlink_peer_pinned", peer=f"{addr[0]}:{addr[1]}",
+                                               authenticated=self.codec.checker is not None),
+            guard=self.setpoint_guard)
         try:
             await endpoint.open()
         except OSError as exc:
@@ -334,6 +476,7 @@ class Daemon:
         if self.vehicle.check_link(now) == "link_lost":
             self.log.warning("vehicle_link_lost", timeout_s=px4.heartbeat_timeout_s,
                              evasive_output="stopped")
+        self._observe_vehicle(now)
         fresh = self.vehicle.ego_fresh(now)
         if fresh != self._ego_fresh:
             self._ego_fresh = fresh
@@ -341,10 +484,7 @@ class Daemon:
                 "ego_state_fresh" if fresh else "ego_state_stale", timeout_s=px4.ego_timeout_s)
         self._check_radar(now)
         if self.endpoint is not None:
-            if core.evasive_active and self._output_allowed(now):
-                self._send_acceleration(core.evasive_accel, core.evasive_stamp_ns)
-            else:
-                self._send_nominal(deadline_ns)
+            self._send_stream(now, deadline_ns)
             late = time.monotonic_ns() - deadline_ns
             if late > self._tick_late_max_ns:
                 self._tick_late_max_ns = late
@@ -391,8 +531,10 @@ class Daemon:
             self.endpoint.send(messages.heartbeat())
             self._last_heartbeat_ns = now
         self._publish_telemetry_step(now)
+        if self.codec.clock is not None:
+            self.codec.clock.persist(now)
         st = self.vehicle.status
-        if (px4.allow_mode_switch and st.link_up and not st.offboard
+        if (self.policy.may_request_offboard(st)
                 and now - self._stream_start_ns > 1_000_000_000
                 and now - self._last_mode_request_ns > 2_000_000_000):
             self.endpoint.send(messages.set_offboard_mode(px4.target_system,
@@ -436,6 +578,16 @@ class Daemon:
                       ticks_late_over_0p5ms=self._ticks_late_0p5ms,
                       parser_dropped=dict(p.dropped), bytes_skipped=p.bytes_skipped,
                       mavlink_bad_bytes=c.bad_bytes, internal_errors=dict(self.guard.errors),
+                      mavlink_unknown=dict(c.unknown_messages),
+                      mavlink_foreign_datagrams=c.foreign_datagrams,
+                      mavlink_unsigned_dropped=c.unsigned_dropped,
+                      mavlink_bad_signature=c.bad_signature, mavlink_replayed=c.replayed,
+                      mavlink_signature_damaged=c.signature_damaged,
+                      setpoint_guard=dict(self.setpoint_guard.counts),
+                      evasive_suppressed=self.evasive_suppressed,
+                      evasive_stale=self.evasive_stale,
+                      ego_samples_rejected=self.vehicle.rejected_samples,
+                      records_dropped=self.recorder.records_dropped if self.recorder else 0,
                       gc_max_pause_ms=round(self.gc_watch.max_pause_ns / 1e6, 3),
                       gc_pauses_over_1ms=self.gc_watch.pauses_over_1ms,
                       writes_dropped=c.writes_dropped)
@@ -456,8 +608,7 @@ class Daemon:
                                backoff_max_s=cfg.daemon.reopen_backoff_max_s)
         self.radar.start()
         await self._open_mavlink()
-        self.timer = PeriodicTimer(self.period_ns,
-                                   lambda deadline: self.guard.call("tick", self._tick, deadline),
+        self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,
                                    early_ns=0 if cfg.daemon.busy_poll
                                    else int(cfg.daemon.tick_spin_s * 1e9))
         self.timer.start()
@@ -503,43 +654,75 @@ class Daemon:
                                 timeout_s=r.command_timeout_s, baud=r.cli_baud)
         self.log.info("radar_configured", cfg=r.profile_cfg, port=r.cli_port)
 
-    def request_stop(self) -> None:
+    def _guarded_tick(self, deadline_ns: int) -> None:
+        """The tick; if it raised (a defect, logged once), the stream still gets a
+        hold for this period rather than a gap."""
+        if not self.guard.call("tick", self._tick, deadline_ns):
+            self.guard.call("tick_hold", self._send_final_hold)
+
+    def request_stop(self, reason: str = "") -> None:
+        if not self.stop_reason:
+            self.stop_reason = reason
         self._stop.set()
+
+    def _on_loop_exception(self, loop, context: dict) -> None:
+        exc = context.get("exception")
+        self.guard.errors["event_loop"] = self.guard.errors.get("event_loop", 0) + 1
+        self.log.error("internal_error", site="event_loop", message=context.get("message"),
+                       exc_info=exc if exc is not None else False)
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, self.request_stop)
-        await self.start()
+        loop.set_exception_handler(self._on_loop_exception)
+        # Every orderly exit is the same: stop, hold setpoint last, close. SIGHUP too
+        # (a closed terminal or session must not leave an acceleration in force).
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            loop.add_signal_handler(sig, self.request_stop, sig.name)
+        loop.add_signal_handler(signal.SIGUSR1, self.rearm_mode_requests)
         try:
+            await self.start()
             await self._stop.wait()
         finally:
             self.shutdown()
 
     def shutdown(self) -> None:
-        self.notifier.stopping()
+        """Orderly exit: first the hold setpoint (nothing is sent after it), then the
+        rest; one failing step never keeps the others from running."""
+        steps = [("notify", self.notifier.stopping)]
         if self._busy_task is not None:
-            self._busy_task.cancel()
+            steps.append(("busy_poll", self._busy_task.cancel))
         if self.timer is not None:
-            self.timer.stop()
+            steps.append(("timer", self.timer.stop))
+        # Leave PX4 with a position hold where the vehicle is, not a stale
+        # acceleration (it would keep pushing for COM_OF_LOSS_T before PX4's own
+        # failsafe) nor the old anchor (it may lie on the threat's path).
+        steps.append(("final_hold", self._send_final_hold))
+        if self.codec.clock is not None:
+            steps.append(("signing_state", lambda: self.codec.clock.persist(force=True)))
         if self.endpoint is not None:
-            # Leave PX4 with a position hold, not a stale acceleration (it would keep
-            # pushing for COM_OF_LOSS_T before PX4's own failsafe).
-            self.core.evasive_active = False
-            self._send_nominal(time.monotonic_ns())
-            self.endpoint.close()
+            steps.append(("mavlink", self.endpoint.close))
         if self._mavlink_retry is not None:
-            self._mavlink_retry.cancel()
+            steps.append(("mavlink_retry", self._mavlink_retry.cancel))
         if self.radar is not None:
-            self.radar.stop()
+            steps.append(("radar", self.radar.stop))
         if self.recorder is not None:
-            self.recorder.close()
-        self.gc_watch.close()
+            steps.append(("recorder", self.recorder.close))
+        steps.append(("gc_watch", self.gc_watch.close))
+        for site, step in steps:
+            self.guard.call(f"shutdown_{site}", step)
         self.log.info("stopped", frames=self.core.frames, triggers=self.core.triggers,
-                      setpoints=self.setpoints_sent)
+                      setpoints=self.setpoints_sent, reason=self.stop_reason or None,
+                      internal_errors=dict(self.guard.errors))
 
 
 def run_service(cfg: Config, record_dir: str | None = None) -> int:
     configure_logging(cfg.daemon.log_level)
-    asyncio.run(Daemon(cfg, record_dir=record_dir).run())
+    log = structlog.get_logger("doa-daemon")
+    try:
+        asyncio.run(Daemon(cfg, record_dir=record_dir, log=log).run())
+    except DoaError:
+        raise                     # the user's to fix: the CLI prints it (exit 2)
+    except Exception:  # noqa: BLE001 - a defect: its traceback, then a failing exit
+        log.exception("internal_error", site="service")
+        return 1
     return 0

@@ -7,7 +7,10 @@ Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (1):
 - acceleration only (evasion): type_mask 3135 = ignore position (1|2|4), velocity
   (8|16|32), yaw (1024) and yaw rate (2048); the acceleration bits and the force bit
   (512) clear: PX4 takes it as an acceleration and holds its heading
-  (../notes/px4-offboard.md, measured in SITL).
+  (../notes/px4-offboard.md, measured in SITL);
+- velocity only (a stop, used by the setpoint guard when it has no position to
+  hold yet): type_mask 3527 = ignore position (1|2|4), acceleration (64|128|256),
+  yaw (1024) and yaw rate (2048); a zero velocity makes PX4 brake where it is.
 """
 
 from __future__ import annotations
@@ -18,16 +21,19 @@ __all__ = [
     "PX4_CUSTOM_MAIN_MODE_OFFBOARD",
     "TYPE_MASK_ACCELERATION",
     "TYPE_MASK_POSITION",
+    "TYPE_MASK_VELOCITY",
     "acceleration_setpoint",
     "heartbeat",
     "named_value",
     "position_setpoint",
     "request_message_interval",
     "set_offboard_mode",
+    "velocity_setpoint",
 ]
 
 TYPE_MASK_POSITION = 8 | 16 | 32 | 64 | 128 | 256 | 2048          # 2552
 TYPE_MASK_ACCELERATION = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048    # 3135
+TYPE_MASK_VELOCITY = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048     # 3527
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 
@@ -56,6 +62,15 @@ def acceleration_setpoint(time_boot_ms: int, target_system: int, target_componen
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         float(accel_ned_mps2[0]), float(accel_ned_mps2[1]), float(accel_ned_mps2[2]),
         0.0, 0.0)
+
+
+def velocity_setpoint(time_boot_ms: int, target_system: int, target_component: int,
+                      vel_ned_mps) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF, target_system, target_component,
+        mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
+        0.0, 0.0, 0.0, float(vel_ned_mps[0]), float(vel_ned_mps[1]), float(vel_ned_mps[2]),
+        0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def request_message_interval(target_system: int, target_component: int, message_id: int,

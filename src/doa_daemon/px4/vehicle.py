@@ -6,10 +6,16 @@ configured autopilot (target system/component) count. The link is *up* while a
 heartbeat came within ``px4.heartbeat_timeout_s``; the ego state is *fresh* while
 both position and attitude are younger than ``px4.ego_timeout_s``. Transitions are
 reported once (the caller logs them), never per message.
+
+A sample with a non-finite number (position, velocity, quaternion) is rejected
+and counted (:attr:`VehicleMonitor.rejected_samples`): the ego state keeps its
+previous value and ages, so a NaN can never anchor the nominal path or reach a
+setpoint (issue 10: a NaN first sample anchored the hold at NaN for good).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -48,9 +54,17 @@ class VehicleMonitor:
         self.ego = ego if ego is not None else EgoState()
         self.status = VehicleStatus()
         self.ignored_foreign = 0
+        self.rejected_samples = 0
+
+    def _finite(self, *values: float) -> bool:
+        if all(math.isfinite(v) for v in values):
+            return True
+        self.rejected_samples += 1
+        return False
 
     def on_message(self, msg: mavlink.MAVLink_message, t_ns: int) -> str | None:
-        """Apply one message; return "link_up" or "mode" on those transitions."""
+        """Apply one message; return "link_up", "mode" (custom mode or armed state
+        changed) or "rejected" (a non-finite ego sample) on those events."""
         if (msg.get_srcSystem() != self.cfg.target_system
                 or (self.cfg.target_component and
                     msg.get_srcComponent() != self.cfg.target_component)):
@@ -58,16 +72,22 @@ class VehicleMonitor:
             return None
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
+            if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+                return "rejected"
             self.ego.set_position(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, t_ns)
         elif kind == "ATTITUDE_QUATERNION":
+            if not self._finite(msg.q1, msg.q2, msg.q3, msg.q4):
+                return "rejected"
             self.ego.set_attitude(msg.q1, msg.q2, msg.q3, msg.q4, t_ns)
         elif kind == "ODOMETRY":
             if msg.frame_id == mavlink.MAV_FRAME_LOCAL_NED:
+                if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, *msg.q):
+                    return "rejected"
                 self.ego.set_position(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, t_ns)
                 self.ego.set_attitude(*msg.q, t_ns=t_ns)
         elif kind == "HEARTBEAT":
             st = self.status
-            was_up, old_mode = st.link_up, st.custom_mode
+            was_up, old_mode, was_armed = st.link_up, st.custom_mode, st.armed
             st.heartbeats += 1
             st.last_heartbeat_ns = t_ns
             st.base_mode, st.custom_mode = msg.base_mode, msg.custom_mode
@@ -75,7 +95,7 @@ class VehicleMonitor:
             st.link_up = True
             if not was_up:
                 return "link_up"
-            if old_mode != st.custom_mode:
+            if old_mode != st.custom_mode or was_armed != st.armed:
                 return "mode"
         return None
 
