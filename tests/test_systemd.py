@@ -28,13 +28,13 @@ def _service() -> dict[str, list[str]]:
     return settings
 
 
-def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
+def _local_unit(tmp_path) -> Path:
+    """The unit with one change: ExecStart's binary, which systemd-analyze requires
+    to exist, is this environment's doa-daemon instead of the Pi's /opt path."""
     if shutil.which("systemd-analyze") is None:
         if os.environ.get("DOA_REQUIRE_SYSTEMD"):
             pytest.fail("systemd-analyze is required here (DOA_REQUIRE_SYSTEMD) but missing")
         pytest.skip("systemd-analyze not installed (apt install systemd)")
-    # The only change: ExecStart's binary, which verify requires to exist, is this
-    # environment's doa-daemon instead of the Pi's /opt/doa-daemon path.
     binary = Path(sys.executable).with_name("doa-daemon")
     if not binary.exists():
         binary = Path("/bin/true")
@@ -42,6 +42,11 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
     assert text.count(EXEC) == 1
     unit = tmp_path / "doa-daemon.service"
     unit.write_text(text.replace(EXEC, str(binary)))
+    return unit
+
+
+def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
+    unit = _local_unit(tmp_path)
     result = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
                             text=True)
     assert result.returncode == 0, result.stderr
@@ -62,3 +67,30 @@ def test_unit_promises() -> None:
     assert s["MemoryDenyWriteExecute"] == ["no"]
     sysusers = (UNIT.parent / "doa-daemon.sysusers.conf").read_text()
     assert "u doa" in sysusers and "m doa dialout" in sysusers
+
+
+def test_systemd_analyze_security_rates_the_unit_2_0_or_lower(tmp_path) -> None:
+    """Issue 10 item 9: the unit was rated 3.3 (no system call filter, no IP allow
+    list, real-time scheduling open, AF_INET6 allowed though unused)."""
+    import re
+
+    unit = _local_unit(tmp_path)
+    result = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(unit)],
+                            capture_output=True, text=True)
+    found = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", result.stdout)
+    assert found, result.stdout + result.stderr
+    assert float(found.group(1)) <= 2.0, result.stdout
+
+
+def test_unit_sandbox_promises() -> None:
+    s = _service()
+    assert s["RestrictAddressFamilies"] == ["AF_UNIX AF_INET"]
+    assert s["IPAddressDeny"] == ["any"] and s["IPAddressAllow"] == ["localhost"]
+    assert s["SystemCallFilter"][0] == "@system-service"
+    assert s["RestrictRealtime"] == ["yes"] and s["RemoveIPC"] == ["yes"]
+    assert s["PrivateMounts"] == ["yes"]
+    # the signing timestamp lives in the StateDirectory, where the config expects it
+    from doa_daemon.config import Px4Config
+
+    assert s["StateDirectory"] == ["doa-daemon"]
+    assert Px4Config().signing_state_dir == "/var/lib/doa-daemon"
