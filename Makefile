@@ -1,12 +1,13 @@
 # The two commands a new user needs (see README):
 #   make run    create .venv, install doa-daemon, replay the bundled sample throw
 #   make test   create .venv with the test extras and run the whole test suite
+#   make fuzz   the long fuzzing campaign (10^6 inputs per parser)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 
-.PHONY: run test soak bench clean
+.PHONY: run test soak test-realtime fuzz bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +29,17 @@ test: $(VENV)/.installed-test
 
 soak: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -m soak
+
+# the fault suite's 20 ms stream-gap threshold: needs an idle machine
+test-realtime: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -m realtime
+
+# the long fuzzing campaign: FUZZ_RUNS inputs per parser (tests/fuzz_main.py)
+FUZZ_RUNS ?= 1000000
+fuzz: $(VENV)/.installed-test
+	for target in radar_tlv mavlink recording config; do \
+	    $(BIN)/python tests/fuzz_main.py $$target -runs=$(FUZZ_RUNS) -seed=1 || exit 1; \
+	done
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m benchmarks

@@ -310,3 +310,16 @@ def test_another_source_takes_over_only_while_the_link_is_lost() -> None:
     pinned = []
     received = _udp_scenario(script, may_repin=lambda: lost[0], on_peer=pinned.append)
     assert len(received) == 2 and len(pinned) == 2
+
+
+def test_an_unchecked_header_claiming_the_rest_of_a_datagram_hides_no_frame() -> None:
+    """Found by fuzzing (tests/fuzz_targets.py, mavlink): a header of an id with no
+    known CRC whose claimed length ended exactly at the datagram's end was taken
+    for a message, and swallowed the valid HEARTBEAT inside it."""
+    hb = MavlinkCodec(1, 1).encode(messages.heartbeat())
+    fake = bytes([0xFD, len(hb) + 1, 0, 0, 0, 1, 1, 0x00, 0x00, 0x12]) + b"\x00"
+    data = fake + hb + b"\x00\x00"          # claimed end = the datagram's end
+    assert 10 + data[1] + 2 == len(data)
+    codec = MavlinkCodec(1, 191)
+    assert [m.get_type() for m in codec.decode(data, datagram=True)] == ["HEARTBEAT"]
+    assert codec.counters.unknown_messages == {}

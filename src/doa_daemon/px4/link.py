@@ -90,7 +90,8 @@ class MavlinkCodec:
     - A valid frame of a message id the dialect lacks is counted in
       ``counters.unknown_messages`` (by id) and skipped, not counted as bad bytes:
       its CRC is checked where its CRC_EXTRA is known (:data:`EXTRA_CRC`), else it
-      must end exactly where a checked frame or the datagram begins.
+      must end exactly where a checked frame or the datagram begins, and no
+      checked frame may begin inside it.
     - A signed frame (incompat flag 0x01) whose 13-byte signature block was cut
       short does not take the next frame's bytes as its signature: where a valid
       frame begins inside the claimed signature block, the damaged frame ends
@@ -222,6 +223,11 @@ class MavlinkCodec:
                     if nxt == _SHORT and not datagram:
                         break
                     ends_right = nxt == _OK
+                if ends_right:   # ...and no checked frame may begin inside it
+                    inside = self._next_frame(buf, i + 1, i + size, n, datagram)
+                    if inside == -1:
+                        break
+                    ends_right = inside is None
                 if not ends_right:
                     c.bad_bytes += 1
                     i += 1
