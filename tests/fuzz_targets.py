@@ -87,6 +87,8 @@ def _TLV_TAIL() -> bytes:  # noqa: N802 - a cached constant
 
 # ----------------------------------------------------------------- MAVLink framing
 FUZZ_KEY = bytes(range(7, 39))
+_MARKER_COMPONENT = 0xC0
+_MAX_TIMESTAMP = (1 << 48) - 1
 
 
 def _codec(signed: bool):
@@ -103,11 +105,11 @@ def _marker(signed: bool) -> bytes:
     from doa_daemon.px4.link import MavlinkCodec, mavlink
     from doa_daemon.px4.signing import SigningClock
 
-    sender = (MavlinkCodec(1, 1, secret=FUZZ_KEY, clock=SigningClock(None)) if signed
-              else MavlinkCodec(1, 1))
-    # a timestamp far ahead: never a replay of anything the input carried
-    if signed:
-        sender.clock.last = (1 << 47)
+    sender = (MavlinkCodec(1, _MARKER_COMPONENT, secret=FUZZ_KEY, clock=SigningClock(None),
+                           link_id=_MARKER_COMPONENT) if signed
+              else MavlinkCodec(1, _MARKER_COMPONENT))
+    if signed:   # the largest timestamp: never older than anything the input carried
+        sender.clock.last = _MAX_TIMESTAMP - 1
     return sender.encode(mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0xC0FFEE, 0, 3))
 
@@ -127,8 +129,16 @@ def mavlink(data: bytes) -> None:
     parts = split.decode(body[:cut]) + split.decode(body[cut:])
     assert _key(parts) == _key(whole), "the messages depend on how the bytes were chunked"
     marker = _marker(signed)
-    got = _codec(signed).decode(body + marker, datagram=True)
-    assert any(m.get_type() == "HEARTBEAT" and m.custom_mode == 0xC0FFEE for m in got), \
+    codec = _codec(signed)
+    got = codec.decode(body + marker, datagram=True)
+    if any(m.get_type() == "HEARTBEAT" and m.custom_mode == 0xC0FFEE for m in got):
+        return
+    # The one legitimate loss: the input already carried a correctly signed frame of
+    # the marker's stream with the largest timestamp, so the marker is a replay. (In
+    # process, libFuzzer sees the comparisons and can learn a signature; an attacker
+    # on the link cannot.)
+    key = (1, _MARKER_COMPONENT, _MARKER_COMPONENT)
+    assert signed and codec.checker.streams.get(key) == _MAX_TIMESTAMP, \
         "an intact frame after the input was lost"
 
 

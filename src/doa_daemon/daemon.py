@@ -515,6 +515,14 @@ class Daemon:
             self.log.info("radar_frames_resumed", frames=core.frames)
         if self._radar_silent and now - core.last_step_ns >= self.frame_period_ns:
             core.coast(now)
+        elif (core.evasive_active and core.ego.known
+              and now - core.last_step_ns >= self.frame_period_ns * 3 // 2):
+            # Mid-manoeuvre, a frame overdue by half a period is not waited for
+            # (radar_silence_s): the tracker coasts and the avoidance decides on its
+            # prediction, so the command in force always comes from a decision at
+            # most 1.5 frame periods old, and the manoeuvre ends as the tracks
+            # expire rather than radar_silence_s after the last frame.
+            core.coast(now)
 
     def _silence_hint(self) -> str:
         bytes_in = self.radar.bytes_in if self.radar is not None else 0

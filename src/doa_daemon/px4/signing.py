@@ -24,6 +24,7 @@ is ours (:mod:`doa_daemon.px4.link`).
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import stat
 import time
@@ -177,7 +178,7 @@ class SignatureChecker:
         more than a minute behind). ``frame`` is the whole signed frame."""
         n = len(frame)
         expected = signature_of(self.secret, frame[:n - SIGNATURE_LEN])
-        if bytes(frame[n - SIGNATURE_LEN:]) != expected:
+        if not hmac.compare_digest(bytes(frame[n - SIGNATURE_LEN:]), expected):  # constant time
             return "bad_signature"
         link_id = frame[n - SIGNATURE_BLOCK_LEN]
         ts = int.from_bytes(frame[n - 12:n - SIGNATURE_LEN], "little")

@@ -1,0 +1,441 @@
+"""Faults against the real daemon process: the stream goes on, nothing unsafe goes out.
+
+Each test starts ``python -m doa_daemon`` against a pty radar and a fake PX4 on
+UDP (``doa_daemon.sim.hil``), injects one fault, and checks, over the whole run,
+from the vehicle's side (kernel receive times):
+
+- the setpoint stream never pauses: no gap between two setpoints longer than the
+  tier's limit. The default tier checks behaviour on a busy machine: no gap near
+  PX4's 1 s offboard-loss failsafe (0.5 s). The ``realtime`` tier (an idle
+  machine, ``make test-realtime``) holds the same runs to 20 ms;
+- every setpoint is finite and within the configured limits (acceleration
+  within +-avoidance.a_max_mps2 per axis, position within px4.position_limit_m);
+- every orderly exit (TERM, INT, HUP) leaves a position hold as the last setpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from doa_daemon.config import Config
+from doa_daemon.core import Core
+from doa_daemon.px4 import messages
+from doa_daemon.px4.link import MavlinkCodec, mavlink
+from doa_daemon.px4.signing import SigningClock
+from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from test_daemon import _throws
+
+READY_TIMEOUT_S = 240
+ACCEL, POSITION = messages.TYPE_MASK_ACCELERATION, messages.TYPE_MASK_POSITION
+OFFBOARD, POSCTL = 6 << 16, 3 << 16
+KEY = bytes(range(50, 82))
+TIERS = [pytest.param(0.5, id="behaviour"),
+         pytest.param(0.020, id="idle", marks=pytest.mark.realtime)]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _warm_cache() -> None:
+    Core(Config()).warm_up()
+
+
+class Vehicle(FakeVehicle):
+    """The fake PX4, able to fall silent and to sign (with ``key``)."""
+
+    def __init__(self, port: int, key: bytes | None = None, **kw) -> None:
+        super().__init__(port, **kw)
+        self.silent = False
+        if key is not None:
+            self.codec = MavlinkCodec(1, 1, secret=key, clock=SigningClock(None))
+
+    def _send(self, msg) -> None:
+        if not self.silent:
+            super()._send(msg)
+
+
+class FaultRig:
+    def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0):
+        self.tmp_path = tmp_path
+        self.radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
+        self.radar.plug()
+        self._affinity = os.sched_getaffinity(0)
+        cores = sorted(self._affinity)
+        self.daemon_core = cores[-1]
+        if len(cores) >= 2 and shutil.which("taskset"):
+            prefix = ("taskset", "-c", str(cores[-1]), *prefix)
+            os.sched_setaffinity(0, set(cores[:-1]))
+        self.daemon = DaemonProcess(str(tmp_path), self.radar.link,
+                                    overrides=overrides or {}, prefix=prefix)
+        self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
+        self.closed = False
+        self.daemon.wait_for("ready", READY_TIMEOUT_S)
+        self.daemon.wait_for("vehicle_link_up", 10)
+
+    @property
+    def cfg(self) -> Config:
+        return self.daemon.config
+
+    def setpoints(self, mask: int | None = None, since_ns: int = 0):
+        return [r for r in self.vehicle.messages("SET_POSITION_TARGET_LOCAL_NED")
+                if (mask is None or r.msg.type_mask == mask) and r.t_realtime_ns >= since_ns]
+
+    def wait_for_setpoint(self, mask: int, timeout_s: float = 10.0, since_ns: int = 0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            found = self.setpoints(mask, since_ns)
+            if found:
+                return found[0]
+            time.sleep(0.005)
+        raise AssertionError(f"no setpoint with type_mask {mask} within {timeout_s} s")
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        if self.daemon.proc.poll() is None:
+            self.daemon.proc.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.daemon.proc.wait(10)
+        code = self.daemon.stop()
+        time.sleep(0.1)    # the last datagrams reach the vehicle's thread
+        self.closed = True
+        return code
+
+    def close(self) -> None:
+        if not self.closed:
+            self.stop()
+        self.vehicle.stop()
+        self.radar.unplug()
+        os.sched_setaffinity(0, self._affinity)
+
+    # -- the checks every fault test ends with ------------------------------------------
+    def check(self, gap_limit_s: float, code: int | None = None) -> dict:
+        if code is None:
+            code = self.stop()
+        log = "".join(self.daemon.raw_lines[-30:])
+        assert code == 0, log
+        assert not self.daemon.events("internal_error"), self.daemon.events("internal_error")
+        assert "Traceback" not in "".join(self.daemon.raw_lines), log
+        sps = self.setpoints()
+        assert len(sps) > 50, log
+        times_s = np.array([r.t_realtime_ns for r in sps]) / 1e9
+        gap = float(np.diff(times_s).max())
+        assert gap <= gap_limit_s, f"the setpoint stream paused {gap * 1e3:.1f} ms"
+        a_max = self.cfg.avoidance.a_max_mps2 * (1 + 1e-6)
+        lim = self.cfg.px4.position_limit_m
+        for r in sps:
+            m = r.msg
+            values = (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw)
+            assert all(math.isfinite(v) for v in values), values
+            if m.type_mask == ACCEL:
+                assert max(abs(m.afx), abs(m.afy), abs(m.afz)) <= a_max, values
+            else:
+                assert m.type_mask == POSITION, m.type_mask
+                assert max(abs(m.x), abs(m.y), abs(m.z)) <= lim and abs(m.yaw) <= math.pi
+        assert sps[-1].msg.type_mask == POSITION, "an orderly exit must leave a hold last"
+        (stopped,) = self.daemon.events("stopped")
+        return stopped
+
+
+@pytest.fixture
+def rig(tmp_path):
+    made = []
+
+    def make(**kw):
+        made.append(FaultRig(tmp_path, **kw))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def _evading(r: FaultRig, frames) -> object:
+    """Start a throw playing; return the playback once the evasion is under way."""
+    playback = r.radar.play(frames)
+    r.wait_for_setpoint(ACCEL)
+    return playback
+
+
+# -- the radar --------------------------------------------------------------------------
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
+    r = rig(overrides={"daemon": {"reopen_backoff_min_s": 0.05}})
+    frames = _throws(1, duration_s=0.3)
+    for _, data in frames[:10]:
+        r.radar.write_paced(data)
+    r.radar.write_paced(frames[10][1][:100])
+    r.radar.unplug()
+    r.daemon.wait_for("radar_port_lost", 3)
+    time.sleep(1.0)
+    r.radar.plug()
+    r.daemon.wait_for("radar_port_open", 5, count=2)
+    t0 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert r.setpoints(ACCEL, t0), "no evasion after the radar came back"
+    r.check(gap_limit_s)
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
+    """Bytes lost at rates 1e-4, 1e-3 and 1e-2 (a UART overrun): every intact frame
+    is processed, exactly once."""
+    from doa_daemon.radar_tlv import StreamParser
+
+    r = rig()
+    rng = np.random.default_rng(10)
+    schedule, intact = [], set()
+    for k, rate in enumerate((1e-4, 1e-3, 1e-2)):
+        for t, data in _throws(1, start_s=2.2 * k, ball=False):
+            keep = rng.random(len(data)) >= rate
+            if keep.all():
+                intact.add((k, len([s for s in schedule if s[0] >= 2.2 * k])))
+            schedule.append((t, bytes(np.frombuffer(data, np.uint8)[keep])))
+    assert 0 < len(intact) < len(schedule)
+    r.radar.play(schedule).result()
+    time.sleep(0.3)
+    stopped = r.check(gap_limit_s)
+    # The daemon's parser is chunking-invariant: the same bytes parsed here give the
+    # frames it processed. Every intact frame (segment, frame number) must be there.
+    parser = StreamParser.from_config(r.cfg.radar)
+    seen, segment, last = set(), 0, -1
+    for f in parser.feed(b"".join(data for _, data in schedule), 0):
+        segment += f.frame_number < last
+        last = f.frame_number
+        seen.add((segment, f.frame_number))
+    lost = sorted(intact - seen)
+    assert not lost, f"intact frames lost: {lost[:10]}"
+    assert stopped["frames"] == len(seen), (stopped["frames"], len(seen))
+    assert len(seen) <= len(schedule)
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_radar_restart_and_silence(rig, gap_limit_s) -> None:
+    """The sensor restarts (frame numbers from 0 again) after a silence."""
+    r = rig(overrides={"daemon": {"radar_silence_s": 0.2}})
+    r.radar.play(_throws(1, duration_s=1.0)).result()
+    r.daemon.wait_for("radar_silent", 3, count=2)        # (the first: before any frame)
+    time.sleep(1.0)
+    r.radar.play(_throws(1, duration_s=1.0)).result()    # frame numbers restart at 0
+    r.daemon.wait_for("radar_frames_resumed", 3, count=2)
+    r.daemon.wait_for("radar_silent", 3, count=3)
+    time.sleep(0.5)
+    # once per transition, never a flood
+    assert len(r.daemon.events("radar_silent")) == 3
+    assert len(r.daemon.events("radar_frames_resumed")) == 2
+    stopped = r.check(gap_limit_s)
+    assert stopped["frames"] == 200
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_radar_silence_mid_manoeuvre_stops_the_acceleration_at_once(rig, gap_limit_s) -> None:
+    """Issue 10 item 4: the last evasive acceleration was re-sent for radar_silence_s
+    (250 ms) after the frames stopped; now for px4.evasive_timeout_s (50 ms), then a
+    position hold where the vehicle is."""
+    r = rig()
+    frames = _throws(1)
+    playback = _evading(r, frames[:60])        # frames stop in mid-manoeuvre
+    last_write_ns = playback.result()[-1]
+    time.sleep(0.8)
+    # Each acceleration setpoint carries its decision's time (time_boot_ms): no
+    # decision may be repeated for longer than px4.evasive_timeout_s (+ slack for a
+    # busy machine). The old code repeated the last one for radar_silence_s.
+    by_decision: dict[int, list[int]] = {}
+    for m in r.setpoints(ACCEL):
+        by_decision.setdefault(m.msg.time_boot_ms, []).append(m.t_realtime_ns)
+    longest_s = max(max(ts) - min(ts) for ts in by_decision.values()) / 1e9
+    assert longest_s <= r.cfg.px4.evasive_timeout_s + 0.1, (
+        f"one evasive decision was repeated for {longest_s * 1e3:.0f} ms")
+    assert not r.setpoints(ACCEL, last_write_ns + int(0.6e9)), "evasion without a radar"
+    hold = r.setpoints(POSITION, last_write_ns)[-1].msg
+    assert np.allclose([hold.x, hold.y, hold.z], r.vehicle.pos)
+    stopped = r.check(gap_limit_s)
+    assert stopped["frames"] == 60
+
+
+# -- the vehicle ------------------------------------------------------------------------
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_px4_silent_then_back(rig, gap_limit_s) -> None:
+    r = rig(overrides={"px4": {"heartbeat_timeout_s": 1.0}})
+    time.sleep(0.5)
+    r.vehicle.silent = True
+    r.daemon.wait_for("vehicle_link_lost", 3)
+    t0 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert not r.setpoints(ACCEL, t0), "evasive output with the vehicle silent"
+    r.vehicle.silent = False
+    r.daemon.wait_for("vehicle_link_up", 3, count=2)
+    t1 = time.time_ns()
+    r.radar.play(_throws(1)).result()
+    assert r.setpoints(ACCEL, t1)
+    r.check(gap_limit_s)
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_px4_leaving_offboard_is_never_overridden(rig, gap_limit_s) -> None:
+    """Issue 9 item 4: with allow_mode_switch the daemon re-requested OFFBOARD
+    0.4-2.5 ms after the pilot's HOLD; the evasion went on outside OFFBOARD; back in
+    OFFBOARD it commanded a return to the old anchor."""
+    r = rig(overrides={"px4": {"allow_mode_switch": True}})
+    playback = _evading(r, _throws(1))
+    r.vehicle.custom_mode = POSCTL              # the pilot takes over mid-manoeuvre
+    r.daemon.wait_for("vehicle_control_lost", 2)
+    t_left = time.time_ns()
+    playback.result()
+    for k in range(40):                         # and flies 7.6 m north
+        r.vehicle.pos[0] = 7.6 * (k + 1) / 40
+        time.sleep(0.025)
+    time.sleep(2.5)                             # longer than the old 2 s request period
+    commands = [m for m in r.vehicle.messages("COMMAND_LONG")
+                if m.msg.command == mavlink.MAV_CMD_DO_SET_MODE and m.t_realtime_ns > t_left]
+    assert not commands, "OFFBOARD requested after the pilot left it"
+    settle_ns = t_left + int(0.3e9)             # the heartbeat and one frame in flight
+    assert not r.setpoints(ACCEL, settle_ns), "evasion went on outside OFFBOARD"
+    hold = r.setpoints(POSITION)[-1].msg
+    assert np.allclose([hold.x, hold.y, hold.z], (7.6, 0.0, -1.5)), (hold.x, hold.y)
+    r.vehicle.custom_mode = OFFBOARD            # the pilot hands back
+    r.daemon.wait_for("vehicle_control_gained", 2, count=2)
+    time.sleep(0.3)
+    hold = r.setpoints(POSITION)[-1].msg
+    assert np.allclose([hold.x, hold.y, hold.z], (7.6, 0.0, -1.5)), "back to the old anchor"
+    assert r.daemon.events("offboard_requests_ended")
+    r.check(gap_limit_s)
+
+
+@pytest.mark.parametrize("signing", ["off", "require"])
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_forged_mavlink_from_another_local_process_changes_nothing(
+        rig, tmp_path, gap_limit_s, signing) -> None:
+    overrides = {"px4": {}}
+    key = None
+    if signing == "require":
+        key_file = tmp_path / "signing.key"
+        key_file.write_text(KEY.hex())
+        key_file.chmod(0o600)
+        overrides["px4"] = {"signing": "require", "signing_key_file": str(key_file),
+                            "signing_state_dir": str(tmp_path / "state")}
+        key = KEY
+    r = rig(overrides=overrides, key=key)
+    time.sleep(0.5)
+    forger = subprocess.Popen([sys.executable, "-c", _FORGER, str(r.daemon.port)])
+    t0 = time.time_ns()
+    try:
+        forger.wait(20)
+    finally:
+        if forger.poll() is None:
+            forger.kill()
+    t1 = time.time_ns()
+    assert forger.returncode == 0
+    during = r.setpoints(None, t0)
+    during = [m for m in during if m.t_realtime_ns <= t1]
+    assert len(during) >= 0.5 * 200 * (t1 - t0) / 1e9, "the forger redirected the stream"
+    assert all(np.allclose([m.msg.x, m.msg.y, m.msg.z], (0.0, 0.0, -1.5)) for m in during
+               if m.msg.type_mask == POSITION), "a forged position moved the hold"
+    assert not r.daemon.events("vehicle_control_lost"), "a forged HEARTBEAT changed the mode"
+    assert not r.daemon.events("vehicle_mode")
+    if key is not None:
+        # the vehicle checked every one of our signatures (its codec has the key)
+        c = r.vehicle.codec.counters
+        assert c.bad_signature == 0 and c.messages_in > 100
+    time.sleep(1.2)
+    latency = r.daemon.events("latency")[-1]
+    assert latency["mavlink_foreign_datagrams"] > 1000
+    r.check(gap_limit_s)
+
+
+# The forger: another local process, another port; one garbage byte per ms, forged
+# HEARTBEATs (POSCTL), forged LOCAL_POSITION_NED (50 m away), wrongly signed ones.
+_FORGER = r"""
+import socket, sys, time
+from doa_daemon.px4.link import MavlinkCodec, mavlink
+from doa_daemon.px4.signing import SigningClock
+port = int(sys.argv[1])
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+plain = MavlinkCodec(1, 1)
+wrong = MavlinkCodec(1, 1, secret=bytes(32), clock=SigningClock(None))
+hb = mavlink.MAVLink_heartbeat_message(2, 12, 129, 3 << 16, 4, 3)
+pos = mavlink.MAVLink_local_position_ned_message(0, 50.0, 0, -1.5, 0, 0, 0)
+end = time.monotonic() + 2.0
+while time.monotonic() < end:
+    for data in (b"\x01", plain.encode(hb), plain.encode(pos), wrong.encode(hb),
+                 wrong.encode(pos)):
+        s.sendto(data, ("127.0.0.1", port))
+    time.sleep(0.001)
+"""
+
+
+# -- the machine ------------------------------------------------------------------------
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_a_cpu_hog_on_the_daemon_s_core(rig, gap_limit_s) -> None:
+    r = rig()
+    hog = subprocess.Popen(["taskset", "-c", str(r.daemon_core), sys.executable, "-c",
+                            "import time\nend = time.monotonic() + 4\n"
+                            "while time.monotonic() < end: pass"])
+    try:
+        t0 = time.time_ns()
+        r.radar.play(_throws(2)).result()
+        assert r.setpoints(ACCEL, t0), "no evasion with a busy core"
+    finally:
+        hog.wait(10)
+    r.check(gap_limit_s)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["TERM", "INT", "HUP"])
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_every_signal_mid_manoeuvre_leaves_a_hold_last(rig, gap_limit_s, sig) -> None:
+    """Issue 10 item 2: SIGHUP killed the daemon mid-manoeuvre, leaving a 15 m/s^2
+    acceleration as PX4's last setpoint."""
+    r = rig()
+    playback = _evading(r, _throws(1))
+    code = r.stop(sig)
+    playback.result()
+    stopped = r.check(gap_limit_s, code)
+    assert stopped["reason"] == sig.name
+
+
+@contextlib.contextmanager
+def _full_filesystem(path, size_kib: int = 192):
+    """A tiny tmpfs at ``path`` (root), else None: the caller falls back to a file
+    size limit (RLIMIT_FSIZE gives EFBIG the way a full disk gives ENOSPC)."""
+    path.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k", "tmpfs",
+                              str(path)], capture_output=True).returncode == 0
+    try:
+        yield mounted
+    finally:
+        if mounted:
+            subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_a_full_recording_disk_never_stops_the_stream(rig, tmp_path, gap_limit_s) -> None:
+    """Issue 10 item 1: 0 setpoints for 18 s once the recording disk was full, then
+    exit 1 with an ENOSPC traceback."""
+    with _full_filesystem(tmp_path / "rec") as mounted:
+        prefix = () if mounted else ("prlimit", f"--fsize={192 * 1024}")
+        r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}}, prefix=prefix)
+        t0 = time.time_ns()
+        r.radar.play(_throws(3)).result()     # ~0.5 MB of records: the disk fills
+        (failed,) = r.daemon.events("recording_failed")
+        assert ("No space left" if mounted else "File too large") in failed["reason"]
+        assert r.setpoints(ACCEL, t0), "no evasion with the disk full"
+        stopped = r.check(gap_limit_s)
+    assert stopped["frames"] == 600
+
+
+def test_a_read_only_record_dir_at_start_is_a_log_line_not_a_traceback(rig, tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    r = rig(overrides={"daemon": {"record_dir": str(blocker / "rec")}})
+    (e,) = r.daemon.events("recording_unavailable")
+    assert e["recording"] == "disabled"
+    r.radar.play(_throws(1)).result()
+    r.check(0.5)
