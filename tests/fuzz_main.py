@@ -46,9 +46,9 @@ def main(argv: list[str]) -> int:
     import atheris
 
     interpreted = os.environ.get("NUMBA_DISABLE_JIT") == "1"
-    if not interpreted:
+    if target == "radar_tlv" and not interpreted:
         # Numba compiles a kernel from its bytecode: instrumented bytecode does not
-        # compile, so the Numba modules are imported uninstrumented first.
+        # compile, so the parser (and what it imports) is imported uninstrumented.
         import doa_daemon.radar_tlv  # noqa: F401
     with atheris.instrument_imports(include=["doa_daemon", "tomllib", "fuzz_targets"]):
         import fuzz_targets

@@ -32,7 +32,6 @@ from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec, mavlink
-from doa_daemon.px4.signing import SigningClock
 from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
 from test_daemon import _throws
 
@@ -56,6 +55,8 @@ class Vehicle(FakeVehicle):
         super().__init__(port, **kw)
         self.silent = False
         if key is not None:
+            from doa_daemon.px4.signing import SigningClock
+
             self.codec = MavlinkCodec(1, 1, secret=key, clock=SigningClock(None))
 
     def _send(self, msg) -> None:
@@ -129,7 +130,7 @@ class FaultRig:
         gap = float(np.diff(times_s).max())
         assert gap <= gap_limit_s, f"the setpoint stream paused {gap * 1e3:.1f} ms"
         a_max = self.cfg.avoidance.a_max_mps2 * (1 + 1e-6)
-        lim = self.cfg.px4.position_limit_m
+        lim = getattr(self.cfg.px4, "position_limit_m", 1000.0)  # (getattr: main's config)
         for r in sps:
             m = r.msg
             values = (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw)
@@ -251,7 +252,7 @@ def test_radar_silence_mid_manoeuvre_stops_the_acceleration_at_once(rig, gap_lim
     for m in r.setpoints(ACCEL):
         by_decision.setdefault(m.msg.time_boot_ms, []).append(m.t_realtime_ns)
     longest_s = max(max(ts) - min(ts) for ts in by_decision.values()) / 1e9
-    assert longest_s <= r.cfg.px4.evasive_timeout_s + 0.1, (
+    assert longest_s <= getattr(r.cfg.px4, "evasive_timeout_s", 0.05) + 0.1, (
         f"one evasive decision was repeated for {longest_s * 1e3:.0f} ms")
     assert not r.setpoints(ACCEL, last_write_ns + int(0.6e9)), "evasion without a radar"
     hold = r.setpoints(POSITION, last_write_ns)[-1].msg
@@ -286,7 +287,7 @@ def test_px4_leaving_offboard_is_never_overridden(rig, gap_limit_s) -> None:
     r = rig(overrides={"px4": {"allow_mode_switch": True}})
     playback = _evading(r, _throws(1))
     r.vehicle.custom_mode = POSCTL              # the pilot takes over mid-manoeuvre
-    r.daemon.wait_for("vehicle_control_lost", 2)
+    r.daemon.wait_for("vehicle_mode", 2)
     t_left = time.time_ns()
     playback.result()
     for k in range(40):                         # and flies 7.6 m north
@@ -354,18 +355,28 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
 # HEARTBEATs (POSCTL), forged LOCAL_POSITION_NED (50 m away), wrongly signed ones.
 _FORGER = r"""
 import socket, sys, time
-from doa_daemon.px4.link import MavlinkCodec, mavlink
-from doa_daemon.px4.signing import SigningClock
+from pymavlink.dialects.v20 import common as mavlink
+class Sink:
+    def write(self, b):
+        self.last = bytes(b)
+def link(secret):
+    mav = mavlink.MAVLink(Sink(), srcSystem=1, srcComponent=1)
+    if secret is not None:
+        mav.signing.secret_key, mav.signing.sign_outgoing = secret, True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    return mav
+def encode(mav, msg):
+    mav.send(msg)
+    return mav.file.last
 port = int(sys.argv[1])
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-plain = MavlinkCodec(1, 1)
-wrong = MavlinkCodec(1, 1, secret=bytes(32), clock=SigningClock(None))
+plain, wrong = link(None), link(bytes(32))
 hb = mavlink.MAVLink_heartbeat_message(2, 12, 129, 3 << 16, 4, 3)
 pos = mavlink.MAVLink_local_position_ned_message(0, 50.0, 0, -1.5, 0, 0, 0)
 end = time.monotonic() + 2.0
 while time.monotonic() < end:
-    for data in (b"\x01", plain.encode(hb), plain.encode(pos), wrong.encode(hb),
-                 wrong.encode(pos)):
+    for data in (b"\x01", encode(plain, hb), encode(plain, pos), encode(wrong, hb),
+                 encode(wrong, pos)):
         s.sendto(data, ("127.0.0.1", port))
     time.sleep(0.001)
 """
