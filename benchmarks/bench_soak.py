@@ -15,7 +15,7 @@ sees. Measured:
   first tenth of the run (allocator warm-up) to the end, and its slope per hour of
   frames;
 - the setpoint stream at the vehicle (kernel receive times): the longest gap, the
-  gaps over 20 ms and over 100 ms, the share of periods within 0.5 ms of 5 ms;
+  gaps over 20 ms and over 100 ms;
 - frames written vs frames the daemon processed, triggers, internal errors.
 
 There is no peer to compare against here: the figures are absolute, on this machine.
@@ -69,7 +69,6 @@ class _Gaps:
         self.max_ns = 0
         self.over_20ms = 0
         self.over_100ms = 0
-        self.within_0p5ms = 0
 
     def add(self, times_ns: list[int]) -> None:
         for t in times_ns:
@@ -78,7 +77,6 @@ class _Gaps:
                 self.max_ns = max(self.max_ns, gap)
                 self.over_20ms += gap > 20_000_000
                 self.over_100ms += gap > 100_000_000
-                self.within_0p5ms += abs(gap - 5_000_000) <= 500_000
                 self.count += 1
             self.last_ns = t
 
@@ -139,6 +137,7 @@ def soak(minutes: float, speedup: float) -> dict:
             radar.unplug()
             os.sched_setaffinity(0, affinity)
     stopped = daemon.events("stopped")
+    latency = daemon.events("latency")
     errors = daemon.events("internal_error")
     t = np.array([s for s, _ in rss])
     kib = np.array([k for _, k in rss], dtype=float)
@@ -157,7 +156,9 @@ def soak(minutes: float, speedup: float) -> dict:
             slope_kib_per_s * wall_s / hours_of_frames / 1024, 2),
         "setpoints": gaps.count + 1, "gap_max_ms": round(gaps.max_ns / 1e6, 2),
         "gaps_over_20ms": gaps.over_20ms, "gaps_over_100ms": gaps.over_100ms,
-        "periods_within_0p5ms": round(gaps.within_0p5ms / max(gaps.count, 1), 4),
+        "pty_bytes_dropped": radar.bytes_dropped,
+        "parser_dropped": latency[-1].get("parser_dropped") if latency else None,
+        "tick_overruns": latency[-1].get("tick_overruns") if latency else None,
         "rss_samples_mib": [[round(s, 1), round(k / 1024, 1)] for s, k in rss],
     }
 
@@ -175,16 +176,19 @@ def main(argv: list[str]) -> None:
     r = soak(minutes, args.speedup)
     table = ["| frames written | processed | wall (s) | RSS start → end (MiB) | growth (MiB) | "
              "slope (MiB / h of frames) | setpoints | longest gap (ms) | gaps > 20 ms | "
-             "> 100 ms | periods within 0.5 ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|",
+             "> 100 ms |",
+             "|---|---|---|---|---|---|---|---|---|---|",
              f"| {r['frames_written']:,} | {r['frames_processed']:,} | {r['wall_s']} | "
              f"{r['rss_start_mib']} → {r['rss_end_mib']} | {r['rss_growth_mib']} | "
              f"{r['rss_slope_mib_per_hour_of_frames']} | {r['setpoints']:,} | {r['gap_max_ms']} | "
-             f"{r['gaps_over_20ms']} | {r['gaps_over_100ms']} | "
-             f"{100 * r['periods_within_0p5ms']:.1f} % |",
+             f"{r['gaps_over_20ms']} | {r['gaps_over_100ms']} |",
              "", f"{r['minutes_of_frames']:g} minutes of 100 Hz frames at {r['speedup']:g}x; "
              f"{r['triggers']} triggers; {r['internal_errors']} internal errors; exit "
-             f"{r['exit_code']}. RSS from the end of the first tenth of the run."]
+             f"{r['exit_code']}. RSS from the end of the first tenth of the run. Frames not "
+             f"processed: {r['pty_bytes_dropped']:,} bytes the pty could not take (the "
+             f"daemon was not reading: a UART overrun), parser drops "
+             f"{r['parser_dropped']}. Setpoints include the evasive ones sent at once "
+             "per frame besides the 200 Hz stream."]
     write_result("bench_soak", r, "\n".join(table))
 
 

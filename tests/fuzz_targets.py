@@ -10,7 +10,8 @@ than the one the parser is documented to raise, or an oracle that fails.
 - ``mavlink``: :class:`~doa_daemon.px4.link.MavlinkCodec` on a stream and per
   datagram, with and without a signing key. Oracle: chunking invariance on a
   stream; an intact (signed, where there is a key) HEARTBEAT appended to any bytes
-  is always decoded (resynchronisation never loses a valid frame).
+  is always decoded (resynchronisation never loses a valid frame), unless a
+  CRC-valid frame of the input claimed its bytes.
 - ``recording``: :func:`~doa_daemon.recording.read_recording` to the end. Only
   :class:`~doa_daemon.errors.InputError` may escape.
 - ``config``: :func:`~doa_daemon.config.load_config`. Only ConfigError may escape;
@@ -130,13 +131,23 @@ def mavlink(data: bytes) -> None:
     assert _key(parts) == _key(whole), "the messages depend on how the bytes were chunked"
     marker = _marker(signed)
     codec = _codec(signed)
-    got = codec.decode(body + marker, datagram=True)
+    data = body + marker
+    got = codec.decode(data, datagram=True)
     if any(m.get_type() == "HEARTBEAT" and m.custom_mode == 0xC0FFEE for m in got):
         return
-    # The one legitimate loss: the input already carried a correctly signed frame of
-    # the marker's stream with the largest timestamp, so the marker is a replay. (In
-    # process, libFuzzer sees the comparisons and can learn a signature; an attacker
-    # on the link cannot.)
+    # Two legitimate losses. A CRC-valid frame in the input claimed the marker's
+    # bytes (libFuzzer sees the CRC comparison and solves it; anyone can compute a
+    # CRC, so within one datagram a valid frame may hide what follows it; frames
+    # never span datagrams). Or the input carried a correctly signed frame of the
+    # marker's stream with the largest timestamp, so the marker is a replay (in
+    # process, libFuzzer can learn a signature from the comparison; on the link no
+    # one can).
+    for m in got:
+        frame = bytes(m.get_msgbuf())
+        head = frame[:10 + frame[1]] if frame[0] == 0xFD else frame[:6 + frame[1]]
+        start = data.find(head)
+        if 0 <= start < len(body) < start + len(frame):
+            return
     key = (1, _MARKER_COMPONENT, _MARKER_COMPONENT)
     assert signed and codec.checker.streams.get(key) == _MAX_TIMESTAMP, \
         "an intact frame after the input was lost"

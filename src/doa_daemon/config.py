@@ -409,7 +409,7 @@ class Px4Config:
     signing_state_dir: str = param("/var/lib/doa-daemon", "where the signing timestamp is "
                                    "kept across restarts (the unit's StateDirectory)")
     signing_link_id: int = param(0, "our MAVLink signing link id", ge=0, le=255)
-    peer_address: str = param("", "udpin only: accept the vehicle only from HOST:PORT "
+    peer_address: str = param("", "udpin only: accept the vehicle only from IP:PORT "
                               "(empty: the first source that sends a valid, and with "
                               "signing authenticated, message of the target system)")
 
@@ -432,7 +432,7 @@ class Px4Config:
         if self.peer_address:
             host, sep, port = self.peer_address.rpartition(":")
             if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
-                yield "peer_address", f"{self.peer_address!r} is not HOST:PORT"
+                yield "peer_address", f"{self.peer_address!r} is not IP:PORT"
 
 
 @dataclass(frozen=True)
