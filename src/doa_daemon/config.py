@@ -376,7 +376,10 @@ class Px4Config:
                                        "came for this long (PX4 sends 1 Hz)", unit="s", gt=0)
     ego_timeout_s: float = param(0.2, "ego state older than this stops evasive output",
                                  unit="s", gt=0)
-    allow_mode_switch: bool = param(False, "the daemon may request OFFBOARD itself")
+    allow_mode_switch: bool = param(False, "the daemon may request OFFBOARD itself: only while "
+                                    "the vehicle is armed, and never again once the pilot "
+                                    "or a failsafe chose another mode (until a restart or "
+                                    "SIGUSR1)")
     nominal: str = param("hold", "nominal setpoint: hold the start position, or fly waypoints",
                          choices=("hold", "waypoints"))
     waypoints_ned_m: tuple[tuple[float, ...], ...] = param(
