@@ -142,12 +142,12 @@ def mavlink(data: bytes) -> None:
     # marker's stream with the largest timestamp, so the marker is a replay (in
     # process, libFuzzer can learn a signature from the comparison; on the link no
     # one can).
-    for m in got:
-        frame = bytes(m.get_msgbuf())
-        head = frame[:10 + frame[1]] if frame[0] == 0xFD else frame[:6 + frame[1]]
-        start = data.find(head)
-        if 0 <= start < len(body) < start + len(frame):
-            return
+    buf = bytearray(data)
+    for i in range(len(body)):
+        if buf[i] in (0xFD, 0xFE):
+            verdict, _, size, _ = codec._frame_at(buf, i, len(buf))
+            if verdict == 0 and i + size > len(body):   # a CRC-valid frame claims it
+                return
     key = (1, _MARKER_COMPONENT, _MARKER_COMPONENT)
     assert signed and codec.checker.streams.get(key) == _MAX_TIMESTAMP, \
         "an intact frame after the input was lost"
