@@ -65,9 +65,10 @@ class Vehicle(FakeVehicle):
 
 
 class FaultRig:
-    def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0):
+    def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0,
+                 baud=3_125_000):
         self.tmp_path = tmp_path
-        self.radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
+        self.radar = RadarPty(str(tmp_path / "radar-data"), baud)
         self.radar.plug()
         self._affinity = os.sched_getaffinity(0)
         cores = sorted(self._affinity)
@@ -75,7 +76,7 @@ class FaultRig:
         if len(cores) >= 2 and shutil.which("taskset"):
             prefix = ("taskset", "-c", str(cores[-1]), *prefix)
             os.sched_setaffinity(0, set(cores[:-1]))
-        self.daemon = DaemonProcess(str(tmp_path), self.radar.link,
+        self.daemon = DaemonProcess(str(tmp_path), self.radar.link, baud=baud,
                                     overrides=overrides or {}, prefix=prefix)
         self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
         self.closed = False
@@ -215,6 +216,19 @@ def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
     assert not lost, f"intact frames lost: {lost[:10]}"
     assert stopped["frames"] == len(seen), (stopped["frames"], len(seen))
     assert len(seen) <= len(schedule)
+
+
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_a_radar_flood_never_starves_the_setpoint_stream(rig, gap_limit_s) -> None:
+    """Frames faster than the frame path can take them (here 12 Mbaud back to back,
+    ~2,000 frames/s, throws included): the backlog must overflow as UART overruns,
+    never as a pause of the stream (the one-hour soak at 500 frames/s paused it for
+    829 ms when one read took a 64 kB backlog)."""
+    r = rig(baud=12_000_000)
+    pool = [data for _, data in _throws(4)]
+    r.radar.play([(0.0, data) for data in pool * 2]).result()
+    time.sleep(0.3)
+    r.check(gap_limit_s)
 
 
 @pytest.mark.parametrize("gap_limit_s", TIERS)

@@ -110,9 +110,11 @@ class RadarPort:
     """The radar's data UART as a loop reader, reopened with exponential backoff."""
 
     def __init__(self, device: str, baud: int, on_bytes, log, *, backoff_min_s: float,
-                 backoff_max_s: float, clock_ns=time.monotonic_ns) -> None:
+                 backoff_max_s: float, clock_ns=time.monotonic_ns,
+                 read_size: int = 1 << 16) -> None:
         self.device = device
-        self._port = LoopSerial(device, baud, self._bytes, self._lost, clock_ns)
+        self._port = LoopSerial(device, baud, self._bytes, self._lost, clock_ns,
+                                read_size=read_size)
         self._on_bytes = on_bytes
         self._log = log
         self._backoff_min = backoff_min_s
@@ -611,9 +613,16 @@ class Daemon:
         self._check_radar_profile()
         if cfg.radar.configure_on_start:
             await self._configure_radar()
+        # One read takes at most one setpoint period of wire bytes: a backlog (the
+        # radar outpacing the frame path) is then worked off a few frames at a time
+        # with the 200 Hz tick in between, and overflows as counted UART overruns,
+        # never as a pause of the setpoint stream. In real time a read holds what
+        # arrived since the last one, as before.
+        read_size = max(1024, int(cfg.radar.data_baud / 10 / cfg.px4.setpoint_rate_hz))
         self.radar = RadarPort(cfg.radar.data_port, cfg.radar.data_baud, self._on_radar_bytes,
                                self.log, backoff_min_s=cfg.daemon.reopen_backoff_min_s,
-                               backoff_max_s=cfg.daemon.reopen_backoff_max_s)
+                               backoff_max_s=cfg.daemon.reopen_backoff_max_s,
+                               read_size=read_size)
         self.radar.start()
         await self._open_mavlink()
         self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,
