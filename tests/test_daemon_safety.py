@@ -107,6 +107,11 @@ class Harness:
         self.log = Events()
         self.d = Daemon(config_from_mapping(sections), log=self.log)
         self.d.timer = PeriodicTimer(5 * MS, lambda deadline: None)   # never started
+        # The frame path is played by evade(); the chain's coasting steps (a real
+        # chain with no tracks would end the manoeuvre at once) are left out, so the
+        # decisions stop when the test stops calling evade() (tests/test_faults.py
+        # runs the real chain through radar silence).
+        self.d.core.coast = lambda t_ns: None
         self.ep = FakeEndpoint(self.d.setpoint_guard)
         self.d.endpoint = self.ep
         self.t = 10_000 * MS
@@ -145,7 +150,7 @@ class Harness:
         core = self.d.core
         core.evasive_active = True
         core.evasive_accel[:] = accel
-        core.evasive_stamp_ns = self.t
+        core.evasive_stamp_ns = core.last_step_ns = self.t
         return self.d.evasive(core.evasive_accel, self.t)
 
     def last(self):
@@ -375,3 +380,54 @@ def test_internal_error_is_logged_with_its_traceback() -> None:
     record = json.loads(out.getvalue().splitlines()[-1])
     assert record["event"] == "internal_error"
     assert "Traceback" in record["exception"] and "ZeroDivisionError" in record["exception"]
+
+
+def test_an_internal_error_ends_the_run_in_order_with_a_hold_last() -> None:
+    import asyncio
+
+    h = Harness()
+    h.vehicle(OFFBOARD)
+    h.tick(10)
+    h.evade()
+    h.tick(1)
+    assert h.last().type_mask == messages.TYPE_MASK_ACCELERATION
+
+    async def broken_start() -> None:
+        raise RuntimeError("a defect at start")
+
+    h.d.start = broken_start
+    with pytest.raises(RuntimeError):
+        asyncio.run(h.d.run())
+    assert _is_hold_at(h.ep.sent[-1], h.pos)
+    assert h.log.named("stopped")
+
+
+def test_the_service_logs_an_internal_error_with_its_traceback_and_exits_1(
+        monkeypatch, capsys) -> None:
+    import doa_daemon.daemon as daemon_module
+
+    async def broken_run(self) -> None:
+        raise ZeroDivisionError("a defect")
+
+    monkeypatch.setattr(daemon_module.Daemon, "run", broken_run)
+    try:
+        assert daemon_module.run_service(config_from_mapping({})) == 1
+    finally:
+        structlog.reset_defaults()
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
+    (e,) = [x for x in lines if x["event"] == "internal_error"]
+    assert e["site"] == "service" and "ZeroDivisionError" in e["exception"]
+
+
+def test_mid_manoeuvre_a_frame_overdue_by_half_a_period_is_a_coast_step() -> None:
+    h = Harness()
+    coasts: list[int] = []
+    h.d.core.coast = coasts.append
+    h.vehicle(OFFBOARD)
+    h.tick(10)
+    assert not coasts                      # no manoeuvre: waits for radar_silence_s
+    h.evade()
+    h.tick(2)                              # 10 ms: one frame period
+    assert not coasts
+    h.tick(2)                              # 20 ms > 1.5 periods
+    assert coasts == [h.t - 5 * MS]
