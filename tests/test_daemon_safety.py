@@ -422,12 +422,18 @@ def test_the_service_logs_an_internal_error_with_its_traceback_and_exits_1(
 def test_mid_manoeuvre_a_frame_overdue_by_half_a_period_is_a_coast_step() -> None:
     h = Harness()
     coasts: list[int] = []
-    h.d.core.coast = coasts.append
+
+    def coast(t_ns: int) -> None:
+        coasts.append(t_ns)
+        h.d.core.last_step_ns = t_ns
+
+    h.d.core.coast = coast
     h.vehicle(OFFBOARD)
     h.tick(10)
     assert not coasts                      # no manoeuvre: waits for radar_silence_s
     h.evade()
     h.tick(2)                              # 10 ms: one frame period
     assert not coasts
+    stamp = h.d.core.evasive_stamp_ns
     h.tick(2)                              # 20 ms > 1.5 periods
-    assert coasts == [h.t - 5 * MS]
+    assert coasts == [stamp + 15 * MS]
