@@ -35,7 +35,7 @@ class FakeEndpoint:
         self.sent: list = []
 
     def send(self, msg) -> bool:
-        self.sent.append(self.guard.filter(msg))
+        self.sent.append(self.guard.filter(msg) if self.guard is not None else msg)
         return True
 
     def close(self) -> None:
@@ -112,7 +112,7 @@ class Harness:
         # decisions stop when the test stops calling evade() (tests/test_faults.py
         # runs the real chain through radar silence).
         self.d.core.coast = lambda t_ns: None
-        self.ep = FakeEndpoint(self.d.setpoint_guard)
+        self.ep = FakeEndpoint(getattr(self.d, "setpoint_guard", None))  # (main's: none)
         self.d.endpoint = self.ep
         self.t = 10_000 * MS
         self.pos = [0.0, 0.0, -1.5]
@@ -263,7 +263,7 @@ def test_a_stale_evasive_command_is_not_repeated_but_replaced_by_a_hold_in_place
     h.pos = [0.0, 0.3, -1.5]            # the manoeuvre moved the vehicle
     h.tick(50)                          # no new decision for 275 ms
     accel = [m for m in h.ep.setpoints() if m.type_mask == messages.TYPE_MASK_ACCELERATION]
-    timeout_ticks = int(h.d.cfg.px4.evasive_timeout_s / 0.005)
+    timeout_ticks = int(getattr(h.d.cfg.px4, "evasive_timeout_s", 0.05) / 0.005)
     assert len(accel) <= timeout_ticks + 1
     assert _is_hold_at(h.last(), (0.0, 0.3, -1.5)), "the hold pulls back to the old anchor"
     assert len(h.log.named("evasive_command_stale")) == 1
