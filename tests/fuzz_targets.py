@@ -34,8 +34,9 @@ import numpy as np
 __all__ = ["SEEDS", "TARGETS"]
 
 # a tmpfs where there is one: truncating a file on this disk costs ms per input
+# (one directory, reused: a fuzzing process ends in libFuzzer's exit(), past atexit)
 _TMP = (Path("/dev/shm") if os.path.isdir("/dev/shm") else Path(tempfile.gettempdir())) \
-    / f"doa-fuzz-{os.getpid()}"
+    / f"doa-fuzz-{os.getuid()}"
 
 
 def _scratch(name: str) -> Path:
