@@ -4,7 +4,8 @@
     make fuzz                      # every target, 10^6 inputs each (FUZZ_RUNS)
 
 TARGET is radar_tlv, mavlink, recording or config (tests/fuzz_targets.py). The
-corpus starts from the seeds (real captures among them) in a temporary directory;
+corpus starts from the seeds (real captures among them) in
+``$TMPDIR/doa-fuzz-corpus-TARGET``, kept between runs so that a run resumes;
 a crash prints its traceback, writes the input to ``crash-*`` in the artifact
 directory (``-artifact_prefix``) and exits non-zero; reproduce it with
 ``python tests/fuzz_main.py TARGET FILE``.
@@ -63,7 +64,8 @@ def main(argv: list[str]) -> int:
             fn(Path(f).read_bytes())
         print(f"{len(files)} input(s) ran without a defect")
         return 0
-    corpus = Path(tempfile.mkdtemp(prefix=f"doa-fuzz-{target}-"))
+    corpus = Path(tempfile.gettempdir()) / f"doa-fuzz-corpus-{target}"   # kept: runs resume
+    corpus.mkdir(exist_ok=True)
     for i, seed in enumerate(fuzz_targets.SEEDS[target]()):
         (corpus / f"seed-{i:03d}").write_bytes(seed)
     flags = [a for a in args if a.startswith("-")]
