@@ -464,3 +464,29 @@ def test_a_read_only_record_dir_at_start_is_a_log_line_not_a_traceback(rig, tmp_
     assert e["recording"] == "disabled"
     r.radar.play(_throws(1)).result()
     r.check(0.5)
+
+
+def test_a_recording_of_a_faulty_flight_replays_bit_for_bit(rig, tmp_path) -> None:
+    """The new decisions (re-anchoring when the pilot hands back, coast steps for
+    overdue frames mid-manoeuvre) are inputs of the recording: replay reproduces
+    every command of a run with both."""
+    import io
+
+    from doa_daemon.replay import replay
+
+    r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}})
+    playback = _evading(r, _throws(1)[:70])     # frames stop in mid-manoeuvre
+    playback.result()
+    time.sleep(0.4)
+    r.vehicle.custom_mode = POSCTL
+    r.daemon.wait_for("vehicle_control_lost", 2)
+    r.vehicle.pos[1] = 2.0
+    time.sleep(0.3)
+    r.vehicle.custom_mode = OFFBOARD
+    r.daemon.wait_for("vehicle_control_gained", 2, count=2)
+    r.radar.play(_throws(1)).result()
+    r.check(0.5)
+    (path,) = (tmp_path / "rec").iterdir()
+    result = replay(r.cfg, path, quiet=True, out=io.StringIO())
+    assert result.compared > 200 and result.coasts > 0
+    assert result.mismatches == 0, f"first mismatch at decision {result.first_mismatch}"

@@ -96,8 +96,12 @@ class Core:
             self.recorder.anchor(t_ns)
 
     def ego_updated(self, t_ns: int) -> None:
-        """The ego state changed (PX4 sample); record it in arrival order."""
-        if self.recorder is not None:
+        """The ego state changed (PX4 sample); record it in arrival order.
+
+        Only once it is known (position and attitude): a replayed ego record is a
+        complete state, so recording a position before the first attitude made
+        replay process steps the service had skipped (``steps_without_ego``)."""
+        if self.recorder is not None and self.ego.known:
             self.recorder.ego(t_ns, self.ego.pos_ned_m, self.ego.vel_ned_mps,
                               self.ego.q_ned_from_body)
 
