@@ -292,13 +292,16 @@ def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
 class _Sink:
     """The service's command sink, wired to the PX4 stand-in."""
 
-    def __init__(self, autopilot: Autopilot, core_ref: list) -> None:
+    def __init__(self, autopilot: Autopilot, core_ref: list, evade: bool = True) -> None:
         self.autopilot = autopilot
         self.core_ref = core_ref
+        self.evade = evade
         self.first_command_s = math.nan
         self.t_s = 0.0
 
     def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
+        if not self.evade:
+            return False
         self.autopilot.acceleration_setpoint(accel_ned_mps2)
         if math.isnan(self.first_command_s):
             self.first_command_s = self.t_s
@@ -314,7 +317,7 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
               index: int, ball: Ball = BALLS["tennis"],
               settings: SimSettings | None = None,
               dead_time_range_s: tuple[float, float] | None = None,
-              record_path: str | Path | None = None) -> ThrowOutcome:
+              record_path: str | Path | None = None, evade: bool = True) -> ThrowOutcome:
     """Fly one throw of ``scenario`` against ``params`` (module docstring).
 
     ``dead_time_range_s``: draw the vehicle's dead time per throw from this range
@@ -322,7 +325,8 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
     ``record_path``: write the run as the service records a flight (a msgpack
     recording, ``doa-daemon --replay`` / ``evaluate`` / ``identify`` read it) and its
     ground truth beside it (``<path>.truth.csv``, the vehicle and every ball at
-    200 Hz, :mod:`doa_daemon.evaluation.truth`).
+    200 Hz, :mod:`doa_daemon.evaluation.truth`). ``evade`` False flies the throw
+    without evasion: the chain runs, but PX4 gets only the nominal setpoints.
     """
     if record_path is not None:
         from doa_daemon.config import to_toml
@@ -333,15 +337,15 @@ def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
         with Recorder(path, to_toml(cfg)) as recorder, \
                 TruthWriter(path.with_name(path.name + ".truth.csv")) as truth:
             return _fly_throw(cfg, scenario, params, seed, index, ball, settings,
-                              dead_time_range_s, recorder, truth)
+                              dead_time_range_s, recorder, truth, evade)
     return _fly_throw(cfg, scenario, params, seed, index, ball, settings, dead_time_range_s,
-                      None, None)
+                      None, None, evade)
 
 
 def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
                index: int, ball: Ball, settings: SimSettings | None,
-               dead_time_range_s: tuple[float, float] | None, recorder, truth
-               ) -> ThrowOutcome:
+               dead_time_range_s: tuple[float, float] | None, recorder, truth,
+               evade: bool = True) -> ThrowOutcome:
     settings = settings or SimSettings()
     rng = np.random.default_rng([seed, _stable_hash(scenario.name), index])
     if dead_time_range_s is not None:
@@ -357,7 +361,7 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     vehicle = Vehicle(params, pos0, vel0)
     autopilot = Autopilot(vehicle)
     core_ref: list = []
-    sink = _Sink(autopilot, core_ref)
+    sink = _Sink(autopilot, core_ref, evade)
     core = Core(cfg, sink=sink, recorder=recorder, live_clock=False)
     core_ref.append(core)
     radar = RadarModel(cfg.mounting, settings.radar, seed=int(rng.integers(1 << 31)))
@@ -407,14 +411,14 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
         while pending and pending[0][0] <= k:
             core.feed(pending.pop(0)[1], t_ns)
             cmd = core.chain.avoider.command
-            if cmd.triggered:
+            if cmd.triggered and evade:
                 out.triggers += 1
                 if not out.triggered:
                     out.triggered = True
                     out.d_t_m, out.d_crit_m = cmd.d_t_m, cmd.d_crit_m
                     out.trigger_lead_s = t_pass - t_s if len(throws) > 1 else (
                         throws[0].closest_approach(pos0 + vel0 * t_s)[0] - t_s)
-            if core.evasive_active:
+            if core.evasive_active and evade:
                 corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
                 corr[2] = 0.0
                 if side_ref is None and np.linalg.norm(corr) > 1.0:
@@ -434,7 +438,7 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
                     if np.linalg.norm(tr.pos[i] - th.position(t_s)) < 1.0:
                         ball_ids.add(int(tr.track_id[i]))
         if k % tick_every == 0:
-            if core.evasive_active:
+            if core.evasive_active and evade:
                 autopilot.acceleration_setpoint(core.evasive_accel)
             elif core.nominal.anchored:
                 core.nominal.setpoint_at(t_s)
@@ -458,7 +462,7 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     out.d_s_m = d_s
     out.collided = margin < 0.0
     out.frames = core.frames
-    out.model_optimistic = core.response.optimistic
+    out.model_optimistic = evade and core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
     out.ball_track_ids = len(ball_ids)
     out.detected = not math.isnan(t_detect)
@@ -561,21 +565,22 @@ def _worker_init(cfg: Config) -> None:
 
 
 def _worker_throw(args: tuple) -> ThrowOutcome:
-    scenario, params, seed, index, ball, settings, dead_range, record_path = args
+    scenario, params, seed, index, ball, settings, dead_range, record_path, evade = args
     return run_throw(_WORKER["cfg"], scenario, params, seed, index, ball, settings,
-                     dead_range, record_path)
+                     dead_range, record_path, evade)
 
 
 def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
                  throws: int, seed: int, *, slower_factor: float = 1.0,
                  ball: Ball = BALLS["tennis"], settings: SimSettings | None = None,
                  jobs: int | None = None, record_dir: str | Path | None = None,
-                 progress: Callable[[int, int], None] | None = None
+                 evade: bool = True, progress: Callable[[int, int], None] | None = None
                  ) -> tuple[list[CampaignRow], list[ThrowOutcome]]:
     """Every scenario ``throws`` times against the named vehicle model (``slower_factor``
     times slower); rows in scenario order and every outcome. ``record_dir``: write
     every throw as a recording with its truth (:func:`run_throw`), named
-    ``<vehicle>-<scenario>-<index>.rec``."""
+    ``<vehicle>-<scenario>-<index>.rec``. ``evade`` False: the same throws without
+    evasion (what the vehicle would suffer)."""
     settings = settings or SimSettings()
     params = slower(VEHICLE_MODELS[vehicle], slower_factor)
     dead_range = (tuple(x * slower_factor for x in IDEAL_DEAD_TIME_S)
@@ -583,7 +588,7 @@ def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
     def record_path(sc: Scenario, i: int) -> Path | None:
         return None if record_dir is None else Path(record_dir) / f"{vehicle}-{sc.name}-{i:03d}.rec"
 
-    tasks = [(sc, params, seed, i, ball, settings, dead_range, record_path(sc, i))
+    tasks = [(sc, params, seed, i, ball, settings, dead_range, record_path(sc, i), evade)
              for sc in scenarios for i in range(throws)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     outcomes: list[ThrowOutcome] = []
@@ -660,6 +665,9 @@ def add_parser(sub) -> object:
     p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
+    p.add_argument("--no-evasion", action="store_true",
+                   help="fly the same throws without evasion (the chain runs, PX4 gets "
+                        "only the nominal setpoints): what the vehicle would suffer")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="write every throw as a recording (doa-daemon --replay, evaluate, "
                         "identify read it) with its ground truth (<name>.rec.truth.csv)")
@@ -707,7 +715,7 @@ def _cmd_sim(args) -> int:
         rows, outcomes = run_campaign(cfg, scenarios, vehicle, args.throws, args.seed,
                                       slower_factor=args.slower, ball=BALLS[args.ball],
                                       jobs=args.jobs, record_dir=args.record,
-                                      progress=progress)
+                                      evade=not args.no_evasion, progress=progress)
         all_rows += rows
         all_outcomes += [(vehicle, o) for o in outcomes]
     if args.json:

@@ -1,0 +1,118 @@
+"""Closed loop with the real chain: the campaign's pieces, and avoidance judged on it.
+
+The default suite runs a bounded version of the acceptance (20 throws on the rows
+that decide it); ``make campaign`` runs the issue's acceptance at 100 throws a row
+(``-m campaign``), the figures of the README's table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from doa_daemon.cli import main
+from doa_daemon.config import Config
+from doa_daemon.evaluation.truth import read_truth
+from doa_daemon.sim.campaign import (
+    BALLS,
+    SCENARIOS,
+    VEHICLE_MODELS,
+    Scenario,
+    SimSettings,
+    _make_throws,
+    run_campaign,
+    run_throw,
+    slower,
+)
+from doa_daemon.sim.vehicle import PX4_SITL
+
+CFG = Config()
+
+
+# -------------------------------------------------------------------- the pieces
+def test_slower_scales_every_lag_up_and_every_limit_down() -> None:
+    p = slower(PX4_SITL, 1.3)
+    assert p.dead_time_s == pytest.approx(1.3 * PX4_SITL.dead_time_s)
+    assert p.tilt_time_constant_s == pytest.approx(1.3 * PX4_SITL.tilt_time_constant_s)
+    assert p.tilt_rate_max_rps == pytest.approx(PX4_SITL.tilt_rate_max_rps / 1.3)
+    assert p.a_max_mps2 == pytest.approx(PX4_SITL.a_max_mps2 / 1.3)
+    with pytest.raises(ValueError):
+        slower(PX4_SITL, 0.9)
+
+
+@pytest.mark.parametrize("name", ["head-on-5", "side-45", "pass-by-2", "pass-by-3",
+                                  "two-balls", "forward-1"])
+def test_throws_go_where_their_scenario_says(name) -> None:
+    sc = SCENARIOS[name]
+    settings = SimSettings()
+    pos0 = np.asarray(settings.hover_ned_m)
+    vel0 = np.array([sc.forward_mps, 0.0, 0.0])
+    for i in range(20):
+        rng = np.random.default_rng([7, i])
+        throws = _make_throws(sc, rng, settings, pos0, vel0)
+        assert len(throws) == sc.balls
+        for th in throws:
+            # the miss against the vehicle flying its nominal path (constant velocity)
+            t = np.linspace(th.t0_s, th.t0_s + 3.0, 3001)
+            ball = th.start_ned_m + np.outer(t - th.t0_s, th.velocity_ned_mps)
+            miss = np.min(np.linalg.norm(ball - (pos0 + np.outer(t, vel0)), axis=1))
+            if sc.threat:
+                assert miss <= sc.aim_error_m + 1e-3
+            else:
+                assert miss == pytest.approx(sc.miss_m, abs=1e-3)   # a 1 ms grid
+            start_range = np.linalg.norm(th.start_ned_m - (pos0 + vel0 * th.t0_s))
+            assert sc.start_distance_m[0] - 0.1 <= start_range <= sc.start_distance_m[1] + 1.0
+
+
+def test_a_throw_is_the_same_for_the_same_seed_and_differs_for_another() -> None:
+    a = run_throw(CFG, SCENARIOS["head-on-5"], PX4_SITL, 11, 3)
+    b = run_throw(CFG, SCENARIOS["head-on-5"], PX4_SITL, 11, 3)
+    c = run_throw(CFG, SCENARIOS["head-on-5"], PX4_SITL, 12, 3)
+    # d_crit uses the measured t_end (the simulating machine's stage times): not repeatable
+    a.d_crit_m = b.d_crit_m = 0.0
+    assert dataclasses.asdict(a) == dataclasses.asdict(b)
+    assert a.d_s_m != c.d_s_m
+
+
+def test_without_evasion_every_threat_hits_and_the_oracle_saves_the_slow_ones() -> None:
+    """The loop is judged against something: the same throws flown without evasion
+    (the vehicle holds its position) hit; a perfect step at first detection (the
+    oracle) saves a 3 m/s throw by far and an 8.4 m/s one barely or not."""
+    for name in ("head-on-3", "head-on-5", "side-45"):
+        for i in range(3):
+            out = run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i, evade=False)
+            assert out.collided and out.saveable and not out.triggered
+            assert run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i).d_s_m > out.d_s_m + 0.5
+    slow = run_throw(CFG, SCENARIOS["head-on-3"], PX4_SITL, 5, 0)
+    fast = run_throw(CFG, SCENARIOS["head-on-8.4"], PX4_SITL, 5, 0)
+    assert slow.oracle_d_s_m > 2.0 > fast.oracle_d_s_m
+
+
+def test_a_recorded_throw_replays_and_its_truth_reads_back(tmp_path, capsys) -> None:
+    path = tmp_path / "throw.rec"
+    out = run_throw(CFG, SCENARIOS["head-on-5"], PX4_SITL, 2026, 1, record_path=path)
+    truth = read_truth(path.with_name(path.name + ".truth.csv"))
+    assert truth.throws == [0] and len(truth.vehicle_t_s) > 100
+    assert main(["--replay", str(path), "--quiet"]) == 0      # bit for bit
+    assert "identical, bit for bit" in capsys.readouterr().out
+    assert out.frames > 50
+
+
+def test_sim_cli_prints_the_table_and_json(capsys) -> None:
+    assert main(["sim", "--throws", "2", "--scenario", "head-on-5", "--vehicle", "px4",
+                 "--jobs", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "| head-on-5 | px4 | 2 |" in text
+    assert main(["sim", "--throws", "1", "--scenario", "pass-by-3", "--vehicle", "ideal",
+                 "--jobs", "1", "--json"]) == 0
+    import json
+
+    data = json.loads(capsys.readouterr().out)
+    assert data["rows"][0]["scenario"] == "pass-by-3" and len(data["throws_detail"]) == 1
+    with pytest.raises(SystemExit) as info:
+        main(["sim", "--throws", "0"])
+    assert info.value.code == 2
+    assert "must be at least 1" in capsys.readouterr().err
