@@ -15,7 +15,6 @@ from doa_daemon.sim.vehicle import (
     PX4_SITL,
     Vehicle,
     VehicleParams,
-    effective_lag_s,
     time_to_displace_s,
 )
 
@@ -84,10 +83,8 @@ def test_the_lag_costs_evasion_time() -> None:
     di = DOUBLE_INTEGRATOR.with_dead_time(0.1)
     assert time_to_displace_s(di, 15.0, 0.8) == pytest.approx(0.1 + math.sqrt(2 * 0.8 / 15),
                                                               abs=0.002)
-    assert effective_lag_s(di, 15.0, 0.8) == pytest.approx(0.0, abs=0.002)
     # PX4 SITL: a 15 m/s^2 dodge of 0.8 m takes ~0.73 s, 0.34 s more than the ideal
     assert time_to_displace_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.73, abs=0.01)
-    assert effective_lag_s(PX4_SITL, 15.0, 0.8) == pytest.approx(0.73 - 0.06 - 0.327, abs=0.01)
 
 
 def test_invalid_parameters_are_rejected() -> None:

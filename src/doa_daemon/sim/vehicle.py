@@ -28,8 +28,9 @@ The achievable lateral acceleration, not the commanded one, sets the evasion
 time: for this vehicle a 15 m/s^2 command is a 6 m/s^2 manoeuvre.
 
 The integration kernel is Numba (nopython); a :class:`Vehicle` owns its state and
-delay line. :func:`time_to_displace_s` and :func:`effective_lag_s` summarise a
-model's evasive capability for the avoider's ``actuation_lag_s``.
+delay line. :func:`time_to_displace_s` summarises a model's evasive capability;
+:func:`doa_daemon.identify.avoidance_keys` turns a model into the avoider's
+``actuation_delay_s``, ``actuation_lag_s`` and ``lateral_accel_mps2``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,6 @@ __all__ = [
     "PX4_SITL",
     "Vehicle",
     "VehicleParams",
-    "effective_lag_s",
     "time_to_displace_s",
 ]
 
@@ -243,14 +243,3 @@ def time_to_displace_s(params: VehicleParams, accel_mps2: float, displacement_m:
         if v.pos[1] >= displacement_m:
             return t
     return math.inf
-
-
-def effective_lag_s(params: VehicleParams, accel_mps2: float, displacement_m: float) -> float:
-    """Time lost to the lag: time_to_displace - dead time - sqrt(2 D / a)  [s].
-
-    The avoider's ``actuation_lag_s`` for this vehicle at the displacement that
-    matters (R_sum): with it, the trigger's t_need = t_act + sqrt(2 D / a_max)
-    matches the vehicle's response.
-    """
-    t = time_to_displace_s(params, accel_mps2, displacement_m)
-    return t - params.dead_time_s - math.sqrt(2.0 * displacement_m / accel_mps2)
