@@ -141,7 +141,7 @@ _TRIGGER_COUNTER_NAMES = ("nonfinite_tracks", "obstacles_considered", "obstacles
                           "obstacles_firing")
 _BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_max_reached",
                           "threats_reidentified", "steps_predicting_a_threat",
-                          "duplicate_tracks_of_a_threat", "sides_revised")
+                          "duplicate_tracks_of_a_threat", "threat_rows_passing_behind")
 
 
 class Avoider:

@@ -84,12 +84,15 @@ manoeuvre in progress. (Revisiting the side on newer estimates was tried: a
 reversal lets the old commands still in the actuation pipe act first, the new
 side then looks worse and a reversal back follows, an oscillation through the
 vehicle's own delay; in the reference-EKF campaign it turned 0 of 500 unsafe
-throws into 11.) One exception: a threat whose DR-CVaR loss has become
-non-positive, i.e. that passes safely at the current relative motion, and whose
-miss lies on the other side of its normal, turns its row to that side. That is
-a 2 m pass-by first seen on the wrong side: its row no longer asks to cross the
-ball's path to clear it, and the no-return row then brakes the motion towards
-it. In lateral-only mode (the letter's space constraint) the correction is
+throws into 11.) One exception: a threat whose miss lies beyond R_sum on the
+far side of its normal, by more than the miss's standard deviation along it,
+gets no row for as long as that holds. That is a 2 m pass-by first seen on the
+wrong side: its row would have the vehicle race the ball across its own path to
+clear it. Without the row the nominal hold takes the vehicle back, away from
+where the ball will pass (turning the row round instead made two threats'
+rows contradict each other). A ball aimed at the vehicle never meets the
+condition (its miss is within R_sum), a noisy one only at one standard deviation
+beyond R_sum. In lateral-only mode (the letter's space constraint) the correction is
 horizontal, n is the horizontal perpendicular of the approach and the vertical
 keeps the nominal altitude hold. In full 3-D mode n is the miss direction,
 latched to its side.
@@ -210,7 +213,7 @@ BK_HOLD_MAX = 3
 BK_REIDENTIFIED = 4   # a lost threat taken up again by another track
 BK_PREDICTED = 5      # calls with a threat predicted without a track
 BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
-BK_SIDE_REVISED = 7   # a threat's row turned to the side it is found to pass on
+BK_PASSING_BEHIND = 7  # threat rows left out: it passes beyond R_sum behind the escape
 N_BCOUNTERS = 8
 
 _TINY = 1e-12
@@ -463,6 +466,19 @@ def _near_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
 
 
 @numba.njit(cache=True)
+def _passes_behind(row: np.ndarray, mc: np.ndarray, n: np.ndarray, r_sum: float) -> bool:
+    """The miss lies beyond R_sum on the far side of n, by more than its std along n:
+    escaping along n would cross the obstacle's path (module docstring, "Which side")."""
+    c = 0.0
+    s2 = 0.0
+    for a in range(3):
+        c += n[a] * row[C_MISS + a]
+        for b in range(3):
+            s2 += n[a] * mc[a, b] * n[b]
+    return c < -(r_sum + math.sqrt(s2 if s2 > 0.0 else 0.0))
+
+
+@numba.njit(cache=True)
 def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.ndarray,
              v_evasive: np.ndarray, kappa_c: float, q: np.ndarray, passed: bool,
              g: np.ndarray, h: np.ndarray, row_dir: np.ndarray, m: int) -> float:
@@ -693,15 +709,14 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         row = mem_obs[k]
         passed = not (row[C_TCA] > 0.0) or t_s >= mem[k, M_T_PASS]
         latched = mem[k, M_N:M_N + 3]
-        if not (row[C_LOSS] > 0.0) and (latched[0] * row[C_MISS] + latched[1] * row[C_MISS + 1]
-                                         + latched[2] * row[C_MISS + 2]) < 0.0:
-            # harmless now on the other side of our escape: its row turns to that side
-            counters[BK_SIDE_REVISED] += 1
-            for j in range(3):
-                latched[j] = -latched[j]
         _obstacle_normal(row, d, v_evasive, escape, latched, work3)
         for j in range(3):
             latched[j] = work3[j]
+        if _passes_behind(row, mem_mc[k], work3, q[Q_R_SUM]):
+            # it passes beyond R_sum on the far side of our escape: chasing it across
+            # its path is the one thing not to do; no row this frame
+            counters[BK_PASSING_BEHIND] += 1
+            continue
         widen = _row_for(row, mem_mc[k], work3, d, a_nom, v_evasive, kappa_c, q, passed, g,
                          h, row_dir, m)
         row_slot[m] = n_slots + k
