@@ -234,10 +234,17 @@ class _TrackerState(structref.StructRefProxy):
     """The tracker's arrays, in :data:`_STATE_FIELDS` order (shared with the owner)."""
 
     def __new__(cls, *arrays):
-        return structref.StructRefProxy.__new__(cls, *arrays)
+        # Numba's own proxy constructor is an uncached njit: 1.5-2.5 s of compiling
+        # at every start. This one is cached like every other kernel.
+        return _new_tracker_state(*arrays)
 
 
 structref.define_proxy(_TrackerState, _TrackerStateType, list(_STATE_FIELDS))
+
+
+@numba.njit(cache=True)
+def _new_tracker_state(*arrays):
+    return _TrackerState(*arrays)
 
 
 @numba.njit(cache=True)
