@@ -26,12 +26,14 @@ def test_key_changes_with_any_source(tmp_path, monkeypatch) -> None:
     assert len({k1, k2, k3}) == 3 and k4 == k3 and all(len(k) == 16 for k in (k1, k2, k3))
 
 
-def test_every_module_that_uses_numba_is_in_the_key() -> None:
+def test_every_module_that_defines_kernels_is_in_the_key() -> None:
+    """A module that compiles code (njit, jit, structref) must key the cache; one that
+    only listens to Numba's events (compile.py) need not."""
     package = Path(_numba_cache.__file__).resolve().parent
     covered = set(_numba_cache.kernel_sources())
     users = {p for p in package.rglob("*.py")
-             if p.name != "__init__.py" and ("import numba" in p.read_text()
-                                             or "from numba" in p.read_text())}
+             if p.name != "__init__.py" and any(word in p.read_text() for word in
+                                                ("njit", "numba.jit", "structref"))}
     assert users and users <= covered, sorted(str(p) for p in users - covered)
 
 
@@ -58,3 +60,69 @@ def test_an_explicit_cache_dir_for_a_child_wins_over_the_inherited_base(tmp_path
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True).stdout.strip()
     assert Path(out).parent == tmp_path / "fresh"
+
+
+def test_an_unwritable_cache_dir_falls_back_to_a_keyed_temporary_one(tmp_path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(blocker / "numba"), "DOA_NUMBA_CACHE_BASE": "",
+           "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    code = ("import doa_daemon, os; from doa_daemon import _numba_cache as c; "
+            "print(os.environ['NUMBA_CACHE_DIR']); print(c.PROBLEM)")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.splitlines()
+    used, problem = Path(out[0]), out[1]
+    assert str(blocker) in problem and "a-file" not in str(used)
+    assert used.name == _numba_cache.source_key()       # still keyed by the sources
+    assert not used.exists()                            # removed at exit
+    # the command line says so, once, naming the variable
+    cli = subprocess.run([sys.executable, "-m", "doa_daemon", "--replay", str(tmp_path / "x")],
+                         env=env, capture_output=True, text=True)
+    assert cli.returncode == 2
+    assert "warning: cannot use the Numba cache" in cli.stderr and "NUMBA_CACHE_DIR" in cli.stderr
+
+
+def test_a_literal_argument_does_not_make_a_specialisation_per_value() -> None:
+    import numba
+
+    assert _numba_cache.install_call_policy()
+
+    def offset(x, k):
+        return x + k
+
+    def other_offset(x, k):
+        return x + k
+
+    ours = numba.njit(_in_package(offset))
+    theirs = numba.njit(other_offset)         # not one of ours: Numba's default
+
+    @numba.njit
+    def caller(x):
+        return ours(x, 3) + ours(x, 4) + theirs(x, 3) + theirs(x, 4)
+
+    assert caller(1.0) == 4.0 + 5.0 + 4.0 + 5.0
+    assert len(ours.signatures) == 1          # (float64, int64), once
+    assert len(theirs.signatures) == 2        # Numba's default: one per literal
+
+
+def test_a_callee_that_needs_the_literal_still_gets_it() -> None:
+    import numba
+
+    assert _numba_cache.install_call_policy()
+
+    def pick(t, k):
+        return t[k]                           # a heterogeneous tuple: k must be known
+
+    pick_j = numba.njit(_in_package(pick))
+
+    @numba.njit
+    def caller():
+        return pick_j((1, 2.5), 1)
+
+    assert caller() == 2.5
+
+
+def _in_package(func):
+    func.__module__ = "doa_daemon.tests_policy"
+    return func

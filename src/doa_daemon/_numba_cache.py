@@ -15,16 +15,33 @@ directory is ``$NUMBA_CACHE_DIR`` (the systemd unit sets
 ``/var/cache/doa-daemon/numba``) or ``$XDG_CACHE_HOME/doa-daemon/numba``
 (default ``~/.cache``). Old keyed directories are left for ``make clean`` or the
 administrator: two versions may run side by side.
+
+A base that cannot be written (a read-only ``$NUMBA_CACHE_DIR``) would make Numba
+fall back silently to its own per-file cache next to the sources, the one that
+goes stale. So the keyed directory is created and tested here; when that fails
+the run uses a keyed directory in a fresh temporary base instead (removed at
+exit) and :data:`PROBLEM` says why, for the CLI to print.
+
+:func:`install_call_policy` (run where Numba enters the package: ``pipeline``
+and ``radar_tlv``) makes a kernel that calls another with a literal constant
+(``_total_len(buf, s, 3)``) compile the callee once for the argument's type, not
+once per constant value, the default that more than doubled the parser's
+compile time.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
+#: Why the configured cache directory could not be used ("" when it could).
+PROBLEM = ""
 
 #: Globs (relative to the package) of the sources compiled kernels can depend on.
 KERNEL_SOURCES = ("pipeline/**/*.py", "sim/**/*.py", "radar_tlv.py", "config.py",
@@ -66,8 +83,73 @@ def configure() -> str:
     # from the same base rather than nesting one key inside another.
     os.environ["DOA_NUMBA_CACHE_BASE"] = base
     keyed = os.path.join(base, key)
+    global PROBLEM
+    PROBLEM = _unwritable(keyed)
+    if PROBLEM:
+        PROBLEM = f"{base}: {PROBLEM}"
+        base = tempfile.mkdtemp(prefix="doa-numba-")
+        atexit.register(shutil.rmtree, base, True)
+        os.environ["DOA_NUMBA_CACHE_BASE"] = base
+        keyed = os.path.join(base, key)
+        os.makedirs(keyed)
     os.environ["NUMBA_CACHE_DIR"] = keyed
     numba_config = sys.modules.get("numba.core.config")
     if numba_config is not None:  # numba imported first: its config was read already
         numba_config.CACHE_DIR = keyed
     return keyed
+
+
+def _unwritable(directory: str) -> str:
+    """"" when ``directory`` exists (or was created) and takes a file; else why not."""
+    try:
+        os.makedirs(directory, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return ""
+
+
+_policy_installed = False
+
+
+def install_call_policy() -> bool:
+    """Type a kernel's calls to our other kernels by the arguments' types, not values.
+
+    Numba types a constant argument as a literal (``Literal[int](3)``) and, by
+    default, compiles the callee once per distinct constant: the parser's header
+    helpers were compiled four times each, its point decoder twice (24 instead
+    of 44 functions for the parser). Here a call from one of our kernels to
+    another is first typed with the literals widened to their types
+    (``types.unliteral``); only a callee that cannot compile that way (it needs
+    the constant, e.g. as a tuple index) gets the literal, as before. The machine
+    code computes the same values either way. Numba's own functions are not
+    affected. Returns False, and changes nothing, on a Numba without the hook.
+    """
+    global _policy_installed
+    if _policy_installed:
+        return True
+    try:
+        from numba.core import errors, types
+        from numba.core.types.functions import Dispatcher
+    except ImportError:
+        return False
+    original = getattr(Dispatcher, "get_call_type", None)
+    if original is None:
+        return False
+
+    def get_call_type(self, context, args, kws):
+        module = getattr(self.dispatcher.py_func, "__module__", None) or ""
+        if module.startswith("doa_daemon."):
+            plain = tuple(types.unliteral(a) for a in args)
+            plain_kws = {k: types.unliteral(v) for k, v in kws.items()}
+            if plain != tuple(args) or plain_kws != kws:
+                try:
+                    return original(self, context, plain, plain_kws)
+                except errors.TypingError:
+                    pass
+        return original(self, context, args, kws)
+
+    Dispatcher.get_call_type = get_call_type
+    _policy_installed = True
+    return True

@@ -87,6 +87,7 @@ class Core:
         t0 = time.perf_counter()
         self.parser.warm_up()
         self.chain.warm_up()
+        self.stats.warm_up()
         return time.perf_counter() - t0
 
     def anchor(self, t_ns: int) -> None:

@@ -91,7 +91,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from doa_daemon._numba_cache import install_call_policy
 from doa_daemon.config import RadarConfig
+
+install_call_policy()   # before any kernel here compiles (doa_daemon._numba_cache)
 
 __all__ = [
     "DIALECTS",
@@ -585,7 +588,8 @@ def _load(buf, st, ctr, src):
         end = st[_S_END]
     k = min(buf.shape[0] - end, want)
     lo = st[_S_SRC]
-    buf[end:end + k] = src[lo:lo + k]
+    for i in range(k):   # a loop: a slice copy costs ~4 s of compile time per process
+        buf[end + i] = src[lo + i]
     st[_S_END] = end + k
     st[_S_SRC] = lo + k
     ctr[_C_BYTES_IN] += k

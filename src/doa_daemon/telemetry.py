@@ -45,6 +45,10 @@ class LatencyStats:
         self._stages = len(STAGES)
         self._det = len(DETECTION_STAGES)
 
+    def warm_up(self) -> None:
+        """Compile (or load) the histogram kernel on a scratch bank: not on the first frame."""
+        HistogramBank(len(QUANTITIES)).record(self._values)
+
     def record_frame(self, stages: StageTimes, frame_age_ns: int) -> None:
         """The frame's seven stages, t_det, t_avoid, t_end and its age (-1: unknown)."""
         v = self._values

@@ -315,8 +315,12 @@ def _predictor(st, n_rows, dt):
         mix(xs, Ps, st.mu[k], st.trans, st.dims, c, x0, P0)
         for m in range(N_MODELS):
             predict(m, x0[m], P0[m], dt, fp[P_Q_CV] if m == MODEL_CV else fp[P_Q_CA])
-            xs[m, :] = x0[m]
-            Ps[m, :, :] = P0[m]
+            # element loops, not slice assignments: an array-to-array slice copy
+            # costs some 4 s of Numba compile time per process (not per use)
+            for i in range(N_STATE):
+                xs[m, i] = x0[m, i]
+                for j in range(N_STATE):
+                    Ps[m, i, j] = P0[m, i, j]
         mixture_mean(xs, c, N_STATE, st.x_pred[k])
         second_moment(xs, Ps, c, st.x_pred[k], N_MEAS, st.P_pred[k])
 
@@ -434,8 +438,11 @@ def _output(st, k) -> bool:
     b = safe_bound(xs, Ps, mu, w, N_OUT, fp[P_RIDGE], st.Pbar, st.L, st.d)
     use_winner = mu[w] >= fp[P_SAFE_DOMINANCE] and b <= fp[P_SAFE_BOUND]
     if use_winner:
-        x_out[:] = xs[w]
-        cov[:, :] = Ps[w, :N_OUT, :N_OUT]
+        for i in range(N_STATE):
+            x_out[i] = xs[w, i]
+        for i in range(N_OUT):
+            for j in range(N_OUT):
+                cov[i, j] = Ps[w, i, j]
     else:
         mixture_mean(xs, mu, N_STATE, x_out)
         second_moment(xs, Ps, mu, x_out, N_OUT, cov)
@@ -516,7 +523,8 @@ def _tracker_step(t_s, meas, cov_in, n_in, st):
                 st.status[k] = STATUS_CONFIRMED
         else:
             st.misses[k] += 1
-            st.mu[k, :] = st.c_pred[k]
+            for m in range(N_MODELS):
+                st.mu[k, m] = st.c_pred[k, m]
         healthy = (healthy and _all_finite(st.xs[k]) and _all_finite(st.Ps[k])
                    and _all_finite(st.mu[k]))
         if healthy and st.misses[k] >= st.iparams[I_DELETE_MISSES]:
