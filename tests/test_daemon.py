@@ -83,36 +83,72 @@ def _throws(n: int, start_s: float = 0.0, **scene) -> list[tuple[float, bytes]]:
     return out
 
 
-def test_without_a_ball_only_nominal_setpoints_flow_at_200_hz(rig) -> None:
-    r = rig()
+def _nominal_only(r: Rig):
+    """6 s of frames without a ball: the nominal setpoints' receive times [ms]."""
     t0 = time.time_ns()
     # 6 s, about 1,200 periods: scheduling interference on a shared 2-core machine
     # comes in bursts, and a p99 over a 2 s window was decided by a single burst.
     r.radar.play(_throws(3, ball=False)).result()
     nominal = r.setpoints(TYPE_MASK_POSITION, t0)
     assert not r.setpoints(TYPE_MASK_ACCELERATION), "evasion without an obstacle"
-    times_ms = np.array([m.t_realtime_ns for m in nominal]) / 1e6
+    return np.array([m.t_realtime_ns for m in nominal]) / 1e6
+
+
+def test_without_a_ball_only_nominal_setpoints_flow(rig) -> None:
+    r = rig()
+    times_ms = _nominal_only(r)
+    # behaviour, on any machine: the stream flows the whole time, never pausing for
+    # anything near PX4's offboard-loss timeout (1 s); its period is the timing
+    # tier's business (below)
+    span_s = (times_ms[-1] - times_ms[0]) / 1e3
+    gap_ms = float(np.diff(times_ms).max())
+    assert span_s > 5.0 and gap_ms < 500.0, (span_s, gap_ms, len(times_ms))
+    assert len(times_ms) >= 0.25 * 200 * span_s, (span_s, len(times_ms))
+
+
+@pytest.mark.timing
+def test_the_200_hz_stream_keeps_its_period(rig) -> None:
+    r = rig()
+    times_ms = _nominal_only(r)
     periods = np.diff(times_ms)
-    assert len(nominal) >= 0.95 * 200 * (times_ms[-1] - times_ms[0]) / 1e3
+    assert len(times_ms) >= 0.95 * 200 * (times_ms[-1] - times_ms[0]) / 1e3
     deviation = np.abs(periods - 5.0)
     p99 = float(np.percentile(deviation, 99))
-    diag = [({k: e.get(k) for k in ("tick_late_max_ms", "ticks_late_over_0p5ms")},
-             {q: round(e["window"][q]["max_ms"], 2) for q in ("t_end", "clustering", "tracker")
-              if q in e.get("window", {})})
+    diag = [{k: e.get(k) for k in ("tick_late_max_ms", "ticks_late_over_0p5ms", "t_end_ms")}
             for e in r.daemon.events("latency")]
     assert p99 <= 0.5, (f"200 Hz period deviates {p99:.3f} ms at p99 "
                         f"(max {deviation.max():.3f}); daemon: {diag}")
 
 
-def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it_within_budget(rig) -> None:
+def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it(rig) -> None:
     r = rig()
-    written = r.radar.play(_throws(3)).result()
+    r.radar.play(_throws(3)).result()
     evasive = r.setpoints(TYPE_MASK_ACCELERATION)
     assert len(evasive) > 50
     # the ball passes on the vehicle's west side (-E): the evasion pushes east
     first = evasive[0].msg
     assert first.afy > 5.0 and abs(first.afz) < 1.0, (first.afx, first.afy, first.afz)
     assert max(abs(m.msg.afx) for m in evasive) <= 15.0 + 1e-3
+    assert r.daemon.wait_for("manoeuvre_ended", 5)
+    # one readable line per trigger and per manoeuvre, with what a user needs
+    trigger = r.daemon.events("trigger")[0]
+    assert trigger["level"] == "warning" and trigger["output"] == "sent"
+    assert 0 < trigger["d_crit_m"] < trigger["d_t_m"] < 8.0
+    assert trigger["obstacle_id"] >= 1 and trigger["accel_ned_mps2"][1] > 5.0
+    assert trigger["closing_mps"] > 5.0
+    started = r.daemon.events("manoeuvre_started")
+    ended = r.daemon.events("manoeuvre_ended")
+    assert len(started) == len(ended) >= 1
+    assert ended[0]["obstacle_id"] == started[0]["obstacle_id"]
+    assert 0.2 <= ended[0]["duration_s"] <= 2.5 and ended[0]["peak_accel_mps2"] > 5.0
+    assert r.daemon.events("track_confirmed")
+
+
+@pytest.mark.timing
+def test_last_byte_to_setpoint_latency_is_within_budget(rig) -> None:
+    r = rig()
+    written = r.radar.play(_throws(3)).result()
+    evasive = r.setpoints(TYPE_MASK_ACCELERATION)
     # latency: the first setpoint carrying a new stamp vs the frame written just before
     first_of_stamp: dict[int, int] = {}
     for m in evasive:
@@ -127,7 +163,6 @@ def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it_within_budget(r
     assert len(lat) > 100
     assert p99 < 1500, (f"last byte -> setpoint: p50 {np.median(lat):.0f} us, "
                         f"p99 {p99:.0f} us, max {lat.max():.0f} us")
-    assert r.daemon.wait_for("manoeuvre_ended", 5)
 
 
 def test_garbage_on_the_mavlink_socket_is_counted_and_survived(rig) -> None:
@@ -152,9 +187,65 @@ def test_a_silent_radar_is_reported_once_and_its_return_noticed(rig) -> None:
     silent = r.daemon.wait_for("radar_silent", 2)
     time.sleep(0.5)
     assert len(r.daemon.events("radar_silent")) == len(silent)  # once per transition
+    before = len(r.daemon.events("radar_frames_resumed"))
     r.radar.play(_throws(1, duration_s=0.3)).result()
-    resumed = r.daemon.wait_for("radar_frames_resumed", 3, count=2)  # start + after silence
-    assert resumed
+    assert r.daemon.wait_for("radar_frames_resumed", 3, count=before + 1)
+
+
+def _t(record: dict) -> float:
+    from datetime import datetime
+
+    return datetime.fromisoformat(record["timestamp"].replace("Z", "+00:00")).timestamp()
+
+
+def test_silence_counts_from_ready_and_its_hint_follows_the_bytes(rig) -> None:
+    r = rig(daemon={"radar_silence_s": 0.3})
+    ready = r.daemon.events("ready")[0]
+    first = r.daemon.wait_for("radar_silent", 3)[0]
+    # not the false alarm 5 ms after READY (the warm-up is not silence)
+    assert _t(first) - _t(ready) >= 0.3 - 0.01, (first, ready)
+    assert first["bytes_since_frame"] == 0 and "no bytes" in first["hint"]
+    # bytes now arrive but never parse (a radar at another baud): the hint changes
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        noise = rng.integers(0, 256, 200, dtype=np.uint8).tobytes().replace(b"\x02", b"")
+        os.write(r.radar.master, noise)
+        time.sleep(0.01)
+    second = r.daemon.wait_for("radar_silent", 3, count=2)[1]
+    assert second["bytes_since_frame"] > 0 and "none parse" in second["hint"]
+    assert "radar.data_baud" in second["hint"]
+    time.sleep(0.3)
+    assert len(r.daemon.events("radar_silent")) == 2       # not once per tick
+
+
+def test_a_vehicle_never_heard_is_reported_once_with_a_hint(tmp_path) -> None:
+    radar = RadarPty(str(tmp_path / "radar-data"), 3_125_000)
+    radar.plug()
+    daemon = DaemonProcess(str(tmp_path), radar.link,
+                           overrides={"px4": {"heartbeat_timeout_s": 0.5}})
+    try:
+        ready = daemon.wait_for("ready", READY_TIMEOUT_S)[0]
+        warning = daemon.wait_for("vehicle_not_heard", 3)[0]
+        assert warning["level"] == "warning" and _t(warning) - _t(ready) >= 0.5 - 0.01
+        assert "nothing arrives" in warning["hint"] and "14540" in warning["hint"]
+        time.sleep(1.0)
+        assert len(daemon.events("vehicle_not_heard")) == 1
+    finally:
+        assert daemon.stop() == 0
+        radar.unplug()
+
+
+def test_the_latency_line_is_short(rig) -> None:
+    import json
+
+    r = rig()
+    r.radar.play(_throws(1, duration_s=1.5)).result()
+    lines = r.daemon.wait_for("latency", 5, count=2)
+    for line in lines:
+        assert len(json.dumps(line)) < 400, line
+    last = lines[-1]
+    assert last["frames"] > 0 and len(last["t_end_ms"]) == 3
+    assert last["t_end_ms"][0] <= last["t_end_ms"][1] <= last["t_end_ms"][2]
 
 
 def test_a_ball_during_radar_silence_tracks_coast_and_expire(rig) -> None:

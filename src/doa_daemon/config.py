@@ -417,6 +417,10 @@ class DaemonConfig:
         "paper V-D: ~1.5 m)", unit="m", length=3)
     replay_hover_yaw_deg: float = param(0.0, "ego heading assumed when replaying raw TLV "
                                         "captures", unit="deg", ge=-180, le=180)
+    log_format: str = param("auto", "log lines as 'json' (for journald and pipes), "
+                            "'console' (readable text) or 'auto' (console on a terminal, "
+                            "JSON otherwise; --log-format overrides)",
+                            choices=("auto", "console", "json"))
 
     def check(self) -> Iterator[tuple[str, str]]:
         if self.reopen_backoff_min_s > self.reopen_backoff_max_s:

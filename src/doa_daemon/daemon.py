@@ -35,6 +35,7 @@ import structlog
 from doa_daemon.clock import PeriodicTimer
 from doa_daemon.config import Config, to_toml
 from doa_daemon.core import Core
+from doa_daemon.logs import AvoidanceLog, configure_logging
 from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
 from doa_daemon.px4.vehicle import VehicleMonitor
@@ -69,24 +70,6 @@ class _Guard:
                 self.log.exception("internal_error", site=site)
 
 _EGO_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
-
-
-def configure_logging(level: str = "info", json: bool = True, stream=None) -> None:
-    """structlog as JSON lines (journald keeps them) or as console text."""
-    import logging
-    import sys
-
-    renderer = (structlog.processors.JSONRenderer() if json
-                else structlog.dev.ConsoleRenderer(colors=False))
-    structlog.configure(
-        processors=[structlog.processors.add_log_level,
-                    structlog.processors.TimeStamper(fmt="iso", utc=True),
-                    renderer],
-        wrapper_class=structlog.make_filtering_bound_logger(
-            getattr(logging, level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(stream or sys.stdout),
-        cache_logger_on_first_use=False,
-    )
 
 
 class RadarPort:
@@ -204,7 +187,14 @@ class Daemon:
         if record_dir:
             stamp = time.strftime("%Y%m%dT%H%M%S")
             self.recorder = Recorder(Path(record_dir) / f"doa-{stamp}.rec", to_toml(cfg))
-        self.core = Core(cfg, sink=self, recorder=self.recorder)
+        self.core = Core(cfg, sink=self, recorder=self.recorder, observer=self)
+        self.avoidance_log = AvoidanceLog(self.log)
+        self._ready_ns = 0             # silence and "never heard" count from READY
+        self._vehicle_heard = False
+        self._not_heard_logged = False
+        self._silence_hint = ""
+        self._frames_seen = 0
+        self._bytes_at_frame = 0
         self.vehicle = VehicleMonitor(cfg.px4, self.core.ego)
         self.codec = MavlinkCodec(cfg.px4.source_system, cfg.px4.source_component)
         self.endpoint: MavlinkEndpoint | None = None
@@ -255,8 +245,15 @@ class Daemon:
         return sent
 
     def manoeuvre_ended(self) -> None:
-        self.log.info("manoeuvre_ended", triggers=self.core.triggers)
         self._send_nominal(time.monotonic_ns())
+
+    def on_decision(self, core: Core, frame, cmd, t_ns: int) -> None:
+        """After each frame (its setpoint already sent): the avoidance log lines."""
+        output = "sent"
+        if cmd.active and not self._output_allowed(time.monotonic_ns()):
+            output = ("suppressed: no PX4 link" if not self.vehicle.status.link_up
+                      else "suppressed: ego state stale")
+        self.avoidance_log.step(core.chain.tracks, cmd, core.ego, t_ns, output)
 
     def _send_nominal(self, now_ns: int) -> None:
         if self.endpoint is None:
@@ -285,7 +282,8 @@ class Daemon:
         if event == "link_up":
             st = self.vehicle.status
             self.log.info("vehicle_link_up", system=msg.get_srcSystem(),
-                          armed=st.armed, offboard=st.offboard)
+                          armed=st.armed, offboard=st.offboard,
+                          custom_mode=st.custom_mode)
             self._request_streams()
         elif event == "mode":
             self.log.info("vehicle_mode", custom_mode=self.vehicle.status.custom_mode,
@@ -340,6 +338,7 @@ class Daemon:
             (self.log.info if fresh else self.log.warning)(
                 "ego_state_fresh" if fresh else "ego_state_stale", timeout_s=px4.ego_timeout_s)
         self._check_radar(now)
+        self._check_vehicle_heard(now)
         if self.endpoint is not None:
             if core.evasive_active and self._output_allowed(now):
                 self._send_acceleration(core.evasive_accel, core.evasive_stamp_ns)
@@ -359,31 +358,67 @@ class Daemon:
                 self._last_watchdog_ns = now
 
     def _check_radar(self, now: int) -> None:
+        """Radar silence, counted from the last frame or from READY (not from the
+        process start: the warm-up is not silence). Logged when it begins and again
+        whenever its likely cause changes (no bytes -> bytes that do not parse)."""
         core = self.core
+        bytes_in = self.radar.bytes_in if self.radar is not None else 0
+        if core.frames != self._frames_seen:
+            self._frames_seen, self._bytes_at_frame = core.frames, bytes_in
         silence_ns = int(self.cfg.daemon.radar_silence_s * 1e9)
-        reference = core.last_frame_ns or self.boot_ns
-        silent = now - reference > silence_ns
-        if silent and not self._radar_silent:
-            self._radar_silent = True
-            self.log.warning("radar_silent", silent_s=round((now - reference) / 1e9, 3),
-                             frames=core.frames,
-                             port_open=bool(self.radar and self.radar.is_open),
-                             bytes_in=self.radar.bytes_in if self.radar else 0,
-                             hint=self._silence_hint())
-        elif not silent and self._radar_silent:
-            self._radar_silent = False
+        reference = core.last_frame_ns or self._ready_ns
+        silent = reference > 0 and now - reference > silence_ns
+        if silent:
+            hint = self._radar_silence_hint(bytes_in - self._bytes_at_frame)
+            if not self._radar_silent or hint != self._silence_hint:
+                self.log.warning("radar_silent", silent_s=round((now - reference) / 1e9, 3),
+                                 frames=core.frames,
+                                 port_open=bool(self.radar and self.radar.is_open),
+                                 bytes_in=bytes_in,
+                                 bytes_since_frame=bytes_in - self._bytes_at_frame,
+                                 hint=hint)
+                self._radar_silent, self._silence_hint = True, hint
+        elif self._radar_silent:
+            self._radar_silent, self._silence_hint = False, ""
             self.log.info("radar_frames_resumed", frames=core.frames)
         if self._radar_silent and now - core.last_step_ns >= self.frame_period_ns:
             core.coast(now)
 
-    def _silence_hint(self) -> str:
-        bytes_in = self.radar.bytes_in if self.radar is not None else 0
-        if bytes_in == 0:
-            return "no bytes: is the radar powered, configured and sensorStart sent?"
-        if not self.core.frames:
-            return ("bytes arrive but no frame parses: is radar.data_baud right and is "
-                    "this the data port, not the CLI port?")
-        return "frames stopped"
+    def _radar_silence_hint(self, bytes_since_frame: int) -> str:
+        r = self.cfg.radar
+        if self.radar is None or not self.radar.is_open:
+            return f"the data port {r.data_port} is not open (see radar_port_unavailable)"
+        if bytes_since_frame == 0:
+            return (f"no bytes from {r.data_port}: is the radar powered, configured "
+                    "(its .cfg sent, sensorStart) and is this its data port?")
+        return (f"bytes arrive on {r.data_port} but none parse as a frame: is "
+                f"radar.data_baud ({r.data_baud}) the radar's rate, and is this the data "
+                "port, not the CLI port? (`doa-daemon inspect` on a capture tells)")
+
+    def _check_vehicle_heard(self, now: int) -> None:
+        """One warning when no HEARTBEAT came within px4.heartbeat_timeout_s of READY."""
+        px4 = self.cfg.px4
+        if (self._not_heard_logged or not self._ready_ns or self.vehicle.status.heartbeats
+                or now - self._ready_ns <= int(px4.heartbeat_timeout_s * 1e9)):
+            return
+        self._not_heard_logged = True
+        c = self.codec.counters
+        if self.endpoint is None:
+            hint = f"the link {px4.connection} is not open (see mavlink_unavailable)"
+        elif self.vehicle.ignored_foreign:
+            hint = (f"{self.vehicle.ignored_foreign} messages came from other system or "
+                    f"component ids: is px4.target_system ({px4.target_system}) / "
+                    f"target_component ({px4.target_component}) right?")
+        elif c.bad_bytes and not c.messages_in:
+            hint = ("bytes arrive but none decode as MAVLink: is the baud rate in "
+                    "px4.connection the autopilot's (SER_TEL2_BAUD)?")
+        else:
+            hint = ("nothing arrives: is PX4 running and sending here? PX4 SITL: "
+                    "px4.connection = \"udpin:0.0.0.0:14540\"; a Pixhawk: TELEM2 with "
+                    "MAV_1_MODE = Onboard at the baud in px4.connection")
+        self.log.warning("vehicle_not_heard", connection=px4.connection,
+                         waited_s=round((now - self._ready_ns) / 1e9, 1),
+                         evasive_output="none until PX4 is heard", hint=hint)
 
     def _periodic(self, now: int) -> None:
         px4 = self.cfg.px4
@@ -427,19 +462,36 @@ class Daemon:
                     self.endpoint.send(messages.named_value(ms, key, value))
             return
         self._tel_row = -1
-        p, c = self.core.parser.counters, self.codec.counters
-        self.log.info("latency", window=self._tel_summary, frames=self.core.frames,
-                      steps_without_ego=self.core.steps_without_ego,
-                      coasts=self.core.coasts, triggers=self.core.triggers,
-                      setpoints=self.setpoints_sent, tick_overruns=self.timer.overruns,
-                      tick_late_max_ms=round(self._tick_late_max_ns / 1e6, 3),
-                      ticks_late_over_0p5ms=self._ticks_late_0p5ms,
-                      parser_dropped=dict(p.dropped), bytes_skipped=p.bytes_skipped,
-                      mavlink_bad_bytes=c.bad_bytes, internal_errors=dict(self.guard.errors),
-                      gc_max_pause_ms=round(self.gc_watch.max_pause_ns / 1e6, 3),
-                      gc_pauses_over_1ms=self.gc_watch.pauses_over_1ms,
-                      writes_dropped=c.writes_dropped)
+        self.log.info("latency", **self._latency_line())
+        self.log.debug("latency_stages", window=self._tel_summary)
         self._tick_late_max_ns = self._ticks_late_0p5ms = 0
+
+    def _latency_line(self) -> dict:
+        """The once-a-second line: totals, [p50, p99, max] in ms of t_end, t_cm and
+        frame age over the last period, and the problem counters that are not zero
+        (every stage's figures: the ``latency_stages`` debug line and MAVLink)."""
+        p, c, core = self.core.parser.counters, self.codec.counters, self.core
+        line: dict = {"frames": core.frames, "triggers": core.triggers,
+                      "setpoints": self.setpoints_sent}
+        for name, key in (("t_end", "t_end_ms"), ("t_cm", "t_cm_ms"),
+                          ("frame_age", "frame_age_ms")):
+            f = self._tel_summary.get(name)
+            if f is not None:
+                line[key] = [round(f["p50_ms"], 3), round(f["p99_ms"], 3),
+                             round(f["max_ms"], 3)]
+        line["tick_late_max_ms"] = round(self._tick_late_max_ns / 1e6, 3)
+        problems = {"ticks_late_over_0p5ms": self._ticks_late_0p5ms,
+                    "tick_overruns": self.timer.overruns,
+                    "steps_without_ego": core.steps_without_ego, "coasts": core.coasts,
+                    "parser_dropped": {k: v for k, v in p.dropped.items() if v},
+                    "bytes_skipped": p.bytes_skipped,
+                    "mavlink_bad_bytes": c.bad_bytes, "writes_dropped": c.writes_dropped,
+                    "internal_errors": dict(self.guard.errors),
+                    "gc_pauses_over_1ms": self.gc_watch.pauses_over_1ms}
+        line.update({k: v for k, v in problems.items() if v})
+        if self.gc_watch.pauses_over_1ms:
+            line["gc_max_pause_ms"] = round(self.gc_watch.max_pause_ns / 1e6, 3)
+        return line
 
     # -- life cycle -------------------------------------------------------------------
     async def start(self) -> None:
@@ -464,6 +516,7 @@ class Daemon:
         if cfg.daemon.busy_poll:
             self._busy_task = asyncio.get_running_loop().create_task(self._busy_poll())
         self.notifier.ready(status="running")
+        self._ready_ns = time.monotonic_ns()
         self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
                       timerfd=self.timer.uses_timerfd,
                       recording=str(self.recorder.path) if self.recorder else None)
@@ -539,7 +592,8 @@ class Daemon:
                       setpoints=self.setpoints_sent)
 
 
-def run_service(cfg: Config, record_dir: str | None = None) -> int:
-    configure_logging(cfg.daemon.log_level)
+def run_service(cfg: Config, record_dir: str | None = None,
+                log_format: str | None = None) -> int:
+    configure_logging(cfg.daemon.log_level, fmt=log_format or cfg.daemon.log_format)
     asyncio.run(Daemon(cfg, record_dir=record_dir).run())
     return 0
