@@ -32,7 +32,7 @@ from doa_daemon.px4.link import MavlinkCodec, mavlink
 from doa_daemon.sim.pty_writer import encode_schedule, write_frame
 
 __all__ = ["DaemonProcess", "FakeRadarCli", "FakeVehicle", "PtyPlayback", "RadarPty",
-           "ReceivedMessage", "cli_done", "free_udp_port"]
+           "ReceivedMessage", "UdpPeer", "cli_done", "free_udp_port"]
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
@@ -49,7 +49,31 @@ class ReceivedMessage:
     msg: mavlink.MAVLink_message
 
 
-class FakeVehicle:
+class UdpPeer:
+    """A MAVLink peer of the daemon on UDP loopback whose loops run in ``_threads``.
+
+    Subclasses set ``sock``, ``codec``, ``daemon_addr``, ``_stop`` and ``_threads``.
+    """
+
+    def start(self):
+        for t in self._threads:
+            t.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        self.sock.close()
+
+    def _send(self, msg) -> None:
+        try:
+            self.sock.sendto(self.codec.encode(msg), self.daemon_addr)
+        except OSError:
+            pass  # the daemon is not listening (yet, or any more)
+
+
+class FakeVehicle(UdpPeer):
     """A PX4 stand-in on UDP loopback, hovering (or moving) where it is told."""
 
     def __init__(self, daemon_port: int, *, pos=(0.0, 0.0, -1.5), vel=(0.0, 0.0, 0.0),
@@ -71,17 +95,6 @@ class FakeVehicle:
         self._threads = [threading.Thread(target=self._send_loop, daemon=True),
                          threading.Thread(target=self._recv_loop, daemon=True)]
 
-    def start(self) -> FakeVehicle:
-        for t in self._threads:
-            t.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            t.join(timeout=2)
-        self.sock.close()
-
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.daemon_addr)
 
@@ -89,12 +102,6 @@ class FakeVehicle:
         with self._lock:
             items = list(self.received)
         return [r for r in items if kind is None or r.msg.get_type() == kind]
-
-    def _send(self, msg) -> None:
-        try:
-            self.sock.sendto(self.codec.encode(msg), self.daemon_addr)
-        except OSError:
-            pass  # the daemon is not listening (yet, or any more)
 
     def _send_loop(self) -> None:
         t0 = time.monotonic()
