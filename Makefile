@@ -1,12 +1,17 @@
 # The two commands a new user needs (see README):
-#   make run    create .venv, install doa-daemon, replay the bundled sample throw
+#   make run    create .venv, install doa-daemon, run the demo: the real service
+#               dodging simulated throws (simulated PX4 and radar, no hardware)
 #   make test   create .venv with the test extras and run the whole test suite
+# and more:
+#   make replay        replay the bundled sample throw through the pipeline
+#   make compile       compile the Numba kernels into the cache (parallel)
+#   make test-timing   the timing thresholds (200 Hz period, latency): an idle machine
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 
-.PHONY: run test soak bench clean
+.PHONY: run replay compile test test-timing soak bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -21,10 +26,21 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
+	$(BIN)/doa-daemon demo
+
+replay: $(VENV)/.installed
 	$(BIN)/doa-daemon --replay src/doa_daemon/data/sample-throw.tlv
 
+compile: $(VENV)/.installed
+	$(BIN)/doa-daemon compile --with-sim
+
 test: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
 	$(BIN)/python -m pytest
+
+test-timing: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
+	$(BIN)/python -m pytest -m timing
 
 soak: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -m soak

@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from doa_daemon import __version__
 from doa_daemon.cli import build_parser, main
+from doa_daemon.sim.sample import SAMPLE_PATH
 
 
 def test_every_command_is_registered() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert set(sub.choices) == {"config", "inspect", "bounds", "bench", "radar-profile",
-                                "configure-radar"}
+    assert {"config", "inspect", "bounds", "bench", "radar-profile", "configure-radar",
+            "compile", "demo"} <= set(sub.choices)
 
 
 def test_version(capsys) -> None:
@@ -45,3 +51,140 @@ def test_bad_config_stops_every_command_with_its_key(tmp_path, capsys) -> None:
                  ["bounds", "--config", str(path)]):
         assert main(argv) == 2
         assert "tracker.delete_misses" in capsys.readouterr().err
+
+
+# ---------------------------------------------------- --config before the command
+@pytest.fixture
+def bad_config(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[tracker]\ndelete_misses = 0\n")
+    return str(path)
+
+
+PAPER_CFG = str(Path(__file__).resolve().parents[1] / "configs" / "awr2944_paper.cfg")
+
+
+@pytest.mark.parametrize("command", [
+    ["config"], ["bounds"], ["bench", "--throws", "1", "--repeats", "1"],
+    ["radar-profile", PAPER_CFG], ["configure-radar", PAPER_CFG],
+    ["inspect", PAPER_CFG], ["compile"], ["demo"]])
+def test_a_config_before_the_command_is_the_one_it_uses(command, bad_config, capsys) -> None:
+    assert main(["--config", bad_config, *command]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: tracker.delete_misses" in err and "Traceback" not in err
+
+
+def test_a_good_config_before_the_command_shows_in_its_output(tmp_path, capsys) -> None:
+    path = tmp_path / "good.toml"
+    path.write_text("[detection]\neps_m = 0.75\n")
+    assert main(["--config", str(path), "config"]) == 0
+    assert "eps_m = 0.75" in capsys.readouterr().out
+    other = tmp_path / "other.toml"
+    other.write_text("[detection]\neps_m = 0.6\n")
+    assert main(["--config", str(path), "config", "--config", str(other)]) == 0
+    assert "eps_m = 0.6" in capsys.readouterr().out           # the command's own wins
+
+
+# ---------------------------------------------------------------- option edges
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "x"])
+def test_frame_period_must_be_a_positive_finite_number(value, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["--replay", str(SAMPLE_PATH), "--frame-period", value])
+    assert info.value.code == 2 and "--frame-period" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_speed_must_be_a_finite_number_not_below_zero(value, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["--replay", str(SAMPLE_PATH), "--speed", value])
+    assert info.value.code == 2 and "--speed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["bench", "--throws", "0"], ["bench", "--repeats", "0"],
+                                  ["bench", "--throws", "-2"],
+                                  ["bench", "--frame-period", "0"]])
+def test_bench_refuses_what_it_used_to_replace_silently(argv, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2 and argv[1] in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", [["--speed", "1"], ["--frame-period", "0.1"],
+                                    ["--mavlink", "udpout:127.0.0.1:14580"], ["--quiet"]])
+def test_the_service_refuses_replay_options_instead_of_ignoring_them(option, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(option)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and option[0] in err and "only with --replay" in err
+
+
+def test_service_options_are_refused_with_a_command(capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["--replay", str(SAMPLE_PATH), "config"])
+    assert info.value.code == 2 and "--replay" in capsys.readouterr().err
+
+
+def test_the_main_frame_period_reaches_bench(monkeypatch) -> None:
+    from doa_daemon import bench
+
+    seen = {}
+    monkeypatch.setattr(bench, "chain_frames",
+                        lambda throws, capture, period: seen.setdefault("period", period) and [])
+    monkeypatch.setattr(bench, "run_chain_bench", lambda cfg, frames, repeats: {})
+    monkeypatch.setattr(bench, "format_report", lambda result: "")
+    assert main(["--frame-period", "0.05", "bench"]) == 0
+    assert seen["period"] == 0.05
+
+
+# ---------------------------------------------------------------------- --record
+def test_record_onto_a_file_is_an_error_not_a_traceback(tmp_path, capsys) -> None:
+    target = tmp_path / "taken"
+    target.write_text("x")
+    assert main(["--replay", str(SAMPLE_PATH), "--record", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "taken: --record: exists and is not a directory" in err
+    assert target.read_text() == "x"
+
+
+def test_record_where_nothing_can_be_written_is_an_error(tmp_path, capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["--replay", str(SAMPLE_PATH), "--record", str(blocker / "sub")]) == 2
+    assert "--record: cannot write there" in capsys.readouterr().err
+
+
+def test_the_service_checks_daemon_record_dir_before_starting(tmp_path, capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cfg = tmp_path / "doa.toml"
+    cfg.write_text(f'[daemon]\nrecord_dir = "{blocker / "rec"}"\n')
+    assert main(["--config", str(cfg)]) == 2
+    assert "daemon.record_dir: cannot write there" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------- --mavlink
+def _doa(*argv, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-W", "default", "-m", "doa_daemon", *argv],
+                          capture_output=True, text=True, timeout=120, **kw)
+
+
+def test_a_mavlink_port_that_cannot_open_is_named_without_a_traceback() -> None:
+    run = _doa("--replay", str(SAMPLE_PATH), "--quiet", "--mavlink", "serial:/dev/nope:57600")
+    assert run.returncode == 2
+    assert "--mavlink serial:/dev/nope:57600: cannot open" in run.stderr
+    assert "Traceback" not in run.stderr and "never awaited" not in run.stderr
+
+
+# ---------------------------------------------------------------------- Ctrl-C
+def test_ctrl_c_during_a_replay_says_so() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "doa_daemon", "--replay", str(SAMPLE_PATH),
+                             "--speed", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().startswith("replay ")   # running, paced at 1x
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from doa_daemon.argtypes import positive_float, positive_int
 from doa_daemon.config import Config
 
 # The pipeline (numpy, Numba) is imported inside the functions: registering the
@@ -127,11 +128,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "bench", help="t_det and t_avoid per stage on simulated throws (or a capture)",
         description=__doc__.split("\n\n")[1])
-    p.add_argument("--throws", type=int, default=5, help="simulated throws (2 s each)")
+    p.add_argument("--throws", type=positive_int, default=5,
+                   help="simulated throws (2 s each)")
     p.add_argument("--capture", metavar="FILE", help="use a raw TLV capture instead")
-    p.add_argument("--frame-period", type=float, default=None, metavar="S",
+    p.add_argument("--frame-period", type=positive_float, default=None, metavar="S",
                    help="the capture's frame period (default: radar.frame_period_s)")
-    p.add_argument("--repeats", type=int, default=3, help="passes over the frames")
+    p.add_argument("--repeats", type=positive_int, default=3, help="passes over the frames")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML configuration (default: the paper's values)")
@@ -141,8 +143,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run_bench_command(args: argparse.Namespace, cfg: Config) -> int:
     period = args.frame_period if args.frame_period else cfg.radar.frame_period_s
-    frames = chain_frames(max(1, args.throws), args.capture, period)
-    result = run_chain_bench(cfg, frames, repeats=max(1, args.repeats))
+    frames = chain_frames(args.throws, args.capture, period)
+    result = run_chain_bench(cfg, frames, repeats=args.repeats)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")

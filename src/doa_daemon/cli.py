@@ -1,23 +1,41 @@
-"""The one entry point: ``doa-daemon [COMMAND] ...``.
+"""The one entry point: ``doa-daemon [--config FILE] [COMMAND] ...``.
 
 Without a command it runs the service (or, with ``--replay FILE``, the same
 pipeline on a capture). Commands import their modules lazily so that quick ones
 (``config``, ``radar-profile``) do not pay for Numba.
 
+``--config FILE`` may stand before the command or after it (after it wins);
+either way the command uses that file, or fails naming it. The service's own
+options (``--replay``, ``--record``, ...) are refused with a command, and the
+replay-only ones without ``--replay``: an option is never silently ignored.
+
 Every user-facing failure is a :class:`~doa_daemon.errors.DoaError`: it is printed
 as one line naming the file, key or offset at fault, and the exit status is 2.
+Ctrl-C prints ``interrupted`` and exits 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from doa_daemon import __version__
-from doa_daemon.errors import DoaError
+from doa_daemon.argtypes import non_negative_float, positive_float
+from doa_daemon.errors import DoaError, InputError
 
 Handler = Callable[[argparse.Namespace], int]
+
+#: The service's options: (attribute, option) with the value that means "not given".
+_SERVICE_OPTIONS = (("replay", "--replay", None), ("record", "--record", None),
+                    ("speed", "--speed", None), ("frame_period", "--frame-period", None),
+                    ("mavlink", "--mavlink", None), ("quiet", "--quiet", False),
+                    ("log_format", "--log-format", None))
+_REPLAY_ONLY = ("speed", "frame_period", "mavlink", "quiet")
+#: Commands that run Numba kernels (a cache problem is worth a warning there).
+_KERNEL_COMMANDS = (None, "compile", "demo", "bench", "inspect")
 
 
 def _config_option(parser: argparse.ArgumentParser) -> None:
@@ -36,18 +54,44 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from doa_daemon.config import load_config
 
     cfg = load_config(args.config)
+    record = args.record
+    if record is not None:
+        check_writable_dir(record, "--record")
+    elif args.replay is None and cfg.daemon.record_dir:
+        check_writable_dir(cfg.daemon.record_dir, "daemon.record_dir")
+    ensure_compiled(cfg)
     if args.replay is None:
         from doa_daemon.daemon import run_service
 
-        return run_service(cfg, record_dir=args.record)
+        return run_service(cfg, record_dir=record, log_format=args.log_format)
     from doa_daemon.daemon import configure_logging
     from doa_daemon.replay import replay
 
-    configure_logging("warning", json=False, stream=sys.stderr)
-    result = replay(cfg, args.replay, speed=args.speed, frame_period_s=args.frame_period,
-                    record_dir=args.record, quiet=args.quiet,
+    configure_logging("warning", fmt=args.log_format or "console", stream=sys.stderr)
+    result = replay(cfg, args.replay, speed=args.speed or 0.0,
+                    frame_period_s=args.frame_period, record_dir=record, quiet=args.quiet,
                     use_recorded_config=args.config is None, mavlink=args.mavlink)
     return 1 if result.mismatches else 0
+
+
+def ensure_compiled(cfg, groups: Sequence[str] | None = None) -> None:
+    """Compile what the cache lacks, in parallel, with progress on stderr."""
+    from doa_daemon.compile import SERVICE_GROUPS, compile_kernels
+
+    compile_kernels(cfg, groups=groups or SERVICE_GROUPS)
+
+
+def check_writable_dir(path: str, what: str) -> None:
+    """``path`` is (or becomes) a directory this process can create files in."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(path, f"{what}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as exc:
+        raise InputError(path, f"{what}: cannot write there ({exc.strerror or exc})") from None
 
 
 def _with_config(args: argparse.Namespace) -> int:
@@ -55,13 +99,6 @@ def _with_config(args: argparse.Namespace) -> int:
     from doa_daemon.config import load_config
 
     return args.handler(args, load_config(args.config))
-
-
-def _positive_or_zero(text: str) -> float:
-    value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text} is not >= 0")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,10 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     _config_option(parser)
     parser.add_argument("--replay", metavar="FILE", default=None,
                         help="run the pipeline on a raw TLV capture or a recording")
-    parser.add_argument("--speed", type=_positive_or_zero, default=0.0, metavar="X",
+    parser.add_argument("--speed", type=non_negative_float, default=None, metavar="X",
                         help="replay pacing: 1 = recorded timing, 0 = as fast as possible "
                              "(default)")
-    parser.add_argument("--frame-period", type=float, default=None, metavar="S",
+    parser.add_argument("--frame-period", type=positive_float, default=None, metavar="S",
                         help="frame period assumed for a raw capture (default: "
                              "radar.frame_period_s)")
     parser.add_argument("--record", metavar="DIR", default=None,
@@ -86,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "udpout:127.0.0.1:14580 for PX4 SITL)")
     parser.add_argument("--quiet", action="store_true",
                         help="replay: print only the summary and the latency table")
+    parser.add_argument("--log-format", choices=("auto", "console", "json"), default=None,
+                        help="the service's log lines: JSON, readable text, or auto "
+                             "(text on a terminal; default: daemon.log_format)")
     parser.set_defaults(func=_cmd_run)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -93,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     _config_option(p)
     p.set_defaults(func=_cmd_config)
 
-    from doa_daemon import capture, radar_cli
+    from doa_daemon import capture, compile, demo, radar_cli
     from doa_daemon.bench import add_parser as bench_add_parser
     from doa_daemon.pipeline import bounds
 
@@ -104,19 +144,74 @@ def build_parser() -> argparse.ArgumentParser:
     for p in radar_cli.add_parser(sub):
         _config_option(p)
         p.set_defaults(func=_with_config)
+    for module in (compile, demo):
+        p = module.add_parser(sub)
+        _config_option(p)
+        p.set_defaults(func=_with_config)
+    _main_options_reach_commands(parser, sub)
     return parser
+
+
+def _main_options_reach_commands(parser: argparse.ArgumentParser,
+                                 sub: argparse._SubParsersAction) -> None:
+    """An option a command shares with the main parser must not reset the main one.
+
+    argparse copies a command's defaults over the main parser's values, so a
+    command's ``--config`` defaulting to None silently dropped ``doa-daemon --config
+    FILE COMMAND``'s FILE (and ``bench``'s ``--frame-period`` the main one). With the
+    command's default suppressed, the value given before the command stays unless
+    the command's own option is given.
+    """
+    shared = {a.dest for a in parser._actions} - {"help", "version", "func"}
+    for command in sub.choices.values():
+        for action in command._actions:
+            if action.dest in shared:
+                action.default = argparse.SUPPRESS
+
+
+def _own_dests(parser: argparse.ArgumentParser, command: str) -> set[str]:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {a.dest for a in sub.choices[command]._actions}
+
+
+def _check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if args.command is not None:
+        own = _own_dests(parser, args.command)
+        given = [opt for attr, opt, unset in _SERVICE_OPTIONS
+                 if attr not in own and getattr(args, attr) != unset]
+        if given:
+            parser.error(f"{', '.join(given)}: an option of the service, not of "
+                         f"`{args.command}` (put it without a command)")
+    elif args.replay is None:
+        replay_only = [opt for attr, opt, unset in _SERVICE_OPTIONS
+                       if attr in _REPLAY_ONLY and getattr(args, attr) != unset]
+        if replay_only:
+            parser.error(f"{', '.join(replay_only)}: only with --replay FILE (the service "
+                         "takes its settings from the configuration)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _check_options(parser, args)
     func: Handler = args.func
+    if args.command in _KERNEL_COMMANDS:
+        import os
+
+        from doa_daemon import _numba_cache
+
+        if _numba_cache.PROBLEM:
+            print(f"doa-daemon: warning: cannot use the Numba cache {_numba_cache.PROBLEM}; "
+                  f"this run compiles into {os.environ['NUMBA_CACHE_DIR']} (deleted at "
+                  "exit): every start compiles again until $NUMBA_CACHE_DIR is writable",
+                  file=sys.stderr)
     try:
         return func(args)
     except DoaError as exc:
         print(f"doa-daemon: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        print("doa-daemon: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0

@@ -46,6 +46,7 @@ from typing import Any
 
 import serial
 
+from doa_daemon.argtypes import positive_float, positive_int
 from doa_daemon.config import Config, RadarConfig
 from doa_daemon.errors import DoaError, InputError
 
@@ -873,26 +874,6 @@ def configure_radar(port: str, cfg_path: str | Path,
 
 
 # -------------------------------------------------------------------------- CLI
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} is not positive")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0 or math.isinf(value):
-        raise argparse.ArgumentTypeError(f"{text} is not a positive number")
-    return value
-
-
 def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
     """Register ``radar-profile`` and ``configure-radar``; return their parsers.
 
@@ -906,9 +887,9 @@ def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
         "check its physical sanity, and price one frame on the data UART. Exit status 1 "
         "when the profile has physical problems.")
     prof.add_argument("file", metavar="FILE", help="the radar's .cfg")
-    prof.add_argument("--points", type=_positive_int, metavar="N",
+    prof.add_argument("--points", type=positive_int, metavar="N",
                       help="points per frame to price (default: radar.max_points)")
-    prof.add_argument("--baud", type=_positive_int, metavar="B",
+    prof.add_argument("--baud", type=positive_int, metavar="B",
                       help="data port baud rate (default: radar.data_baud)")
     prof.add_argument("--json", action="store_true", help="print the figures as JSON")
     prof.set_defaults(handler=radar_profile_command)
@@ -919,9 +900,9 @@ def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
         "waiting for each line's Done; stop at the first refusal or silence.")
     conf.add_argument("file", metavar="FILE", help="the radar's .cfg")
     conf.add_argument("--port", metavar="P", help="CLI UART device (default: radar.cli_port)")
-    conf.add_argument("--baud", type=_positive_int, metavar="B",
+    conf.add_argument("--baud", type=positive_int, metavar="B",
                       help="CLI baud rate (default: radar.cli_baud)")
-    conf.add_argument("--timeout", type=_positive_float, metavar="S",
+    conf.add_argument("--timeout", type=positive_float, metavar="S",
                       help="longest wait for a line's answer (default: "
                       "radar.command_timeout_s)")
     conf.set_defaults(handler=configure_radar_command)

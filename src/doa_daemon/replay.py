@@ -70,6 +70,7 @@ class _MavlinkOutput:
 
         px4 = cfg.px4
         self.cfg = cfg
+        self.connection = connection
         self.codec = MavlinkCodec(px4.source_system, px4.source_component)
         self.endpoint = MavlinkEndpoint(parse_connection(connection, "--mavlink"), self.codec,
                                         lambda msg, t: None, lambda reason: None,
@@ -172,7 +173,12 @@ async def _pace(start_wall: float, virtual_s: float, speed: float) -> None:
 async def _with_output(mavlink: _MavlinkOutput | None, run) -> None:
     """Open the optional MAVLink output on this loop, run the replay, close it here."""
     if mavlink is not None:
-        await mavlink.open()
+        try:
+            await mavlink.open()
+        except OSError as exc:
+            run.close()  # never started: no "coroutine was never awaited"
+            raise InputError(f"--mavlink {mavlink.connection}",
+                             f"cannot open: {exc.strerror or exc}") from None
     try:
         await run
     finally:

@@ -1,0 +1,384 @@
+"""``doa-daemon compile``: compile every Numba kernel into the cache, in parallel, visibly.
+
+Numba compiles a kernel the first time it is called and, with ``cache=True``,
+stores the machine code on disk (in the directory keyed by the kernel sources,
+:mod:`doa_daemon._numba_cache`). Later processes load it in well under a second.
+The first start after an install or an upgrade must compile everything: about
+35 s of CPU on this project's 2-core VM, several times that on a Pi 4B.
+So that first start is made fast and visible:
+
+- the kernels are warmed in independent **groups** (:data:`SERVICE_GROUPS`): the
+  radar parser, detection, tracking, avoidance and the latency histograms. A
+  group's kernels share no compiled callee with another group's, so the groups
+  compile in separate processes at once, one per usable core (``--jobs``);
+- every step is reported on stderr as it happens (which group, how many kernels
+  and functions, how long), so nobody stares at a silent terminal;
+- a group that compiled completely leaves a marker in the cache directory
+  (:func:`cached_groups`), so a warm start knows at once there is nothing to do.
+  A marker never replaces Numba's own check: a kernel missing from the cache is
+  still compiled, in process, when it is first called.
+
+The service (``doa-daemon``), ``--replay`` and ``demo`` call :func:`compile_kernels`
+before they warm up; the systemd unit runs ``doa-daemon compile`` as its
+``ExecStartPre``, outside the start-up watchdog of the service itself. A group
+worker is ``python -m doa_daemon.compile GROUP`` with the configuration's TOML
+on stdin; it prints one JSON line (its :class:`GroupResult`) on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from doa_daemon.argtypes import positive_int
+from doa_daemon.config import Config, config_from_mapping, to_toml
+
+__all__ = ["SERVICE_GROUPS", "SIM_GROUPS", "CompileReport", "GroupResult", "add_parser",
+           "cached_groups", "compile_events", "compile_kernels", "warm_group"]
+
+#: Groups the service needs, longest compile first (the order workers start in).
+SERVICE_GROUPS = ("tracking", "parser", "detection", "avoidance", "statistics")
+#: The simulated vehicle of ``demo`` (not part of the service).
+SIM_GROUPS = ("vehicle",)
+_MARKER_DIR = "doa-compiled"
+
+
+def _warm_parser(cfg: Config) -> None:
+    from doa_daemon.radar_tlv import StreamParser
+
+    StreamParser.from_config(cfg.radar).warm_up()
+
+
+def _warm_detection(cfg: Config) -> None:
+    from doa_daemon.pipeline.detection import Detector
+
+    Detector.from_config(cfg).warm_up()
+
+
+def _warm_tracking(cfg: Config) -> None:
+    from doa_daemon.pipeline.tracking import Tracker
+
+    Tracker.from_config(cfg).warm_up()
+
+
+def _warm_avoidance(cfg: Config) -> None:
+    from doa_daemon.pipeline.avoidance import Avoider
+
+    Avoider.from_config(cfg).warm_up()
+
+
+def _warm_statistics(cfg: Config) -> None:
+    from doa_daemon.telemetry import LatencyStats
+
+    LatencyStats().warm_up()
+
+
+def _warm_vehicle(cfg: Config) -> None:
+    from doa_daemon.sim.vehicle import PX4_SITL, Vehicle
+
+    Vehicle(PX4_SITL).advance(PX4_SITL.step_s)
+
+
+_WARMERS: dict[str, Callable[[Config], None]] = {
+    "parser": _warm_parser, "detection": _warm_detection, "tracking": _warm_tracking,
+    "avoidance": _warm_avoidance, "statistics": _warm_statistics, "vehicle": _warm_vehicle,
+}
+
+
+@dataclass
+class GroupResult:
+    """One group's warm-up: what Numba had to compile (nothing when all was cached)."""
+
+    group: str
+    seconds: float
+    kernels: list[str] = field(default_factory=list)   # top-level kernels compiled
+    functions: int = 0                                   # every function compiled
+    error: str = ""
+
+    @property
+    def compiled(self) -> bool:
+        return self.functions > 0
+
+
+@dataclass
+class CompileReport:
+    cache_dir: str
+    jobs: int
+    seconds: float = 0.0
+    results: list[GroupResult] = field(default_factory=list)
+    already_cached: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not any(r.error for r in self.results)
+
+    @property
+    def kernels(self) -> int:
+        return sum(len(r.kernels) for r in self.results)
+
+
+@contextlib.contextmanager
+def compile_events(on_start: Callable[[str], None] | None = None) -> Iterator[GroupResult]:
+    """Count Numba's compilations inside the block (top-level kernels by name).
+
+    ``on_start(name)`` is called when a top-level kernel starts compiling (a
+    compilation that no other compilation in progress asked for).
+    """
+    from numba.core import event
+
+    result = GroupResult("", 0.0)
+    depth = [0]
+
+    class _Listener(event.Listener):
+        def on_start(self, ev) -> None:
+            if depth[0] == 0:
+                name = _kernel_name(ev.data)
+                result.kernels.append(name)
+                if on_start is not None:
+                    on_start(name)
+            depth[0] += 1
+
+        def on_end(self, ev) -> None:
+            depth[0] -= 1
+            result.functions += 1
+
+    listener = _Listener()
+    event.register("numba:compile", listener)
+    t0 = time.perf_counter()
+    try:
+        yield result
+    finally:
+        result.seconds = time.perf_counter() - t0
+        event.unregister("numba:compile", listener)
+
+
+def _kernel_name(data) -> str:
+    func = getattr((data or {}).get("dispatcher"), "py_func", None)
+    if func is None:
+        return "?"
+    module = (func.__module__ or "").removeprefix("doa_daemon.")
+    return f"{module}.{func.__qualname__}"
+
+
+def _host_tag() -> str:
+    """What a cached kernel depends on beyond its source (Numba checks the same)."""
+    import llvmlite.binding as ll
+    import numba
+
+    return json.dumps({"numba": numba.__version__, "python": platform.python_version(),
+                       "cpu": ll.get_host_cpu_name()}, sort_keys=True)
+
+
+def _marker(cache_dir: str, group: str) -> Path:
+    return Path(cache_dir) / _MARKER_DIR / group
+
+
+def cached_groups(groups: Sequence[str], cache_dir: str | None = None) -> list[str]:
+    """The groups a previous run compiled completely into ``cache_dir`` on this host."""
+    cache_dir = cache_dir or os.environ["NUMBA_CACHE_DIR"]
+    tag = _host_tag()
+    done = []
+    for group in groups:
+        try:
+            if _marker(cache_dir, group).read_text() == tag:
+                done.append(group)
+        except OSError:
+            pass
+    return done
+
+
+def warm_group(group: str, cfg: Config) -> GroupResult:
+    """Warm ``group``'s kernels in this process; mark the group cached when it worked."""
+    with compile_events() as result:
+        _WARMERS[group](cfg)
+    result.group = group
+    marker = _marker(os.environ["NUMBA_CACHE_DIR"], group)
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(_host_tag())
+    except OSError:
+        pass  # an unwritable cache only costs the next start its compile
+    return result
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:   # not Linux
+        return os.cpu_count() or 1
+
+
+class _Progress:
+    """Progress lines on a stream: ``doa-daemon: ...`` (stderr by default)."""
+
+    def __init__(self, stream: TextIO | None) -> None:
+        self.stream = stream
+
+    def __call__(self, text: str) -> None:
+        if self.stream is not None:
+            print(f"doa-daemon: {text}", file=self.stream, flush=True)
+
+
+def _describe(r: GroupResult) -> str:
+    if r.error:
+        return f"{r.group}: FAILED ({r.error})"
+    if not r.compiled:
+        return f"{r.group}: loaded from the cache in {r.seconds:.1f} s"
+    names = ", ".join(r.kernels[:3]) + (", ..." if len(r.kernels) > 3 else "")
+    return (f"{r.group}: {len(r.kernels)} kernel{'s' * (len(r.kernels) != 1)} "
+            f"({names}), {r.functions} functions, {r.seconds:.1f} s")
+
+
+def compile_kernels(cfg: Config, *, jobs: int | None = None,
+                    groups: Sequence[str] = SERVICE_GROUPS, stream: TextIO | None = sys.stderr,
+                    force: bool = False, status: Callable[[str], None] | None = None,
+                    ) -> CompileReport:
+    """Compile the ``groups`` not yet cached, ``jobs`` processes at a time.
+
+    Quiet when everything is cached (a warm start). ``force`` recompiles groups
+    marked cached too (the kernels Numba finds in its cache are only loaded).
+    ``status(text)`` receives a one-line summary while compiling (systemd STATUS=).
+    """
+    cache_dir = os.environ["NUMBA_CACHE_DIR"]
+    jobs = max(1, jobs or _usable_cpus())
+    report = CompileReport(cache_dir, jobs)
+    say = _Progress(stream)
+    report.already_cached = [] if force else cached_groups(groups, cache_dir)
+    todo = [g for g in groups if g not in report.already_cached]
+    if not todo:
+        return report
+    t0 = time.perf_counter()
+    workers = min(jobs, len(todo))
+    say(f"compiling the Numba kernels ({len(todo)} group{'s' * (len(todo) != 1)}: "
+        f"{', '.join(todo)}; {workers} process{'es' * (workers != 1)}) into {cache_dir}. "
+        "This happens once after an install or upgrade; later starts load them in "
+        "about a second.")
+    if status is not None:
+        status(f"compiling kernels: {', '.join(todo)}")
+    if workers == 1:
+        for group in todo:
+            say(f"{group}: compiling ...")
+            try:
+                result = warm_group(group, cfg)
+            except Exception as exc:  # noqa: BLE001 - reported; the caller's warm-up retries
+                result = GroupResult(group, 0.0, error=f"{type(exc).__name__}: {exc}")
+            report.results.append(result)
+            say(_describe(result))
+    else:
+        report.results = _run_workers(cfg, todo, workers, say)
+    report.seconds = time.perf_counter() - t0
+    state = "done" if report.ok else "INCOMPLETE"
+    say(f"compiling {state}: {report.kernels} kernels in {report.seconds:.1f} s")
+    return report
+
+
+def _run_workers(cfg: Config, todo: list[str], workers: int, say) -> list[GroupResult]:
+    """Run ``todo``'s groups in subprocesses, ``workers`` at once, longest first."""
+    config_toml = to_toml(cfg).encode()
+    pending = list(todo)
+    running: dict[str, tuple[subprocess.Popen, float]] = {}
+    results: dict[str, GroupResult] = {}
+    last_note = time.monotonic()
+    while pending or running:
+        while pending and len(running) < workers:
+            group = pending.pop(0)
+            proc = subprocess.Popen([sys.executable, "-m", "doa_daemon.compile", group],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE)
+            proc.stdin.write(config_toml)
+            proc.stdin.close()
+            running[group] = (proc, time.monotonic())
+            say(f"{group}: compiling ...")
+        for group, (proc, started) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            del running[group]
+            results[group] = _worker_result(group, proc, time.monotonic() - started)
+            say(_describe(results[group]))
+        if running and time.monotonic() - last_note >= 15.0:
+            last_note = time.monotonic()
+            say(f"still compiling: {', '.join(running)}")
+        time.sleep(0.05)
+    return [results[g] for g in todo]
+
+
+def _worker_result(group: str, proc: subprocess.Popen, seconds: float) -> GroupResult:
+    out = proc.stdout.read().decode(errors="replace")
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stdout.close()
+    proc.stderr.close()
+    try:
+        data = json.loads(out.strip().splitlines()[-1])
+        result = GroupResult(**data)
+    except (ValueError, IndexError, TypeError):
+        tail = (err.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+        result = GroupResult(group, seconds, error=tail)
+    return result
+
+
+def _worker_main(group: str) -> int:
+    import tomllib
+
+    if group not in _WARMERS:
+        print(f"unknown kernel group {group!r} (known: {', '.join(_WARMERS)})",
+              file=sys.stderr)
+        return 2
+    cfg = config_from_mapping(tomllib.loads(sys.stdin.read()), "<compile worker stdin>")
+    result = warm_group(group, cfg)
+    print(json.dumps(asdict(result)), flush=True)
+    return 0
+
+
+# ------------------------------------------------------------------- the command
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "compile", help="compile every Numba kernel into the cache (run once after install)",
+        description="Compile the service's Numba kernels into the on-disk cache "
+                    "($NUMBA_CACHE_DIR, keyed by the kernel sources), in parallel, with "
+                    "progress on stderr; then load them as the service will and report "
+                    "how long that took. Run it after installing or upgrading (the "
+                    "systemd unit runs it before the service starts).")
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
+                   help="processes compiling at once (default: the usable CPUs)")
+    p.add_argument("--force", action="store_true",
+                   help="warm every group again even if marked cached")
+    p.add_argument("--with-sim", action="store_true",
+                   help="also compile the simulated vehicle of `doa-daemon demo`")
+    p.set_defaults(handler=run_compile_command)
+    return p
+
+
+def run_compile_command(args: argparse.Namespace, cfg: Config) -> int:
+    groups = SERVICE_GROUPS + (SIM_GROUPS if args.with_sim else ())
+    report = compile_kernels(cfg, jobs=args.jobs, groups=groups, force=args.force)
+    # Load everything as the service will: this is the warm start it will see.
+    from doa_daemon.core import Core
+
+    t0 = time.perf_counter()
+    with compile_events() as late:
+        Core(cfg).warm_up()
+    load_s = time.perf_counter() - t0
+    say = _Progress(sys.stderr)
+    if late.compiled:
+        say(f"warning: {len(late.kernels)} kernels were not in the cache and compiled now "
+            f"({', '.join(late.kernels[:4])})")
+    cached = (f"{len(report.already_cached)} groups already cached"
+              if report.already_cached else "")
+    say(f"kernels ready in {report.cache_dir}"
+        + (f" ({cached})" if cached and not report.results else "")
+        + f"; the service loads them in {load_s:.1f} s")
+    return 0 if report.ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(_worker_main(sys.argv[1]) if len(sys.argv) == 2 else 2)

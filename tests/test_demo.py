@@ -1,0 +1,51 @@
+"""``doa-daemon demo``: the real service against the simulators, told in words."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from conftest import hover_truth
+
+from doa_daemon.cli import main
+from doa_daemon.config import Config
+from doa_daemon.demo import DemoThrow, run_demo, top_view
+from doa_daemon.sim.throw import throw_at
+
+
+def test_the_demo_runs_the_service_and_reports_a_throw_from_ground_truth() -> None:
+    out = io.StringIO()
+    (outcome,) = run_demo(Config(), [DemoThrow(8.0)], out=out)
+    text = out.getvalue()
+    # the service's own lines, in words, and the simulator's account
+    for words in ("daemon: ready", "pilot: switches PX4 to OFFBOARD", "ball released",
+                  "daemon: track #", "daemon: TRIGGER on obstacle", "d_crit",
+                  "closest approach", "top view", "last setpoint was a position hold"):
+        assert words in text, words
+    assert outcome.trigger is not None
+    assert outcome.trigger["d_t_m"] > outcome.trigger["d_crit_m"] > 0
+    assert outcome.closest_m is not None and 0.0 <= outcome.closest_m < 2.0
+    assert outcome.verdict in ("HIT", "too close", "dodged")
+    assert outcome.aimed_miss_m < outcome.contact_m        # it was a threat
+    # the vehicle did move by the closest approach (which way is the avoider's choice)
+    assert np.hypot(outcome.evasion_m[0], outcome.evasion_m[1]) > 0.02
+
+
+def test_the_top_view_marks_ball_vehicle_and_r_sum() -> None:
+    target = np.array([0.0, 0.0, -1.5])
+    throw = throw_at(target, target + (5.0, 0.0, 0.0), 8.0, miss_m=0.3, gravity_mps2=9.81,
+                     t0_s=0.5)
+    truth = hover_truth(target)
+    t = truth[:, 0]
+    truth[:, 2] = np.where(t > 0.8, 0.5 * (t - 0.8), 0.0)    # dodging east
+    rows = top_view(throw, truth, 0.8)
+    body = "".join(rows[1:-2])
+    for mark in "BVH+.o":
+        assert mark in body, mark
+    assert len({len(r) for r in rows[1:-2]}) == 1              # a rectangle
+
+
+def test_an_impossible_throw_is_refused_naming_it(capsys) -> None:
+    assert main(["demo", "--speed", "3", "--distance", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "--speed 3" in err and "cannot reach" in err and "Traceback" not in err
