@@ -39,7 +39,7 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
     if not binary.exists():
         binary = Path("/bin/true")
     text = UNIT.read_text()
-    assert text.count(EXEC) == 1
+    assert text.count(EXEC) == 2          # ExecStartPre (compile) and ExecStart
     unit = tmp_path / "doa-daemon.service"
     unit.write_text(text.replace(EXEC, str(binary)))
     result = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
@@ -51,6 +51,8 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
 def test_unit_promises() -> None:
     s = _service()
     assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
+    # the kernels compile (in parallel, with progress) before the service starts
+    assert s["ExecStartPre"] == [f"{EXEC} --config /etc/doa-daemon/doa.toml compile"]
     assert s["WatchdogSec"] and s["Restart"] == ["always"]
     assert s["User"] == ["doa"] and s["SupplementaryGroups"] == ["dialout"]
     assert s["ProtectSystem"] == ["strict"] and s["DevicePolicy"] == ["closed"]
