@@ -22,8 +22,13 @@ def test_key_changes_with_any_source(tmp_path, monkeypatch) -> None:
     (pkg / "pipeline" / "b.py").rename(pkg / "pipeline" / "c.py")
     k3 = _numba_cache.source_key()
     (pkg / "daemon.py").write_text("Z = 4\n")   # wiring code: no effect on kernels
+    (pkg / "sim").mkdir()
+    (pkg / "sim" / "sitl.py").write_text("W = 5\n")
     k4 = _numba_cache.source_key()
-    assert len({k1, k2, k3}) == 3 and k4 == k3 and all(len(k) == 16 for k in (k1, k2, k3))
+    (pkg / "sim" / "vehicle.py").write_text("V = 6\n")    # the vehicle model's kernel
+    k5 = _numba_cache.source_key()
+    assert len({k1, k2, k3, k5}) == 4 and k4 == k3
+    assert all(len(k) == 16 for k in (k1, k2, k3, k5))
 
 
 def test_every_module_that_defines_kernels_is_in_the_key() -> None:
@@ -81,6 +86,18 @@ def test_an_unwritable_cache_dir_falls_back_to_a_keyed_temporary_one(tmp_path) -
                          env=env, capture_output=True, text=True)
     assert cli.returncode == 2
     assert "warning: cannot use the Numba cache" in cli.stderr and "NUMBA_CACHE_DIR" in cli.stderr
+
+
+def test_the_call_policy_comes_with_numba_whichever_is_imported_first() -> None:
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    probe = ("from numba.core.types.functions import Dispatcher; "
+             "print(Dispatcher.get_call_type.__qualname__)")
+    for first in ("import doa_daemon, sys; assert 'numba' not in sys.modules; import numba",
+                  "import numba, doa_daemon"):
+        out = subprocess.run([sys.executable, "-c", f"{first}; {probe}"], env=env,
+                             capture_output=True, text=True, check=True).stdout
+        assert out.startswith("install_call_policy."), (first, out)
 
 
 def test_a_literal_argument_does_not_make_a_specialisation_per_value() -> None:

@@ -22,17 +22,20 @@ goes stale. So the keyed directory is created and tested here; when that fails
 the run uses a keyed directory in a fresh temporary base instead (removed at
 exit) and :data:`PROBLEM` says why, for the CLI to print.
 
-:func:`install_call_policy` (run where Numba enters the package: ``pipeline``
-and ``radar_tlv``) makes a kernel that calls another with a literal constant
-(``_total_len(buf, s, 3)``) compile the callee once for the argument's type, not
-once per constant value, the default that more than doubled the parser's
-compile time.
+:func:`install_call_policy` makes a kernel that calls another with a literal
+constant (``_total_len(buf, s, 3)``) compile the callee once for the argument's
+type, not once per constant value, the default that more than doubled the
+parser's compile time. :func:`configure` installs it the moment Numba finishes
+importing (or at once if it already has), so commands that never touch Numba do
+not pay for importing it.
 """
 
 from __future__ import annotations
 
 import atexit
 import hashlib
+import importlib.abc
+import importlib.util
 import os
 import shutil
 import sys
@@ -44,7 +47,10 @@ _PACKAGE = Path(__file__).resolve().parent
 PROBLEM = ""
 
 #: Globs (relative to the package) of the sources compiled kernels can depend on.
-KERNEL_SOURCES = ("pipeline/**/*.py", "sim/**/*.py", "radar_tlv.py", "config.py",
+#: In ``sim/`` only the vehicle model has kernels (and imports nothing of ours): the
+#: simulators around it (hil, sitl, demo) are wiring, and editing them must not
+#: throw the whole cache away.
+KERNEL_SOURCES = ("pipeline/**/*.py", "sim/vehicle.py", "radar_tlv.py", "config.py",
                   "errors.py", "_numba_cache.py")
 
 
@@ -93,6 +99,7 @@ def configure() -> str:
         keyed = os.path.join(base, key)
         os.makedirs(keyed)
     os.environ["NUMBA_CACHE_DIR"] = keyed
+    _install_policy_with_numba()
     numba_config = sys.modules.get("numba.core.config")
     if numba_config is not None:  # numba imported first: its config was read already
         numba_config.CACHE_DIR = keyed
@@ -153,3 +160,31 @@ def install_call_policy() -> bool:
     Dispatcher.get_call_type = get_call_type
     _policy_installed = True
     return True
+
+
+def _install_policy_with_numba() -> None:
+    """:func:`install_call_policy` now if Numba is loaded, else right after it loads."""
+    if "numba" in sys.modules:
+        install_call_policy()
+    elif not any(isinstance(f, _AfterNumba) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterNumba())
+
+
+class _AfterNumba(importlib.abc.MetaPathFinder):
+    """Finds nothing itself: wraps the loading of ``numba`` to install the policy after."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != "numba":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec("numba")
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_then_install(module) -> None:
+            exec_module(module)
+            install_call_policy()
+
+        spec.loader.exec_module = exec_then_install
+        return spec

@@ -91,10 +91,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from doa_daemon._numba_cache import install_call_policy
 from doa_daemon.config import RadarConfig
-
-install_call_policy()   # before any kernel here compiles (doa_daemon._numba_cache)
 
 __all__ = [
     "DIALECTS",
