@@ -105,3 +105,12 @@ def test_jobs_must_be_a_positive_integer(argv, capsys) -> None:
     with pytest.raises(SystemExit) as info:
         main(argv)
     assert info.value.code == 2 and "--jobs" in capsys.readouterr().err
+
+
+def test_the_groups_are_shared_out_evenly_and_each_once() -> None:
+    shares = kernels.partition(kernels.SERVICE_GROUPS + kernels.SIM_GROUPS, 2)
+    assert sorted(g for share in shares for g in share) == sorted(
+        kernels.SERVICE_GROUPS + kernels.SIM_GROUPS)
+    assert shares[0][0] == "tracking" and shares[1][0] == "parser"   # longest first
+    assert len(kernels.partition(["parser"], 4)) == 1                 # no idle process
+    assert [len(s) for s in kernels.partition(list(kernels.SERVICE_GROUPS), 8)] == [1] * 5

@@ -9,7 +9,7 @@ from conftest import hover_truth
 
 from doa_daemon.cli import main
 from doa_daemon.config import Config
-from doa_daemon.demo import DemoThrow, run_demo, top_view
+from doa_daemon.sim.demo import DemoThrow, run_demo, top_view
 from doa_daemon.sim.throw import throw_at
 
 

@@ -10,7 +10,8 @@ So that first start is made fast and visible:
 - the kernels are warmed in independent **groups** (:data:`SERVICE_GROUPS`): the
   radar parser, detection, tracking, avoidance and the latency histograms. A
   group's kernels share no compiled callee with another group's, so the groups
-  compile in separate processes at once, one per usable core (``--jobs``);
+  compile in separate processes at once, one per usable core (``--jobs``), the
+  groups shared out evenly among them (:func:`partition`);
 - every step is reported on stderr as it happens (which group, how many kernels
   and functions, how long), so nobody stares at a silent terminal;
 - a group that compiled completely leaves a marker in the cache directory
@@ -20,9 +21,9 @@ So that first start is made fast and visible:
 
 The service (``doa-daemon``), ``--replay`` and ``demo`` call :func:`compile_kernels`
 before they warm up; the systemd unit runs ``doa-daemon compile`` as its
-``ExecStartPre``, outside the start-up watchdog of the service itself. A group
-worker is ``python -m doa_daemon.compile GROUP`` with the configuration's TOML
-on stdin; it prints one JSON line (its :class:`GroupResult`) on stdout.
+``ExecStartPre``, outside the start-up watchdog of the service itself. A worker
+is ``python -m doa_daemon.compile GROUP...`` with the configuration's TOML on
+stdin; it prints one JSON line (a :class:`GroupResult`) per group as it is done.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from doa_daemon.argtypes import positive_int
 from doa_daemon.config import Config, config_from_mapping, to_toml
 
 __all__ = ["SERVICE_GROUPS", "SIM_GROUPS", "CompileReport", "GroupResult", "add_parser",
-           "cached_groups", "compile_events", "compile_kernels", "warm_group"]
+           "cached_groups", "compile_events", "compile_kernels", "partition", "warm_group"]
 
 #: Groups the service needs, longest compile first (the order workers start in).
 SERVICE_GROUPS = ("tracking", "parser", "detection", "avoidance", "statistics")
@@ -282,60 +283,94 @@ def compile_kernels(cfg: Config, *, jobs: int | None = None,
     return report
 
 
+#: CPU seconds each group took to compile from nothing on the 2-core Xeon VM of the
+#: benchmarks (numba 0.68): only used to share the groups out evenly.
+_COST_S = {"tracking": 11.0, "parser": 8.0, "detection": 7.5, "avoidance": 5.5,
+           "statistics": 1.0, "vehicle": 1.5}
+
+
+def partition(groups: Sequence[str], workers: int) -> list[list[str]]:
+    """Share ``groups`` among ``workers`` processes: longest first, each to the least
+    loaded (LPT). One process per share: a process's start and Numba's own helpers
+    are paid once per share, not once per group."""
+    shares: list[list[str]] = [[] for _ in range(min(workers, len(groups)))]
+    load = [0.0] * len(shares)
+    for group in sorted(groups, key=lambda g: -_COST_S.get(g, 1.0)):
+        k = load.index(min(load))
+        shares[k].append(group)
+        load[k] += _COST_S.get(group, 1.0)
+    return shares
+
+
 def _run_workers(cfg: Config, todo: list[str], workers: int, say) -> list[GroupResult]:
-    """Run ``todo``'s groups in subprocesses, ``workers`` at once, longest first."""
+    """Warm ``todo``'s groups in ``workers`` subprocesses at once (:func:`partition`);
+    each prints a JSON line per group as it finishes it."""
+    import queue
+    import threading
+
     config_toml = to_toml(cfg).encode()
-    pending = list(todo)
-    running: dict[str, tuple[subprocess.Popen, float]] = {}
+    done: queue.Queue = queue.Queue()
+    procs = []
+    for share in partition(todo, workers):
+        proc = subprocess.Popen([sys.executable, "-m", "doa_daemon.compile", *share],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE)
+        proc.stdin.write(config_toml)
+        proc.stdin.close()
+        threading.Thread(target=_collect, args=(proc, share, done), daemon=True).start()
+        procs.append(proc)
+        say(f"compiling {', '.join(share)} (process {proc.pid}) ...")
     results: dict[str, GroupResult] = {}
     last_note = time.monotonic()
-    while pending or running:
-        while pending and len(running) < workers:
-            group = pending.pop(0)
-            proc = subprocess.Popen([sys.executable, "-m", "doa_daemon.compile", group],
-                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE)
-            proc.stdin.write(config_toml)
-            proc.stdin.close()
-            running[group] = (proc, time.monotonic())
-            say(f"{group}: compiling ...")
-        for group, (proc, started) in list(running.items()):
-            if proc.poll() is None:
+    try:
+        while len(results) < len(todo):
+            try:
+                result = done.get(timeout=0.5)
+            except queue.Empty:
+                if time.monotonic() - last_note >= 15.0:
+                    last_note = time.monotonic()
+                    say(f"still compiling: {', '.join(g for g in todo if g not in results)}")
                 continue
-            del running[group]
-            results[group] = _worker_result(group, proc, time.monotonic() - started)
-            say(_describe(results[group]))
-        if running and time.monotonic() - last_note >= 15.0:
-            last_note = time.monotonic()
-            say(f"still compiling: {', '.join(running)}")
-        time.sleep(0.05)
+            results[result.group] = result
+            say(_describe(result))
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
     return [results[g] for g in todo]
 
 
-def _worker_result(group: str, proc: subprocess.Popen, seconds: float) -> GroupResult:
-    out = proc.stdout.read().decode(errors="replace")
-    err = proc.stderr.read().decode(errors="replace")
-    proc.stdout.close()
-    proc.stderr.close()
-    try:
-        data = json.loads(out.strip().splitlines()[-1])
-        result = GroupResult(**data)
-    except (ValueError, IndexError, TypeError):
-        tail = (err.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
-        result = GroupResult(group, seconds, error=tail)
-    return result
+def _collect(proc: subprocess.Popen, share: list[str], done) -> None:
+    """Forward a worker's results; whatever it did not report failed, with its stderr."""
+    t0 = time.monotonic()
+    reported = set()
+    for line in proc.stdout:
+        try:
+            result = GroupResult(**json.loads(line))
+        except (ValueError, TypeError):
+            continue
+        reported.add(result.group)
+        done.put(result)
+    err = proc.stderr.read().decode(errors="replace").strip().splitlines()
+    proc.wait()
+    reason = err[-1] if err else f"exit status {proc.returncode}"
+    for group in share:
+        if group not in reported:
+            done.put(GroupResult(group, time.monotonic() - t0, error=reason))
 
 
-def _worker_main(group: str) -> int:
+def _worker_main(groups: list[str]) -> int:
     import tomllib
 
-    if group not in _WARMERS:
-        print(f"unknown kernel group {group!r} (known: {', '.join(_WARMERS)})",
+    unknown = [g for g in groups if g not in _WARMERS]
+    if unknown:
+        print(f"unknown kernel group {unknown[0]!r} (known: {', '.join(_WARMERS)})",
               file=sys.stderr)
         return 2
     cfg = config_from_mapping(tomllib.loads(sys.stdin.read()), "<compile worker stdin>")
-    result = warm_group(group, cfg)
-    print(json.dumps(asdict(result)), flush=True)
+    for group in groups:
+        print(json.dumps(asdict(warm_group(group, cfg))), flush=True)
     return 0
 
 
@@ -381,4 +416,4 @@ def run_compile_command(args: argparse.Namespace, cfg: Config) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(_worker_main(sys.argv[1]) if len(sys.argv) == 2 else 2)
+    raise SystemExit(_worker_main(sys.argv[1:]) if len(sys.argv) > 1 else 2)
