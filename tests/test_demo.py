@@ -42,6 +42,8 @@ def test_the_top_view_marks_ball_vehicle_and_r_sum() -> None:
     body = "".join(rows[1:-2])
     for mark in "BVH+.o":
         assert mark in body, mark
+    head_on = throw_at(target, target + (5.0, 0.0, 0.0), 8.0, gravity_mps2=9.81, t0_s=0.5)
+    assert "X" in "".join(top_view(head_on, hover_truth(target), 0.8)[1:-2])   # a hit
     assert len({len(r) for r in rows[1:-2]}) == 1              # a rectangle
 
 

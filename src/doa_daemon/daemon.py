@@ -190,7 +190,6 @@ class Daemon:
         self.core = Core(cfg, sink=self, recorder=self.recorder, observer=self)
         self.avoidance_log = AvoidanceLog(self.log)
         self._ready_ns = 0             # silence and "never heard" count from READY
-        self._vehicle_heard = False
         self._not_heard_logged = False
         self._silence_hint = ""
         self._frames_seen = 0

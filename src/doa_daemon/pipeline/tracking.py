@@ -523,8 +523,8 @@ def _tracker_step(t_s, meas, cov_in, n_in, st):
                 st.status[k] = STATUS_CONFIRMED
         else:
             st.misses[k] += 1
-            for m in range(N_MODELS):
-                st.mu[k, m] = st.c_pred[k, m]
+            for q in range(N_MODELS):
+                st.mu[k, q] = st.c_pred[k, q]
         healthy = (healthy and _all_finite(st.xs[k]) and _all_finite(st.Ps[k])
                    and _all_finite(st.mu[k]))
         if healthy and st.misses[k] >= st.iparams[I_DELETE_MISSES]:

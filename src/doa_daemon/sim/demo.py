@@ -377,8 +377,9 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
     """An ASCII top view of one throw: North to the right, East downwards.
 
     ``.`` the ball's path, ``o`` the vehicle's (from the release to just after the
-    closest approach), ``B``/``V`` both at the closest approach, ``+`` the circle
-    of radius R_sum around ``V``, ``H`` the vehicle at the release.
+    closest approach), ``B``/``V`` both at the closest approach (``X`` when they
+    share a cell), ``+`` the circle of radius R_sum around ``V``, ``H`` the vehicle
+    at the release.
     """
     from doa_daemon.sim.sitl import closest_approach
 
@@ -417,14 +418,15 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
     if approach is not None:
         put(approach.ball_ned_m[0], approach.ball_ned_m[1], "B", "+.o")
         put(approach.vehicle_ned_m[0], approach.vehicle_ned_m[1], "V", "+.o")
+        put(approach.vehicle_ned_m[0], approach.vehicle_ned_m[1], "X", "B")  # one cell
     put(n0, e0, "H", "o+.")
     rows = ["|" + "".join(r) + "|" for r in grid]
     left, right = f"N {n_range[0]:+.1f} m", f"N {n_range[1]:+.1f} m"
     return ([f"top view, East {e_range[0]:+.1f} m (top) to {e_range[1]:+.1f} m (bottom), "
              f"{de:.2f} m a row:"]
             + rows + [" " + left + " " * (width - len(left) - len(right)) + right,
-                      ". ball  o vehicle  H at the release  B, V at the closest approach  "
-                      f"+ R_sum ({r_sum_m:.2f} m) around V"])
+                      ". ball  o vehicle  H at the release  B, V at the closest approach "
+                      f"(X: both)  + R_sum ({r_sum_m:.2f} m) around V"])
 
 
 def _plot(path: str, throws, truth: np.ndarray, outcomes) -> None:
