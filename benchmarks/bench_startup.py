@@ -16,7 +16,10 @@ Measured in the same run, each from the moment the process is spawned:
 - the service (``doa-daemon --config FILE``, no radar and no PX4 attached: it
   starts anyway) from spawn to its ``ready`` line, cold and warm.
 
-Warm figures are medians over ``--repeats`` runs with the cache filled. The
+Cold figures are medians over ``--rounds`` rounds, the variants' order rotated
+from one round to the next (other jobs on the machine come and go); each run
+records the load average. Warm figures are medians over ``--repeats`` runs with
+the cache filled. CPU is the user + system time of every process involved. The
 first output line is any line on stdout or stderr. The issue's targets: first
 line <= 3 s and replay <= 20 s cold, READY <= 2 s warm.
 """
@@ -111,6 +114,20 @@ def _ready(python: str, env, workdir: Path) -> float:
                   until='"event": "ready"')[1]
 
 
+def _cold(py: str, variant: str, cache: Path, peer_src: Path | None) -> dict:
+    """One cold replay: this version in parallel, serially, or the peer."""
+    _CPU["s"] = 0.0
+    if variant == "serial":
+        t0 = time.perf_counter()
+        env = _env(cache)
+        first, _ = _timed([py, "-m", "doa_daemon", "compile", "--jobs", "1"], env, t0=t0)
+        _, end = _replay(py, env, t0=t0)
+    else:
+        first, end = _replay(py, _env(cache, peer_src if variant == "peer" else None))
+    return {"first_line_s": first, "replay_s": end, "cpu_s": _CPU["s"],
+            "load_avg_1m": os.getloadavg()[0]}
+
+
 def _peer_src(rev: str, into: Path) -> Path:
     archive = subprocess.run(["git", "archive", rev, "src"], cwd=ROOT, capture_output=True,
                              check=True).stdout
@@ -127,7 +144,9 @@ def _default_peer() -> str | None:
 
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="bench_startup", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="warm runs")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="cold runs of each variant, in rotating order")
     parser.add_argument("--peer-rev", default=None, help="git revision of the peer")
     parser.add_argument("--no-cold", action="store_true", help="warm figures only")
     parser.add_argument("--quick", action="store_true", help="(python -m benchmarks) warm only")
@@ -137,27 +156,23 @@ def main(argv: list[str]) -> None:
     result: dict = {"cold": {}, "warm": {}}
     try:
         if not (args.no_cold or args.quick):
-            _CPU["s"] = 0.0
-            first, end = _replay(py, _env(work / "cold-parallel"))
-            result["cold"]["parallel"] = {"first_line_s": first, "replay_s": end,
-                                          "cpu_s": _CPU["s"]}
-            print("cold, parallel:", result["cold"]["parallel"], file=sys.stderr, flush=True)
-            t0 = time.perf_counter()
-            env = _env(work / "cold-serial")
-            _CPU["s"] = 0.0
-            first, _ = _timed([py, "-m", "doa_daemon", "compile", "--jobs", "1"], env, t0=t0)
-            _, end = _replay(py, env, t0=t0)
-            result["cold"]["serial"] = {"first_line_s": first, "replay_s": end,
-                                        "cpu_s": _CPU["s"]}
-            print("cold, serial:", result["cold"]["serial"], file=sys.stderr, flush=True)
             rev = args.peer_rev or _default_peer()
-            if rev:
-                src = _peer_src(rev, work / "peer")
-                _CPU["s"] = 0.0
-                first, end = _replay(py, _env(work / "cold-peer", src))
-                result["cold"]["peer"] = {"rev": rev, "first_line_s": first, "replay_s": end,
-                                          "cpu_s": _CPU["s"]}
-                print("cold, peer:", result["cold"]["peer"], file=sys.stderr, flush=True)
+            peer_src = _peer_src(rev, work / "peer") if rev else None
+            variants = ["parallel", "serial"] + (["peer"] if peer_src else [])
+            runs: dict[str, list[dict]] = {v: [] for v in variants}
+            for r in range(args.rounds):
+                # rotate the order: a machine whose load drifts favours no variant
+                for variant in variants[r % len(variants):] + variants[:r % len(variants)]:
+                    run = _cold(py, variant, work / f"cold-{variant}-{r}", peer_src)
+                    runs[variant].append(run)
+                    print(f"cold, {variant}:", run, file=sys.stderr, flush=True)
+            for variant, rows in runs.items():
+                result["cold"][variant] = {
+                    key: statistics.median(row[key] for row in rows)
+                    for key in ("first_line_s", "replay_s", "cpu_s")}
+                result["cold"][variant]["runs"] = rows
+            if peer_src:
+                result["cold"]["peer"]["rev"] = rev
             result["cold"]["service_ready_s"] = _ready(py, _env(work / "cold-service"), work)
         env = _env(work / "cold-parallel")
         if args.no_cold or args.quick:
@@ -180,8 +195,9 @@ def main(argv: list[str]) -> None:
 def _table(r: dict) -> str:
     rows = ["| start | first output line (s) | replay of the sample done (s) | CPU (s) | "
             "service READY (s) |", "|---|---:|---:|---:|---:|"]
+    n = len(r["cold"].get("parallel", {}).get("runs", []))
     cold = r["cold"]
-    for key, label in (("parallel", "cold, this version (parallel compile)"),
+    for key, label in (("parallel", f"cold, this version (parallel compile), median of {n}"),
                        ("serial", "cold, this version, `compile --jobs 1`"),
                        ("peer", f"cold, peer {cold.get('peer', {}).get('rev', '')[:10]}")):
         if key in cold:
