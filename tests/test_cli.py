@@ -188,3 +188,16 @@ def test_ctrl_c_during_a_replay_says_so() -> None:
     finally:
         proc.kill()
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_configure_radar_talks_to_the_port_of_the_config_given_before_it(tmp_path) -> None:
+    from doa_daemon.sim.hil import FakeRadarCli
+
+    cli = FakeRadarCli()
+    try:
+        cfg = tmp_path / "doa.toml"
+        cfg.write_text(f'[radar]\ncli_port = "{cli.path}"\ncommand_timeout_s = 1.0\n')
+        assert main(["--config", str(cfg), "configure-radar", PAPER_CFG]) == 0
+        assert cli.received[0] == "sensorStop" and cli.received[-1] == "sensorStart"
+    finally:
+        cli.close()

@@ -51,8 +51,9 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
 def test_unit_promises() -> None:
     s = _service()
     assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
-    # the kernels compile (in parallel, with progress) before the service starts
-    assert s["ExecStartPre"] == [f"{EXEC} --config /etc/doa-daemon/doa.toml compile"]
+    # the kernels compile (in parallel, with progress) before the service starts; a
+    # failed compile ("-") does not stop the start: the service warms up itself
+    assert s["ExecStartPre"] == [f"-{EXEC} --config /etc/doa-daemon/doa.toml compile"]
     assert s["WatchdogSec"] and s["Restart"] == ["always"]
     assert s["User"] == ["doa"] and s["SupplementaryGroups"] == ["dialout"]
     assert s["ProtectSystem"] == ["strict"] and s["DevicePolicy"] == ["closed"]
