@@ -1,13 +1,19 @@
 # The two commands a new user needs (see README):
-#   make run    create .venv, install doa-daemon, replay the bundled sample throw
+#   make run    create .venv, install doa-daemon, run the demo: the real service
+#               dodging simulated throws (simulated PX4 and radar, no hardware)
 #   make test   create .venv with the test extras and run the whole test suite
-#   make fuzz   the long fuzzing campaign (10^6 inputs per parser)
+# and more:
+#   make replay        replay the bundled sample throw through the pipeline
+#   make compile       compile the Numba kernels into the cache (parallel)
+#   make test-timing   the timing thresholds (200 Hz period, latency, stream gaps under
+#                      faults): an idle machine
+#   make fuzz          the long fuzzing campaign (10^6 inputs per parser)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 
-.PHONY: run test soak test-realtime fuzz bench clean
+.PHONY: run replay compile test test-timing soak fuzz bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,17 +28,24 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
+	$(BIN)/doa-daemon demo
+
+replay: $(VENV)/.installed
 	$(BIN)/doa-daemon --replay src/doa_daemon/data/sample-throw.tlv
 
+compile: $(VENV)/.installed
+	$(BIN)/doa-daemon compile --with-sim
+
 test: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
 	$(BIN)/python -m pytest
+
+test-timing: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
+	$(BIN)/python -m pytest -m timing
 
 soak: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -m soak
-
-# the fault suite's 20 ms stream-gap threshold: needs an idle machine
-test-realtime: $(VENV)/.installed-test
-	$(BIN)/python -m pytest -m realtime
 
 # the long fuzzing campaign: FUZZ_RUNS inputs per parser (tests/fuzz_main.py)
 FUZZ_RUNS ?= 1000000

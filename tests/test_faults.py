@@ -6,8 +6,8 @@ from the vehicle's side (kernel receive times):
 
 - the setpoint stream never pauses: no gap between two setpoints longer than the
   tier's limit. The default tier checks behaviour on a busy machine: no gap near
-  PX4's 1 s offboard-loss failsafe (0.5 s). The ``realtime`` tier (an idle
-  machine, ``make test-realtime``) holds the same runs to 20 ms;
+  PX4's 1 s offboard-loss failsafe (0.5 s). The ``timing`` tier (an idle
+  machine, ``make test-timing``) holds the same runs to 20 ms;
 - every setpoint is finite and within the configured limits (acceleration
   within +-avoidance.a_max_mps2 per axis, position within px4.position_limit_m);
 - every orderly exit (TERM, INT, HUP) leaves a position hold as the last setpoint.
@@ -40,7 +40,7 @@ ACCEL, POSITION = messages.TYPE_MASK_ACCELERATION, messages.TYPE_MASK_POSITION
 OFFBOARD, POSCTL = 6 << 16, 3 << 16
 KEY = bytes(range(50, 82))
 TIERS = [pytest.param(0.5, id="behaviour"),
-         pytest.param(0.020, id="idle", marks=pytest.mark.realtime)]
+         pytest.param(0.020, id="idle", marks=pytest.mark.timing)]
 
 
 @pytest.fixture(scope="module", autouse=True)

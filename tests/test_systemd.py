@@ -39,7 +39,7 @@ def _local_unit(tmp_path) -> Path:
     if not binary.exists():
         binary = Path("/bin/true")
     text = UNIT.read_text()
-    assert text.count(EXEC) == 1
+    assert text.count(EXEC) == 2          # ExecStartPre (compile) and ExecStart
     unit = tmp_path / "doa-daemon.service"
     unit.write_text(text.replace(EXEC, str(binary)))
     return unit
@@ -56,6 +56,9 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path) -> None:
 def test_unit_promises() -> None:
     s = _service()
     assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
+    # the kernels compile (in parallel, with progress) before the service starts; a
+    # failed compile ("-") does not stop the start: the service warms up itself
+    assert s["ExecStartPre"] == [f"-{EXEC} --config /etc/doa-daemon/doa.toml compile"]
     assert s["WatchdogSec"] and s["Restart"] == ["always"]
     assert s["User"] == ["doa"] and s["SupplementaryGroups"] == ["dialout"]
     assert s["ProtectSystem"] == ["strict"] and s["DevicePolicy"] == ["closed"]

@@ -15,19 +15,42 @@ directory is ``$NUMBA_CACHE_DIR`` (the systemd unit sets
 ``/var/cache/doa-daemon/numba``) or ``$XDG_CACHE_HOME/doa-daemon/numba``
 (default ``~/.cache``). Old keyed directories are left for ``make clean`` or the
 administrator: two versions may run side by side.
+
+A base that cannot be written (a read-only ``$NUMBA_CACHE_DIR``) would make Numba
+fall back silently to its own per-file cache next to the sources, the one that
+goes stale. So the keyed directory is created and tested here; when that fails
+the run uses a keyed directory in a fresh temporary base instead (removed at
+exit) and :data:`PROBLEM` says why, for the CLI to print.
+
+:func:`install_call_policy` makes a kernel that calls another with a literal
+constant (``_total_len(buf, s, 3)``) compile the callee once for the argument's
+type, not once per constant value, the default that more than doubled the
+parser's compile time. :func:`configure` installs it the moment Numba finishes
+importing (or at once if it already has), so commands that never touch Numba do
+not pay for importing it.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
+import importlib.abc
+import importlib.util
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
+#: Why the configured cache directory could not be used ("" when it could).
+PROBLEM = ""
 
 #: Globs (relative to the package) of the sources compiled kernels can depend on.
-KERNEL_SOURCES = ("pipeline/**/*.py", "sim/**/*.py", "radar_tlv.py", "config.py",
+#: In ``sim/`` only the vehicle model has kernels (and imports nothing of ours): the
+#: simulators around it (hil, sitl, demo) are wiring, and editing them must not
+#: throw the whole cache away.
+KERNEL_SOURCES = ("pipeline/**/*.py", "sim/vehicle.py", "radar_tlv.py", "config.py",
                   "errors.py", "_numba_cache.py")
 
 
@@ -66,8 +89,102 @@ def configure() -> str:
     # from the same base rather than nesting one key inside another.
     os.environ["DOA_NUMBA_CACHE_BASE"] = base
     keyed = os.path.join(base, key)
+    global PROBLEM
+    PROBLEM = _unwritable(keyed)
+    if PROBLEM:
+        PROBLEM = f"{base}: {PROBLEM}"
+        base = tempfile.mkdtemp(prefix="doa-numba-")
+        atexit.register(shutil.rmtree, base, True)
+        os.environ["DOA_NUMBA_CACHE_BASE"] = base
+        keyed = os.path.join(base, key)
+        os.makedirs(keyed)
     os.environ["NUMBA_CACHE_DIR"] = keyed
+    _install_policy_with_numba()
     numba_config = sys.modules.get("numba.core.config")
     if numba_config is not None:  # numba imported first: its config was read already
         numba_config.CACHE_DIR = keyed
     return keyed
+
+
+def _unwritable(directory: str) -> str:
+    """"" when ``directory`` exists (or was created) and takes a file; else why not."""
+    try:
+        os.makedirs(directory, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return ""
+
+
+_policy_installed = False
+
+
+def install_call_policy() -> bool:
+    """Type a kernel's calls to our other kernels by the arguments' types, not values.
+
+    Numba types a constant argument as a literal (``Literal[int](3)``) and, by
+    default, compiles the callee once per distinct constant: the parser's header
+    helpers were compiled four times each, its point decoder twice (24 instead
+    of 44 functions for the parser). Here a call from one of our kernels to
+    another is first typed with the literals widened to their types
+    (``types.unliteral``); only a callee that cannot compile that way (it needs
+    the constant, e.g. as a tuple index) gets the literal, as before. The machine
+    code computes the same values either way. Numba's own functions are not
+    affected. Returns False, and changes nothing, on a Numba without the hook.
+    """
+    global _policy_installed
+    if _policy_installed:
+        return True
+    try:
+        from numba.core import errors, types
+        from numba.core.types.functions import Dispatcher
+    except ImportError:
+        return False
+    original = getattr(Dispatcher, "get_call_type", None)
+    if original is None:
+        return False
+
+    def get_call_type(self, context, args, kws):
+        module = getattr(self.dispatcher.py_func, "__module__", None) or ""
+        if module.startswith("doa_daemon."):
+            plain = tuple(types.unliteral(a) for a in args)
+            plain_kws = {k: types.unliteral(v) for k, v in kws.items()}
+            if plain != tuple(args) or plain_kws != kws:
+                try:
+                    return original(self, context, plain, plain_kws)
+                except errors.TypingError:
+                    pass
+        return original(self, context, args, kws)
+
+    Dispatcher.get_call_type = get_call_type
+    _policy_installed = True
+    return True
+
+
+def _install_policy_with_numba() -> None:
+    """:func:`install_call_policy` now if Numba is loaded, else right after it loads."""
+    if "numba" in sys.modules:
+        install_call_policy()
+    elif not any(isinstance(f, _AfterNumba) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterNumba())
+
+
+class _AfterNumba(importlib.abc.MetaPathFinder):
+    """Finds nothing itself: wraps the loading of ``numba`` to install the policy after."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != "numba":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec("numba")
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_then_install(module) -> None:
+            exec_module(module)
+            install_call_policy()
+
+        spec.loader.exec_module = exec_then_install
+        return spec
