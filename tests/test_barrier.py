@@ -371,25 +371,24 @@ def test_a_noisy_estimate_never_reverses_the_side() -> None:
         cmd = av.step(t0 + 0.01 * k, Z, Z, Z, tr)
         assert np.sign(cmd.escape_ned[1]) == side
         assert np.sign(cmd.accel_ned_mps2[1]) in (side, 0.0)
-    assert av.counters["sides_revised"] == 0
+    assert av.counters["threat_rows_passing_behind"] == 0
 
 
-def test_a_threat_found_harmless_on_the_escape_side_is_not_chased() -> None:
-    """A 2 m pass-by first seen on the wrong side: once its loss is non-positive and its
-    miss lies behind its normal, its row turns round. It no longer asks to cross the
-    ball's path, and the no-return row brakes the motion towards it."""
+def test_a_threat_found_passing_behind_the_escape_is_not_chased() -> None:
+    """A 2 m pass-by first seen on the wrong side: once its miss lies beyond R_sum on
+    the far side of the escape (by more than its std), its row would have the vehicle
+    race the ball across its own path. It gets no row: no push towards it."""
     av = _avoider()
     tr = _tracks()
     _put(tr, 0, (6.0, 0.02, 0.0), (-6.0, 0.0, 0.0))
     t0, cmd = _trigger(av, tr)
     side = np.sign(cmd.escape_ned[1])
+    assert cmd.accel_ned_mps2[1] * side > 10.0               # the push, before
     v_e = np.array([0.0, 0.5 * side, 0.0])                   # moving to the escape side
     # the estimate converges: the ball drifts onto the escape side, 2 m away at CA
     tr.vel[0] = (-6.0, 4.0 * side, 0.0)
     tr.pos[0] = (4.0, 0.0, 0.0)
     cmd = av.step(t0 + 0.01, Z, v_e, Z, tr)
-    assert av.obstacles[0, T.C_LOSS] <= 0.0
-    assert av.counters["sides_revised"] == 1
-    # the command brakes the motion towards the ball's path (no further push)
-    assert cmd.accel_ned_mps2[1] * side < 0.0
-    assert cmd.active
+    assert av.counters["threat_rows_passing_behind"] == 1
+    assert cmd.active and cmd.threats == 1                   # still remembered
+    assert cmd.accel_ned_mps2[1] * side <= 1e-9               # but no longer chased

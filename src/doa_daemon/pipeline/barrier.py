@@ -706,6 +706,9 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for k in range(n_mem):
         if mem[k, M_USED] < 0.5:
             continue
+        out[O_THREATS] += 1.0
+        if mem[k, M_SLOT] < 0.0:
+            out[O_PREDICTED] += 1.0
         row = mem_obs[k]
         passed = not (row[C_TCA] > 0.0) or t_s >= mem[k, M_T_PASS]
         latched = mem[k, M_N:M_N + 3]
@@ -721,9 +724,6 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                          h, row_dir, m)
         row_slot[m] = n_slots + k
         row_key[m] = n_slots + 7 + k
-        out[O_THREATS] += 1.0
-        if mem[k, M_SLOT] < 0.0:
-            out[O_PREDICTED] += 1.0
         if out[O_THREAT_ID] < 0.0:
             out[O_THREAT_ID] = mem[k, M_ID]
             out[O_WIDEN] = widen
