@@ -22,7 +22,9 @@ from doa_daemon.pipeline.detection import (
 from doa_daemon.pipeline.latency import StageTimes
 
 IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
-DEFAULT = DetectionConfig()
+# one frame at a time (the letter's W = 1): these tests look at what a frame gives;
+# the window's own tests set window_frames
+DEFAULT = DetectionConfig(window_frames=1)
 
 
 def quat(axis, angle_rad: float) -> np.ndarray:

@@ -106,9 +106,12 @@ def test_ball_size_classes_follow_the_letter() -> None:
 # --------------------------------------------------- a campaign with injected errors
 RADAR = RadarModelParams(clutter_scatterers=10)
 #: the detection stage told the simulated radar's angle noise (its converted-measurement
-#: correction assumes the letter's 0.26 rad otherwise, and scales range by ~7 %)
+#: correction assumes the letter's 0.26 rad otherwise, and scales range by ~7 %), and one
+#: frame per candidate: a window of 2 averages the points of two frames, whose centroid
+#: lags the frame time by half a frame of relative motion (2 cm across while the
+#: vehicle dodges), a bias of the detector, not of evaluate
 CFG = dataclasses.replace(Config(), detection=dataclasses.replace(
-    Config().detection, angle_std_rad=RADAR.angle_std_rad))
+    Config().detection, angle_std_rad=RADAR.angle_std_rad, window_frames=1))
 THROWS = 15
 OFFSET = (0.4, 0.5, -0.4)        # radar frame: across, boresight, up [m]
 NOISE_M = 0.25

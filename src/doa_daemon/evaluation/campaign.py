@@ -76,9 +76,11 @@ class CampaignSpec:
     miss_m: tuple[float, float] = (0.1, 0.4)
     gravity_mps2: float = 9.81
     release_s: float = 0.5            # least hover before a release
-    settle_max_s: float = 4.0         # most time waited for the vehicle to settle
-    settle_speed_mps: float = 0.05    # settled: slower than this,
-    settle_distance_m: float = 0.2    # and this near the hover point
+    # settled: the vehicle is at rest (a hold still pulling it back would act during
+    # the next reaction's dead time, and t_r would measure that, not the dead time)
+    settle_max_s: float = 10.0        # most time waited for the vehicle to settle
+    settle_speed_mps: float = 0.005   # settled: slower than this,
+    settle_distance_m: float = 0.02   # and this near the hover point
     flight_max_s: float = 2.0         # a throw ends when the ball is 2 m past, or then
     frame_period_s: float = 0.010
     truth_rate_hz: float = 200.0
