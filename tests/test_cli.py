@@ -153,13 +153,31 @@ def test_record_where_nothing_can_be_written_is_an_error(tmp_path, capsys) -> No
     assert "--record: cannot write there" in capsys.readouterr().err
 
 
-def test_the_service_checks_daemon_record_dir_before_starting(tmp_path, capsys) -> None:
+def test_the_service_is_not_refused_for_its_configured_record_dir(tmp_path) -> None:
+    """daemon.record_dir is optional: an unwritable one must not keep the service from
+    flying (issue 10 item 1). The CLI leaves it to the daemon, which logs
+    `recording_unavailable` and runs without (tests/test_faults.py runs that)."""
+    import doa_daemon.cli as cli
+
     blocker = tmp_path / "file"
     blocker.write_text("x")
     cfg = tmp_path / "doa.toml"
     cfg.write_text(f'[daemon]\nrecord_dir = "{blocker / "rec"}"\n')
-    assert main(["--config", str(cfg)]) == 2
-    assert "daemon.record_dir: cannot write there" in capsys.readouterr().err
+    started = []
+    orig_compiled = cli.ensure_compiled
+    try:
+        cli.ensure_compiled = lambda cfg, groups=None: started.append("compiled")
+        import doa_daemon.daemon as daemon
+
+        orig = daemon.run_service
+        daemon.run_service = lambda cfg, **kw: started.append("service") or 0
+        try:
+            assert main(["--config", str(cfg)]) == 0
+        finally:
+            daemon.run_service = orig
+    finally:
+        cli.ensure_compiled = orig_compiled
+    assert started == ["compiled", "service"]
 
 
 # --------------------------------------------------------------------- --mavlink

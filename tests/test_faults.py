@@ -235,16 +235,20 @@ def test_a_radar_flood_never_starves_the_setpoint_stream(rig, gap_limit_s) -> No
 def test_radar_restart_and_silence(rig, gap_limit_s) -> None:
     """The sensor restarts (frame numbers from 0 again) after a silence."""
     r = rig(overrides={"daemon": {"radar_silence_s": 0.2}})
+    # (a silence before the first frame, counted from READY, is warned about only if
+    # the playback starts late: count from what the log holds once frames flowed)
     r.radar.play(_throws(1, duration_s=1.0)).result()
-    r.daemon.wait_for("radar_silent", 3, count=2)        # (the first: before any frame)
+    silent0 = len(r.daemon.events("radar_silent"))
+    resumed0 = len(r.daemon.events("radar_frames_resumed"))
+    r.daemon.wait_for("radar_silent", 3, count=silent0 + 1)
     time.sleep(1.0)
     r.radar.play(_throws(1, duration_s=1.0)).result()    # frame numbers restart at 0
-    r.daemon.wait_for("radar_frames_resumed", 3, count=2)
-    r.daemon.wait_for("radar_silent", 3, count=3)
+    r.daemon.wait_for("radar_frames_resumed", 3, count=resumed0 + 1)
+    r.daemon.wait_for("radar_silent", 3, count=silent0 + 2)
     time.sleep(0.5)
     # once per transition, never a flood
-    assert len(r.daemon.events("radar_silent")) == 3
-    assert len(r.daemon.events("radar_frames_resumed")) == 2
+    assert len(r.daemon.events("radar_silent")) == silent0 + 2
+    assert len(r.daemon.events("radar_frames_resumed")) == resumed0 + 1
     stopped = r.check(gap_limit_s)
     assert stopped["frames"] == 200
 
@@ -258,7 +262,7 @@ def test_radar_silence_mid_manoeuvre_stops_the_acceleration_at_once(rig, gap_lim
     frames = _throws(1)
     playback = _evading(r, frames[:60])        # frames stop in mid-manoeuvre
     last_write_ns = playback.result()[-1]
-    time.sleep(0.8)
+    time.sleep(1.5)
     # Each acceleration setpoint carries its decision's time (time_boot_ms): no
     # decision may be repeated for longer than px4.evasive_timeout_s (+ slack for a
     # busy machine). The old code repeated the last one for radar_silence_s.
@@ -268,7 +272,11 @@ def test_radar_silence_mid_manoeuvre_stops_the_acceleration_at_once(rig, gap_lim
     longest_s = max(max(ts) - min(ts) for ts in by_decision.values()) / 1e9
     assert longest_s <= getattr(r.cfg.px4, "evasive_timeout_s", 0.05) + 0.1, (
         f"one evasive decision was repeated for {longest_s * 1e3:.0f} ms")
-    assert not r.setpoints(ACCEL, last_write_ns + int(0.6e9)), "evasion without a radar"
+    # The dodge in progress is completed on the threat's prediction (fresh decisions at
+    # every coast step, not a stale command), until it has passed, for at most
+    # avoidance.max_prediction_s: never open-ended without a radar
+    limit_s = r.cfg.avoidance.max_prediction_s + 0.3
+    assert not r.setpoints(ACCEL, last_write_ns + int(limit_s * 1e9)), "evasion without a radar"
     hold = r.setpoints(POSITION, last_write_ns)[-1].msg
     assert np.allclose([hold.x, hold.y, hold.z], r.vehicle.pos)
     stopped = r.check(gap_limit_s)

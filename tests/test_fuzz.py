@@ -39,11 +39,12 @@ def _fuzz(target: str, *flags: str, timeout_s: float = 280) -> int:
 
 @pytest.mark.parametrize("target", sorted(RUNS))
 def test_bounded_fuzzing_finds_no_defect(target) -> None:
-    assert _fuzz(target, f"-runs={RUNS[target]}") == RUNS[target]
+    # at least the runs: libFuzzer also counts the seeds and any corpus it replays first
+    assert _fuzz(target, f"-runs={RUNS[target]}") >= RUNS[target]
 
 
 def test_bounded_fuzzing_of_the_interpreted_radar_parser_finds_no_defect() -> None:
-    assert _fuzz("radar_tlv", "--interpreted", "-runs=500") == 500
+    assert _fuzz("radar_tlv", "--interpreted", "-runs=500") >= 500
 
 
 def test_every_seed_passes_its_oracle() -> None:

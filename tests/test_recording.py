@@ -162,3 +162,12 @@ def test_a_recording_cut_by_a_full_disk_reads_back_to_its_last_complete_record(
     info = RecordingInfo()
     records = list(read_recording(path, info))
     assert 0 < len(records) < 5000 and all(r[0] == "raw" for r in records)
+
+
+def test_a_header_keyed_by_a_list_is_a_clear_error(tmp_path) -> None:
+    """Found by the bounded fuzzer: a map keyed by an array raised TypeError out of
+    msgpack for the header (a record's was already caught)."""
+    path = tmp_path / "bad.rec"
+    path.write_bytes(b"\x81\x91\x00\x00")      # {[0]: 0}
+    with pytest.raises(InputError, match="not a recording"):
+        list(read_recording(path))

@@ -55,10 +55,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     record = args.record
+    # An explicit --record that cannot be written is the user's to fix before a flight:
+    # a clear error now. daemon.record_dir (the service's configured recording) is not
+    # checked here: recording is optional and must never keep the service from flying,
+    # the daemon logs `recording_unavailable` and runs without it.
     if record is not None:
         check_writable_dir(record, "--record")
-    elif args.replay is None and cfg.daemon.record_dir:
-        check_writable_dir(cfg.daemon.record_dir, "daemon.record_dir")
     ensure_compiled(cfg)
     if args.replay is None:
         from doa_daemon.daemon import run_service

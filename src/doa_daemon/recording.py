@@ -263,7 +263,8 @@ def read_recording(path: str | Path, info: RecordingInfo | None = None
             header = unpacker.unpack()
         except msgpack.OutOfData:
             raise InputError(source, "empty or cut before its header", offset=0) from None
-        except (ValueError, msgpack.UnpackException) as exc:
+        except (ValueError, TypeError, msgpack.UnpackException) as exc:
+            # TypeError: a map keyed by a list or a map (msgpack cannot hash it)
             raise InputError(source, f"not a recording ({exc})", offset=0) from None
         if (not isinstance(header, list) or len(header) < 6 or header[0] != "header"
                 or header[2] != FORMAT):
