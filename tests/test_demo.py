@@ -51,3 +51,18 @@ def test_an_impossible_throw_is_refused_naming_it(capsys) -> None:
     assert main(["demo", "--speed", "3", "--distance", "6"]) == 2
     err = capsys.readouterr().err
     assert "--speed 3" in err and "cannot reach" in err and "Traceback" not in err
+
+
+def test_the_real_service_dodges_a_5_mps_throw_on_the_px4_vehicle_model() -> None:
+    """Issue 9, done-when: the real daemon process, the px4 response model (sim/sitl:
+    PX4_SITL, ~85 ms to the first motion, lateral acceleration saturating near 6 m/s^2),
+    the shipped configuration: a 0.1 m ball swung at 5 m/s from 4.5 m straight at the
+    vehicle's centre line (0.1 m off) does not touch it."""
+    out = io.StringIO()
+    (outcome,) = run_demo(Config(), [DemoThrow(5.0, miss_m=0.1, distance_m=4.5,
+                                               gravity_mps2=0.0)], out=out)
+    text = out.getvalue()
+    assert outcome.aimed_miss_m < outcome.contact_m, text      # a hit if it did not move
+    assert outcome.trigger is not None, text
+    assert outcome.closest_m is not None and outcome.closest_m > outcome.contact_m, text
+    assert outcome.verdict in ("dodged", "too close"), text

@@ -34,6 +34,7 @@ from typing import TextIO
 import numpy as np
 
 from doa_daemon.config import Config, to_toml
+from doa_daemon.sim.vehicle import GRAVITY_MPS2
 
 __all__ = ["DEFAULT_THROWS", "DemoThrow", "ThrowOutcome", "run_demo", "top_view"]
 
@@ -52,6 +53,7 @@ class DemoThrow:
     miss_angle_rad: float = 0.0     # 0: passes on the right of the throw line (west)
     distance_m: float = 5.0
     height_m: float = 0.0
+    gravity_mps2: float = GRAVITY_MPS2  # 0: a straight path (a ball swung on a rope)
 
 
 #: a lob from 4 m, the bundled sample's 8 m/s throw from 5 m, a fast one from 6 m
@@ -123,7 +125,8 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
             shown = _flush_daemon(daemon, shown, say, clock)
             throw = radar.throw_at_vehicle(spec.speed_mps, in_s=0.3, distance_m=spec.distance_m,
                                            height_m=spec.height_m, miss_m=spec.miss_m,
-                                           miss_angle_rad=spec.miss_angle_rad)
+                                           miss_angle_rad=spec.miss_angle_rad,
+                                           gravity_mps2=spec.gravity_mps2)
             _, hold, _, _ = px4.snapshot()
             outcome = ThrowOutcome(number, spec.speed_mps,
                                    throw.closest_approach(hold)[1], throw.t0_s,
