@@ -665,6 +665,9 @@ def add_parser(sub) -> object:
     p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
+    p.add_argument("--acceptance", action="store_true",
+                   help="fly the rows of issue 9's acceptance (px4, ideal, px4 30 %% slower) "
+                        "and judge each criterion; exit 1 when one fails")
     p.add_argument("--no-evasion", action="store_true",
                    help="fly the same throws without evasion (the chain runs, PX4 gets "
                         "only the nominal setpoints): what the vehicle would suffer")
@@ -707,6 +710,8 @@ def _cmd_sim(args) -> int:
     from doa_daemon.config import load_config
 
     cfg = load_config(args.config)
+    if args.acceptance:
+        return _cmd_acceptance(args, cfg)
     vehicles = args.vehicle or ["px4", "ideal"]
     scenarios = [SCENARIOS[n] for n in (args.scenario or list(SCENARIOS))]
     progress = stderr_progress if sys.stderr.isatty() and not args.json else None
@@ -734,3 +739,25 @@ def _cmd_sim(args) -> int:
               f"{args.ball} ball")
         print(format_rows(all_rows))
     return 0
+
+
+def _cmd_acceptance(args, cfg: Config) -> int:
+    import json
+
+    from doa_daemon.sim.acceptance import format_verdicts, run_acceptance, verdicts_as_dicts
+
+    progress = stderr_progress if sys.stderr.isatty() and not args.json else None
+    verdicts, rows = run_acceptance(cfg, args.throws, args.seed, jobs=args.jobs,
+                                    progress=progress)
+    if args.json:
+        json.dump({"seed": args.seed, "throws": args.throws,
+                   "verdicts": verdicts_as_dicts(verdicts),
+                   "rows": [r.as_dict() for r in rows]}, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"doa-daemon sim --acceptance: {args.throws} throws a row, seed {args.seed}, "
+              "tennis ball, the shipped configuration")
+        print(format_rows(rows))
+        print()
+        print(format_verdicts(verdicts, args.throws))
+    return 0 if all(v.passed for v in verdicts) else 1
