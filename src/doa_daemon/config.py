@@ -182,8 +182,14 @@ class DetectionConfig:
                                unit="m", ge=0)
     range_resolution_m: float = param(0.23, "delta-R of the radar profile (paper eq. 5); "
                                       "range std = delta-R / sqrt(12)", unit="m", gt=0)
-    angle_std_rad: float = param(0.26, "std of a point's azimuth/elevation (about 15 deg "
-                                 "angular resolution of 3TX x 4RX)", unit="rad", gt=0)
+    angle_std_rad: float = param(
+        0.05, "std of a cluster's azimuth/elevation as the radar estimates it (one "
+        "measurement: its points share the target's angle error). TI's on-chip estimate "
+        "for the 3TX x 4RX profile: azimuth from a 64-point angle FFT over the 8-element "
+        "azimuth array, ~0.02-0.03 rad at the 15 dB CFAR threshold (the letter's Table II: "
+        "0.07-0.08 m across at 3-5 m, ~0.02 rad); elevation from the lambda/2 row offset, "
+        "~0.04 rad; 0.05 covers the worse axis with margin. Not the 15 deg resolution, "
+        "which is no std", unit="rad", gt=0)
     velocity_resolution_mps: float = param(0.295, "delta-v of the radar profile (paper eq. 3)",
                                            unit="m/s", gt=0)
     min_full_velocity_span_rad: float = param(
