@@ -26,6 +26,7 @@ from doa_daemon.pipeline.kalman import (
     N_STATE,
     innovation,
     joseph_update,
+    linear_measurement,
     predict,
     process_noise,
     transition_matrix,
@@ -129,6 +130,7 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
     c, x0, P0 = np.zeros(2), np.zeros((2, N_STATE)), np.zeros((2, N_STATE, N_STATE))
     nu, S, L, y = np.zeros(6), np.zeros((6, 6)), np.zeros((9, 9)), np.zeros(6)
     K, KR, T = np.zeros((9, 6)), np.zeros((9, 6)), np.zeros((9, 9))
+    hx, Hm, PHt = np.zeros(6), np.zeros((6, 9)), np.zeros((9, 6))
     log_lik = np.zeros(2)
     truth = np.concatenate([z0, [0.0, 3.0, -2.0]])
     F_ca = np.zeros((9, 9))
@@ -141,10 +143,12 @@ def test_imm_cycle_equals_filterpy_imm_estimator() -> None:
         mix(xs, Ps, mu, TRANS, dims, c, x0, P0)
         for m in range(2):
             predict(MODEL_CA, x0[m], P0[m], dt, q[m])
-            ok, nis, log_det = innovation(x0[m], P0[m], z, R, 0.0, nu, S, L, y)
+            linear_measurement(x0[m], N_MEAS, hx, Hm)
+            ok, nis, log_det = innovation(x0[m], P0[m], z, hx, Hm, R, N_MEAS, CA_DIM, 0.0, nu,
+                                          PHt, S, L, y)
             assert ok
             log_lik[m] = -0.5 * (nis + log_det + N_MEAS * math.log(2 * math.pi))
-            joseph_update(x0[m], P0[m], nu, R, L, CA_DIM, K, KR, T)
+            joseph_update(x0[m], P0[m], nu, Hm, R, L, PHt, N_MEAS, CA_DIM, K, KR, T)
         xs[:], Ps[:] = x0, P0
         assert mode_posterior(c, log_lik, mu)
         for m in range(2):

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from doa_daemon.config import Config, TrackerConfig, config_from_mapping
+from doa_daemon.config import Config, DetectionConfig, TrackerConfig, config_from_mapping
 from doa_daemon.pipeline.chi2 import chi2_quantile
 from doa_daemon.pipeline.kalman import MODEL_CA, MODEL_CV, process_noise, transition_matrix
 from doa_daemon.pipeline.latency import StageTimes
@@ -25,12 +25,13 @@ DT_S = 0.01          # the radar's 100 Hz frame period (paper IV-A)
 RUNS = 100           # Monte Carlo runs of the consistency tests
 STEPS = 150          # 1.5 s of track: longer than a throw's flight to the drone
 SETTLE_STEPS = 20    # the IMM's switching window at track start (0.2 s), judged apart
-NEES_IN_BAND = 0.90  # least fraction of settled time steps whose mean NEES is in the band
+NEES_MEAN_BAND = (0.85, 1.15)  # mean NEES / dof over the settled steps of all runs
+NEES_ABOVE_MAX = 0.10  # most settled steps whose run-averaged NEES is above the 95 % band
 SWITCH_NEES_MAX = 2.5  # bound on the mean NEES / 6 during the switching window
 
 
 class Candidates:
-    """The Candidates contract's arrays the tracker reads (detection owns the real one)."""
+    """The minimal Candidates the tracker reads: (position, velocity) measurements only."""
 
     def __init__(self, capacity: int = 8) -> None:
         self.meas = np.zeros((capacity, 6))
@@ -42,6 +43,68 @@ class Candidates:
         for i, (z, R) in enumerate(zip(zs, Rs)):
             self.meas[i] = z
             self.cov[i] = R
+        return self
+
+
+class RadarCandidates(Candidates):
+    """Detection's whole contract: radial-only candidates with their Doppler, boxes and
+    the radar's origin, made as the radar and the detector make them: range, azimuth
+    and elevation errors (the angles' std ``angle_std_rad`` times sqrt(noise_scale)),
+    the detector's converted position and covariance at the *measured* angles
+    (:func:`~doa_daemon.pipeline.detection.converted_position`, told ``angle_std_rad``),
+    the Doppler of the true line of sight, and the velocity prior v_r u with
+    ``cross_prior_mps`` across it. The radar looks north: its (x, y, z) = NED (E, N, -D).
+    """
+
+    ROT = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # NED from radar
+
+    def __init__(self, capacity: int = 8) -> None:
+        super().__init__(capacity)
+        self.full_velocity = np.zeros(capacity, dtype=np.bool_)
+        self.radial_velocity_mps = np.zeros(capacity)
+        self.radial_velocity_var_mps2 = np.zeros(capacity)
+        self.box_min = np.zeros((capacity, 3))
+        self.box_max = np.zeros((capacity, 3))
+        self.radar_origin_ned_m = np.zeros(3)
+        self._z = np.zeros(3)
+        self._p = np.zeros((3, 3))
+
+    def radial(self, truths, rng: np.random.Generator, *, angle_std_rad: float = 0.05,
+               range_std_m: float = 0.066, vr_std_mps: float = 0.085,
+               cross_prior_mps: float = 10.0, noise_scale: float = 1.0,
+               origin=(0.0, 0.0, 0.0)) -> RadarCandidates:
+        """One candidate per true state (6,)."""
+        from doa_daemon.pipeline.detection import converted_position
+
+        self.radar_origin_ned_m[:] = origin
+        self.count = len(truths)
+        rot = self.ROT
+        angle_noise = angle_std_rad * math.sqrt(noise_scale)
+        for i, x in enumerate(truths):
+            d = x[:3] - self.radar_origin_ned_m
+            u = d / np.linalg.norm(d)
+            xr, yr, zr = rot.T @ d
+            r = math.sqrt(xr * xr + yr * yr + zr * zr)
+            az = math.atan2(xr, yr) + rng.normal(0.0, angle_noise)
+            el = math.asin(zr / r) + rng.normal(0.0, angle_noise)
+            r += rng.normal(0.0, range_std_m)
+            pm = (r * math.cos(el) * math.sin(az), r * math.cos(el) * math.cos(az),
+                  r * math.sin(el))
+            converted_position(*pm, range_std_m, angle_std_rad, self._z, self._p)
+            p = self.radar_origin_ned_m + rot @ self._z
+            vr = u @ x[3:6] + rng.normal(0.0, vr_std_mps)
+            u_m = (p - self.radar_origin_ned_m) / np.linalg.norm(p - self.radar_origin_ned_m)
+            self.meas[i, :3] = p
+            self.meas[i, 3:] = vr * u_m
+            self.cov[i] = 0.0
+            self.cov[i, :3, :3] = rot @ self._p @ rot.T
+            self.cov[i, 3:, 3:] = (vr_std_mps**2 * np.outer(u_m, u_m)
+                                   + cross_prior_mps**2 * (np.eye(3) - np.outer(u_m, u_m)))
+            self.full_velocity[i] = False
+            self.radial_velocity_mps[i] = vr
+            self.radial_velocity_var_mps2[i] = vr_std_mps**2
+            self.box_min[i] = p
+            self.box_max[i] = p
         return self
 
 
@@ -95,6 +158,15 @@ def simulate(kind: str, rng: np.random.Generator, cfg: TrackerConfig) -> np.ndar
     return out
 
 
+def target_nees(tracks, truth: np.ndarray) -> float:
+    """NEES of the target's track (the one with the most hits: a track born of a rare gate
+    miss is not it) against the true (x, y, z, vx, vy, vz)."""
+    active = np.flatnonzero(tracks.status != STATUS_FREE)
+    i = active[np.argmax(tracks.hits[active])]
+    err = truth[:6] - np.concatenate([tracks.pos[i], tracks.vel[i]])
+    return float(err @ np.linalg.solve(tracks.cov[i], err))
+
+
 def nees_runs(kind: str, cfg: TrackerConfig, *, r_scale: float = 1.0, seed: int = 0,
               truth_cfg: TrackerConfig | None = None) -> np.ndarray:
     """NEES of the (x, y, z, vx, vy, vz) output, (RUNS, STEPS), over Monte Carlo runs.
@@ -117,67 +189,227 @@ def nees_runs(kind: str, cfg: TrackerConfig, *, r_scale: float = 1.0, seed: int 
         for k in range(STEPS):
             tracks = tracker.step(t0 + k * DT_S, cands.set([truth[k, :6] + noise[k]],
                                                            [R * r_scale]))
-            active = np.flatnonzero(tracks.status != STATUS_FREE)
-            i = active[np.argmax(tracks.hits[active])]
-            err = truth[k, :6] - np.concatenate([tracks.pos[i], tracks.vel[i]])
-            nees[run, k] = err @ np.linalg.solve(tracks.cov[i], err)
+            nees[run, k] = target_nees(tracks, truth[k])
     return nees
 
 
-def fraction_in_band(nees: np.ndarray, dim: int = 6, p: float = 0.95) -> float:
-    """Fraction of time steps whose run-averaged NEES lies in its two-sided p band.
+def band(dim: int, runs: int, p: float = 0.95) -> tuple[float, float]:
+    """The two-sided p band of a step's NEES averaged over ``runs`` runs.
 
     If the filter is consistent, the sum over R runs of a step's NEES is
     chi-square with dim * R degrees of freedom (Bar-Shalom et al. 2001, 5.4.2),
     so the average lies in [chi2_{(1-p)/2}(dim R), chi2_{(1+p)/2}(dim R)] / R
     with probability p at each step.
     """
-    runs = nees.shape[0]
-    lo = chi2_quantile(0.5 * (1.0 - p), dim * runs) / runs
-    hi = chi2_quantile(0.5 * (1.0 + p), dim * runs) / runs
-    mean = nees.mean(axis=0)
-    return float(np.mean((mean >= lo) & (mean <= hi)))
+    return (chi2_quantile(0.5 * (1.0 - p), dim * runs) / runs,
+            chi2_quantile(0.5 * (1.0 + p), dim * runs) / runs)
 
 
-def consistency(nees: np.ndarray) -> tuple[float, float]:
-    """(fraction of settled steps in the 95 % band, peak mean NEES / 6 while switching).
+def consistency(nees: np.ndarray, dim: int = 6) -> tuple[float, float, float]:
+    """(mean NEES / dim over the settled steps, fraction of settled steps above the 95 %
+    band, peak mean NEES / dim while switching).
 
-    Why two numbers. A consistent filter keeps each step's run-averaged NEES in
-    the band with probability 0.95; neighbouring steps are correlated, so the
-    realised fraction scatters (0.93-0.98 over seeds for the straight target),
-    hence the 0.90 threshold. During the first 0.2 s of a target that is already
-    manoeuvring when first seen, the IMM needs a few frames to move its mode
-    probabilities from the prior (0.9 CV) to CA, and the CV-dominated output is
-    optimistic: that window is bounded separately instead of being hidden in
-    the fraction (measured peak 1.8-2.3 x 6, i.e. the std up to 1.5 x optimistic).
+    Why three numbers. The mean over runs and settled steps is what consistency
+    asks for (1 at a consistent filter); an IMM for a straight target is a little
+    underconfident (its CA model keeps some mass and variance: 0.90-1.01 over
+    seeds), so the mean is held to 0.85-1.15, which flags R x 4 (0.38), R / 4 (5.7)
+    and q / 10 (1.44). Overconfidence is the unsafe side and is checked step by step
+    as well: at a consistent filter 2.5 % of the steps lie above the band;
+    neighbouring steps are correlated, so up to 10 % are allowed. During the first
+    0.2 s of a target already manoeuvring when first seen, the IMM needs a few
+    frames to move its mode probabilities from the prior (0.9 CV) to CA, and the
+    CV-dominated output is optimistic: that window is bounded separately instead of
+    being hidden in the mean (measured peak 1.5-2.0 x dim).
     """
-    mean = nees.mean(axis=0)
-    return (fraction_in_band(nees[:, SETTLE_STEPS:]),
-            float(mean[:SETTLE_STEPS].max()) / 6.0)
+    settled = nees[:, SETTLE_STEPS:]
+    _, hi = band(dim, nees.shape[0])
+    mean = settled.mean(axis=0)
+    return (float(settled.mean()) / dim, float(np.mean(mean > hi)),
+            float(nees[:, :SETTLE_STEPS].mean(axis=0).max()) / dim)
+
+
+def assert_consistent(nees: np.ndarray, label: str, dim: int = 6) -> None:
+    mean, above, switch_peak = consistency(nees, dim)
+    assert NEES_MEAN_BAND[0] <= mean <= NEES_MEAN_BAND[1], f"{label}: mean NEES/dof {mean:.2f}"
+    assert above <= NEES_ABOVE_MAX, f"{label}: {above:.0%} of steps above the 95 % band"
+    assert switch_peak <= SWITCH_NEES_MAX, f"{label}: switching peak {switch_peak:.2f}"
+
+
+def is_consistent(nees: np.ndarray, dim: int = 6) -> bool:
+    try:
+        assert_consistent(nees, "", dim)
+    except AssertionError:
+        return False
+    return True
 
 
 @pytest.mark.parametrize("kind", ["straight", "accelerating", "turning"])
 def test_nees_is_consistent(warm, kind: str) -> None:
-    in_band, switch_peak = consistency(nees_runs(kind, TrackerConfig(), seed=0))
-    assert in_band >= NEES_IN_BAND, f"{kind}: only {in_band:.0%} of steps in the 95% band"
-    assert switch_peak <= SWITCH_NEES_MAX
+    assert_consistent(nees_runs(kind, TrackerConfig(), seed=0), kind)
 
 
 @pytest.mark.parametrize(("r_scale", "label"), [(4.0, "underconfident"),
                                                 (0.25, "overconfident")])
 def test_nees_criterion_flags_a_miscalibrated_filter(warm, r_scale: float, label: str) -> None:
-    in_band, switch_peak = consistency(nees_runs("straight", TrackerConfig(),
-                                                 r_scale=r_scale, seed=0))
-    assert in_band < NEES_IN_BAND, f"an {label} filter passed"
+    nees = nees_runs("straight", TrackerConfig(), r_scale=r_scale, seed=0)
+    assert not is_consistent(nees), f"an {label} filter passed"
+    mean, above, switch_peak = consistency(nees)
     if r_scale < 1.0:
-        assert switch_peak > SWITCH_NEES_MAX
+        assert above > NEES_ABOVE_MAX and switch_peak > SWITCH_NEES_MAX
+    else:
+        assert mean < NEES_MEAN_BAND[0]
 
 
 def test_nees_criterion_flags_process_noise_too_small(warm) -> None:
     """The truth moves with q_cv = 0.5; a tracker told q_cv = 0.05 is overconfident."""
     cfg = dataclasses.replace(TrackerConfig(), q_cv=0.05)
-    in_band, _ = consistency(nees_runs("straight", cfg, seed=0, truth_cfg=TrackerConfig()))
-    assert in_band < NEES_IN_BAND
+    nees = nees_runs("straight", cfg, seed=0, truth_cfg=TrackerConfig())
+    assert not is_consistent(nees)
+    assert consistency(nees)[1] > NEES_ABOVE_MAX
+
+
+# ------------------------------------------------------------------------- Doppler
+def doppler_nees_runs(cfg: TrackerConfig, *, seed: int = 0, runs: int = RUNS,
+                      vr_scale: float = 1.0, noise_scale: float = 1.0,
+                      scales: np.ndarray | None = None) -> np.ndarray:
+    """NEES of the output against the straight target of :func:`simulate`, measured as
+    radial-only candidates from a radar at the origin (RadarCandidates). The tracker
+    is told the Doppler variance times ``vr_scale``; with ``scales``, each run starts
+    from these position noise scales (what a flight would have measured so far)."""
+    rng = np.random.default_rng(seed)
+    tracker = Tracker(cfg)
+    cands = RadarCandidates()
+    nees = np.zeros((runs, STEPS))
+    for run in range(runs):
+        tracker.reset()
+        if scales is not None:
+            tracker._noise[:] = scales
+        truth = simulate("straight", rng, cfg)
+        for k in range(STEPS):
+            cands.radial([truth[k, :6]], rng, noise_scale=noise_scale)
+            cands.radial_velocity_var_mps2[0] *= vr_scale
+            tracks = tracker.step(100.0 * run + k * DT_S, cands)
+            nees[run, k] = target_nees(tracks, truth[k])
+    return nees
+
+
+def test_doppler_update_is_consistent(warm) -> None:
+    """The (position, radial velocity) EKF with the second-order remainder: consistent
+    once settled, and never optimistic before (a first-order EKF trusts the 0.085 m/s
+    Doppler while a new track's 10 m/s cross-range prior makes u . v uncertain by
+    metres per second)."""
+    cfg = TrackerConfig()
+    nees = doppler_nees_runs(cfg, seed=1)
+    assert_consistent(nees, "Doppler")
+    assert tracker_counters_after(cfg)["doppler_updates"] > 0
+
+
+def tracker_counters_after(cfg: TrackerConfig) -> dict[str, int]:
+    tracker = Tracker(cfg)
+    cands = RadarCandidates()
+    rng = np.random.default_rng(0)
+    truth = simulate("straight", rng, cfg)
+    for k in range(10):
+        tracker.step(k * DT_S, cands.radial([truth[k, :6]], rng))
+    return tracker.counters.as_dict()
+
+
+@pytest.mark.parametrize("vr_scale", [0.1, 10.0])
+def test_doppler_nees_flags_a_miscalibrated_doppler(warm, vr_scale: float) -> None:
+    nees = doppler_nees_runs(TrackerConfig(), seed=1, runs=50, vr_scale=vr_scale)
+    assert not is_consistent(nees), f"Doppler variance x {vr_scale} passed"
+
+
+def _pass_by_miss_errors(doppler: bool, *, miss_m: float, speed_mps: float,
+                         angle_std_rad: float, after_s: float,
+                         throws: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Miss-vector errors (m) and their NEES (2 dof) ``after_s`` after the first candidate
+    of a tennis ball passing ``miss_m`` from a hovering vehicle, thrown from 5 m, through
+    the radar model and the real detector. The tracker gets the detector's candidates
+    whole, or only their (meas, cov): the 6-D measurement that puts the radial
+    velocity along the centroid's line of sight."""
+    from doa_daemon.pipeline.detection import Detector
+    from doa_daemon.sim.radar import RadarModel, SimObject
+    from doa_daemon.sim.throw import throw_at
+
+    cfg = config_from_mapping({"detection": {"angle_std_rad": angle_std_rad}})
+    errors, nees = [], []
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    ego = np.array([0.0, 0.0, -1.5])
+    for seed in range(throws):
+        rng = np.random.default_rng(seed)
+        radar = RadarModel(cfg.mounting, seed=seed)
+        det = Detector.from_config(cfg)
+        tracker = Tracker.from_config(cfg)
+        az = rng.uniform(-0.2, 0.2)
+        start = ego + 5.0 * np.array([math.cos(az), math.sin(az), 0.0])
+        throw = throw_at(ego, start, speed_mps, miss_m=miss_m,
+                         miss_angle_rad=rng.uniform(0, 2 * math.pi))
+        plain = Candidates(cfg.detection.max_candidates)
+        first = None
+        for k in range(150):
+            t = k * DT_S
+            ball = SimObject(throw.position(t), throw.velocity(t), 0.05, 0.001)
+            pts, snr, _ = radar.observe([ball], ego, np.zeros(3), q)
+            det.run(pts, snr, ego, np.zeros(3), q, t, StageTimes())
+            c = det.candidates
+            if doppler:
+                tracks = tracker.step(t, c)
+            else:
+                plain.meas[:], plain.cov[:], plain.count = c.meas, c.cov, c.count
+                tracks = tracker.step(t, plain)
+            if first is None and c.count:
+                first = t
+            if first is not None and t >= first + after_s - 1e-9:
+                active = np.flatnonzero(tracks.status == STATUS_CONFIRMED)
+                if not active.size:      # deleted in a run of frames without a cluster
+                    break
+                i = active[np.argmax(tracks.hits[active])]
+                r_est, v_est = ego - tracks.pos[i], -tracks.vel[i]
+                r_true, v_true = ego - throw.position(t), -throw.velocity(t)
+                t_est = max(0.0, -(r_est @ v_est) / (v_est @ v_est))
+                m_est = r_est + v_est * t_est
+                m_true = r_true + v_true * max(0.0, -(r_true @ v_true) / (v_true @ v_true))
+                e = m_est - m_true
+                cov = tracks.cov[i]
+                s_t = (cov[:3, :3] + t_est * (cov[:3, 3:] + cov[3:, :3])
+                       + t_est**2 * cov[3:, 3:])
+                n = v_est / np.linalg.norm(v_est)
+                a = np.cross(n, [0.0, 0.0, 1.0])
+                a /= np.linalg.norm(a)
+                basis = np.stack([a, np.cross(n, a)])
+                e2 = basis @ e
+                errors.append(np.linalg.norm(e))
+                nees.append(e2 @ np.linalg.solve(basis @ s_t @ basis.T, e2))
+                break
+    return np.array(errors), np.array(nees)
+
+
+def test_doppler_sharpens_the_miss_distance_of_a_fast_pass_by(warm) -> None:
+    """The range-rate curvature r'' = v_perp^2 / r reaches the state: a ball passing 3 m
+    away at 8.4 m/s, 0.2 s after its first candidate, at the default angle std
+    (measured medians 0.12 m with the Doppler, 0.16 m without; at 0.1 s 0.46 / 0.71 m)."""
+    kw = dict(miss_m=3.0, speed_mps=8.4, angle_std_rad=DetectionConfig().angle_std_rad,
+              after_s=0.2, throws=16)
+    with_doppler, nees = _pass_by_miss_errors(True, **kw)
+    without, _ = _pass_by_miss_errors(False, **kw)
+    # a few balls give no cluster for the 5 frames around 0.2 s (1-point frames at 4-5 m)
+    assert len(with_doppler) >= 10 and len(without) >= 10
+    assert np.median(with_doppler) < 0.85 * np.median(without)
+    assert np.mean(nees) < 2.0 * 1.5          # NEES_2 of a consistent estimate: 2
+
+
+def test_doppler_keeps_a_pass_by_a_pass_by_under_a_pessimistic_angle_std(warm) -> None:
+    """With the angle std of the previous default (0.26 rad, six times the radar model's),
+    the position track hardly tells where the ball goes, and the radial velocity put
+    along the centroid's line of sight makes a 2 m pass-by look head-on (median error
+    0.95 m at 0.3 s); along the track's own line of sight the Doppler recovers it
+    (0.27 m)."""
+    kw = dict(miss_m=2.0, speed_mps=5.0, angle_std_rad=0.26, after_s=0.3)
+    with_doppler, nees = _pass_by_miss_errors(True, **kw)
+    without, _ = _pass_by_miss_errors(False, **kw)
+    assert np.median(with_doppler) < 0.5 * np.median(without)
+    assert np.mean(nees) < 2.0 * 1.5
 
 
 # ----------------------------------------------------------------- identities
@@ -242,9 +474,17 @@ def _single_target(tracker: Tracker, cands: Candidates, frames, *, t0: float = 0
     return t0 + frames[-1] * DT_S
 
 
-@pytest.mark.parametrize(("missed", "kept"), [(4, True), (5, False)])
-def test_missed_frames_keep_or_delete_the_track(warm, missed: int, kept: bool) -> None:
-    tracker = Tracker(TrackerConfig())
+@pytest.mark.parametrize(("missed", "reidentify_s", "kept", "same_id"),
+                         [(4, 0.0, True, True), (5, 0.0, False, False),
+                          (5, 0.5, False, True), (30, 0.5, False, True),
+                          (60, 0.5, False, False)])
+def test_missed_frames_keep_delete_or_reidentify_the_track(warm, missed: int,
+                                                           reidentify_s: float, kept: bool,
+                                                           same_id: bool) -> None:
+    """delete_misses (5) misses delete a track; a candidate in the gate of its prediction
+    within reidentify_s of its last update continues it with its id, a later one starts
+    a new track."""
+    tracker = Tracker(dataclasses.replace(TrackerConfig(), reidentify_s=reidentify_s))
     cands = Candidates()
     _single_target(tracker, cands, range(30))
     first_id = int(tracker.tracks.track_id[tracker.tracks.status == STATUS_CONFIRMED][0])
@@ -254,8 +494,10 @@ def test_missed_frames_keep_or_delete_the_track(warm, missed: int, kept: bool) -
     assert alive == ([first_id] if kept else [])
     _single_target(tracker, cands, range(30 + missed, 40 + missed))
     ids = tracks.track_id[tracks.status != STATUS_FREE].tolist()
-    assert ids == ([first_id] if kept else [first_id + 1])
+    assert ids == ([first_id] if same_id else [first_id + 1])
     assert tracker.counters.tracks_deleted == (0 if kept else 1)
+    assert tracker.counters.tracks_reidentified == (1 if same_id and not kept else 0)
+    assert tracker.counters.tracks_created == (1 if same_id else 2)
 
 
 def test_confirmation_after_configured_hits(warm) -> None:
@@ -266,6 +508,133 @@ def test_confirmation_after_configured_hits(warm) -> None:
     _single_target(tracker, cands, range(2, 3))
     assert tracker.tracks.status.max() == STATUS_CONFIRMED
     assert Tracker(TrackerConfig()).cfg.confirm_hits == 1   # the paper: confirmed at once
+
+
+def test_one_target_gives_one_track(warm) -> None:
+    """The previous tracker started a short-lived duplicate in 14-18 % of these 1.5 s runs
+    (a 0.999 gate misses one frame in a thousand, and confirm-after-1 confirmed the new
+    track at once). The exclusion gate takes such a candidate for its track's object."""
+    rng = np.random.default_rng(0)
+    tracker = Tracker(TrackerConfig())
+    cands = Candidates()
+    duplicated = 0
+    for run in range(RUNS):
+        tracker.reset()
+        created = tracker.counters.tracks_created
+        R = measurement_cov(rng)
+        truth = simulate("turning", rng, TrackerConfig())
+        noise = rng.multivariate_normal(np.zeros(6), R, size=STEPS)
+        for k in range(STEPS):
+            tracker.step(100.0 * run + k * DT_S, cands.set([truth[k, :6] + noise[k]], [R]))
+        duplicated += tracker.counters.tracks_created - created > 1
+    assert duplicated <= 0.01 * RUNS
+    assert tracker.counters.initiations_excluded > 0      # the gate misses happened
+
+
+def test_a_ball_split_into_two_clusters_keeps_one_track(warm) -> None:
+    """Angle noise can cut a small ball's few points into two clusters; the second, inside
+    the association gate of the track that took the first (or that the first started,
+    in the frame the ball is first seen), starts no track."""
+    rng = np.random.default_rng(2)
+    tracker = Tracker(TrackerConfig())
+    cands = RadarCandidates()
+    x = np.array([6.0, 1.0, -1.5, -4.0, 0.0, 0.0])
+    for k in range(100):
+        t = k * DT_S
+        truth = x.copy()
+        truth[:3] += t * x[3:]
+        twins = [truth, truth] if k % 3 == 0 else [truth]     # the first frame too
+        tracker.step(t, cands.radial(twins, rng))
+    assert tracker.counters.tracks_created == 1
+    assert tracker.counters.initiations_excluded >= 30
+
+
+def test_two_balls_merged_into_one_cluster_keep_their_two_tracks(warm) -> None:
+    """Two balls aimed at the vehicle converge; within DBSCAN's eps they give one cluster
+    between their tracks. Each track takes it as an unresolved measurement (the ball is
+    somewhere in its box) and no third track starts."""
+    rng = np.random.default_rng(4)
+    tracker = Tracker(TrackerConfig())
+    cands = RadarCandidates()
+    target = np.array([0.5, 0.0, -1.5])
+    starts = [target + 5.0 * np.array([math.cos(a), math.sin(a), 0.0]) for a in (-0.45, 0.45)]
+    vels = [(target - s) / 1.0 for s in starts]              # both arrive at t = 1 s
+    ids = None
+    merged_frames = 0
+    for k in range(100):
+        t = k * DT_S
+        balls = [np.concatenate([s + v * t, v]) for s, v in zip(starts, vels)]
+        if np.linalg.norm(balls[0][:3] - balls[1][:3]) < 0.5:
+            merged_frames += 1
+            cands.radial([0.5 * (balls[0] + balls[1])], rng)
+            cands.box_min[0] = np.minimum(balls[0][:3], balls[1][:3]) - 0.05
+            cands.box_max[0] = np.maximum(balls[0][:3], balls[1][:3]) + 0.05
+        else:
+            cands.radial(balls, rng)
+        tracks = tracker.step(t, cands)
+        if k == 40:
+            ids = sorted(tracks.track_id[tracks.status == STATUS_CONFIRMED].tolist())
+    assert merged_frames >= 8 and len(ids) == 2
+    assert sorted(tracks.track_id[tracks.status == STATUS_CONFIRMED].tolist()) == ids
+    assert tracker.counters.tracks_created == 2
+    assert tracker.counters.unresolved_updates >= merged_frames
+
+
+def test_a_new_object_is_not_taken_for_a_lost_track(warm) -> None:
+    """Re-identification is gated: a candidate far from a deleted track's prediction
+    starts a track of its own."""
+    tracker = Tracker(TrackerConfig())
+    cands = Candidates()
+    _single_target(tracker, cands, range(30))
+    _single_target(tracker, cands, range(30, 40), present=lambda k: False)
+    z = np.array([2.0, -3.0, -1.0, 0.0, 3.0, 0.0])
+    tracker.step(40 * DT_S, cands.set([z], [R_TEST]))
+    assert tracker.counters.tracks_reidentified == 0
+    assert tracker.tracks.track_id[tracker.tracks.status != STATUS_FREE].tolist() == [2]
+
+
+def _learn(noise_scale: float, targets: int = 12) -> Tracker:
+    """A tracker after ``targets`` targets of 1.5 s, one after the other, whose
+    candidates' angle variance is noise_scale times the stated one."""
+    rng = np.random.default_rng(6)
+    cfg = TrackerConfig()
+    tracker = Tracker(cfg)
+    cands = RadarCandidates()
+    for run in range(targets):
+        tracker.reset()                   # forgets the tracks, keeps the noise scales
+        truth = simulate("straight", rng, cfg)
+        for k in range(STEPS):
+            tracker.step(100.0 * run + k * DT_S,
+                         cands.radial([truth[k, :6]], rng, noise_scale=noise_scale))
+    return tracker
+
+
+@pytest.mark.parametrize(("noise_scale", "cross", "along"),
+                         [(1.0, (1.0, 1.2), (1.0, 1.2)), (4.0, (3.0, 5.5), (1.5, 4.0))])
+def test_the_position_noise_scales_follow_the_radar(warm, noise_scale: float, cross,
+                                                    along) -> None:
+    """The radar twice as noisy in angle as configured (noise_scale 4): the tracker finds
+    the factor across the line of sight, and a smaller one along it (the detector's
+    converted measurement has an angle term along the range); a radar as configured
+    leaves R alone (the scales never go below 1)."""
+    tracker = _learn(noise_scale)
+    assert cross[0] <= tracker.cross_range_noise_scale <= cross[1]
+    assert along[0] <= tracker.along_range_noise_scale <= along[1]
+
+
+def test_a_radar_noisier_than_configured_is_less_trusted_once_measured(warm) -> None:
+    """The same 2x noisier radar: told nothing the tracker is optimistic (mean NEES / dof
+    3.4); with the scales learnt from earlier targets, as in a flight, it is 1.5. What is
+    left is a bias: the detector's debiasing factor 1 / lambda^2 of the converted
+    position uses the configured angle std, so the range errs by r (sigma_true^2 -
+    sigma^2) (4.5 cm at 6 m), which no variance scale removes."""
+    learnt = _learn(4.0)
+    naive = doppler_nees_runs(dataclasses.replace(TrackerConfig(), cross_range_noise_window=0),
+                              seed=3, runs=30, noise_scale=4.0)
+    warmed = doppler_nees_runs(TrackerConfig(), seed=3, runs=30, noise_scale=4.0,
+                               scales=learnt._noise.copy())
+    assert consistency(naive)[0] > 2.5
+    assert consistency(warmed)[0] < 0.6 * consistency(naive)[0]
 
 
 # ------------------------------------------------------------------ life-cycle
@@ -523,14 +892,29 @@ def test_a_model_beyond_its_gate_keeps_its_prediction(warm) -> None:
     assert xs[i, MODEL_CV, 0] == pytest.approx(z[0], abs=0.05)
 
 
+def nrt_allocations(fn) -> int:
+    """Numba runtime allocations made while ``fn()`` runs."""
+    from numba.core.runtime import _nrt_python, rtsys
+
+    was_enabled = _nrt_python.memsys_stats_enabled()
+    _nrt_python.memsys_enable_stats()
+    try:
+        before = rtsys.get_allocation_stats().alloc
+        fn()
+        return rtsys.get_allocation_stats().alloc - before
+    finally:
+        if not was_enabled:
+            _nrt_python.memsys_disable_stats()
+
+
 def test_a_frame_allocates_nothing_beyond_numbas_argument_wrappers(warm) -> None:
     """NRT allocation counts of 100 busy frames equal those of 100 calls of an empty kernel
     with the same arguments (the dispatcher wraps each array argument in a MemInfo)."""
     import numba
-    from numba.core.runtime import _nrt_python, rtsys
 
     @numba.njit
-    def empty_kernel(t_s, meas, cov, n, st):
+    def empty_kernel(t_s, meas, cov, full, vr, vr_var, origin, box_min, box_max, doppler, n,
+                     st):
         return n
 
     tracker = Tracker(TrackerConfig())
@@ -538,21 +922,82 @@ def test_a_frame_allocates_nothing_beyond_numbas_argument_wrappers(warm) -> None
     zs = [np.array([5.0 + 3.0 * i, 0.0, -1.5, -3.0, 0.0, 0.0]) for i in range(5)]
     cands.set(zs, [R_TEST] * 5)
     tracker.step(0.0, cands)
-    empty_kernel(0.0, cands.meas, cands.cov, 5, tracker._state)
-    was_enabled = _nrt_python.memsys_stats_enabled()
-    _nrt_python.memsys_enable_stats()
-    try:
-        before = rtsys.get_allocation_stats().alloc
+    args = (cands.meas, cands.cov, tracker._no_full, tracker._no_vr, tracker._no_vr,
+            tracker._no_origin, tracker._no_box, tracker._no_box, False)
+    empty_kernel(0.0, *args, 5, tracker._state)
+
+    def busy_frames() -> None:
         for k in range(1, 101):
             cands.meas[:5, 0] -= 0.03
             tracker.step(k * DT_S, cands)
-        busy = rtsys.get_allocation_stats().alloc - before
-        before = rtsys.get_allocation_stats().alloc
+
+    def empty_calls() -> None:
         for k in range(100):
-            empty_kernel(k * DT_S, cands.meas, cands.cov, 5, tracker._state)
-        baseline = rtsys.get_allocation_stats().alloc - before
-    finally:
-        if not was_enabled:
-            _nrt_python.memsys_disable_stats()
+            empty_kernel(k * DT_S, *args, 5, tracker._state)
+
+    busy, baseline = nrt_allocations(busy_frames), nrt_allocations(empty_calls)
     assert int((tracker.tracks.status != STATUS_FREE).sum()) == 5
+    assert busy == baseline, f"{busy} NRT allocations in 100 frames, {baseline} for the arguments"
+
+
+def test_a_frame_with_the_doppler_allocates_nothing_beyond_numbas_argument_wrappers(warm) -> None:
+    """The same with the detector's whole contract, through every seam: Doppler updates,
+    a split cluster, a merged one, a deletion and a re-identification, the noise scales."""
+    import numba
+
+    @numba.njit
+    def empty_kernel(t_s, meas, cov, full, vr, vr_var, origin, box_min, box_max, doppler, n,
+                     st):
+        return n
+
+    rng = np.random.default_rng(1)
+    tracker = Tracker(TrackerConfig())
+    cands = RadarCandidates(8)
+    starts = [np.array([5.0 + 3.0 * i, -4.0 + 2.0 * i, -1.5]) for i in range(4)]
+    vel = np.array([-3.0, 0.5, 0.0])
+
+    def frame(k: int) -> RadarCandidates:
+        t = k * DT_S
+        balls = [np.concatenate([s + vel * t, vel]) for s in starts]
+        if 30 <= k % 60 < 37:          # the first ball unseen for 7 frames: deleted, then back
+            balls = balls[1:]
+        merged = k % 7 == 0            # the last two balls in one cluster between them
+        if merged:
+            pair = balls[-2:]
+            balls = balls[:-2] + [0.5 * (pair[0] + pair[1])]
+        if k % 5 == 0:                 # a split cluster
+            balls = balls + [balls[0]]
+        cands.radial(balls, rng)
+        if merged:
+            j = len(balls) - 1 - (k % 5 == 0)
+            cands.box_min[j] = np.minimum(pair[0][:3], pair[1][:3])
+            cands.box_max[j] = np.maximum(pair[0][:3], pair[1][:3])
+        return cands
+
+    for k in range(20):
+        tracker.step(k * DT_S, frame(k))
+    args = (cands.meas, cands.cov, cands.full_velocity, cands.radial_velocity_mps,
+            cands.radial_velocity_var_mps2, cands.radar_origin_ned_m, cands.box_min,
+            cands.box_max, True)
+    empty_kernel(0.0, *args, 4, tracker._state)
+    saved = []                       # the frames drawn before counting (rng allocates)
+    for k in range(20, 120):
+        c = frame(k)
+        saved.append((c.meas.copy(), c.cov.copy(), c.radial_velocity_mps.copy(),
+                      c.box_min.copy(), c.box_max.copy(), c.count))
+
+    def busy_frames() -> None:
+        for k, (m, c, v, b0, b1, n) in zip(range(20, 120), saved):
+            cands.meas[:], cands.cov[:], cands.radial_velocity_mps[:] = m, c, v
+            cands.box_min[:], cands.box_max[:], cands.count = b0, b1, n
+            tracker.step(k * DT_S, cands)
+
+    def empty_calls() -> None:
+        for k in range(100):
+            empty_kernel(k * DT_S, *args, 4, tracker._state)
+
+    busy, baseline = nrt_allocations(busy_frames), nrt_allocations(empty_calls)
+    c = tracker.counters
+    assert c.doppler_updates > 0 and c.initiations_excluded > 0 and c.unresolved_updates > 0
+    assert c.tracks_reidentified > 0
     assert busy == baseline, f"{busy} NRT allocations in 100 frames, {baseline} for the arguments"

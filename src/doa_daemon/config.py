@@ -189,7 +189,8 @@ class DetectionConfig:
         "azimuth array, ~0.02-0.03 rad at the 15 dB CFAR threshold (the letter's Table II: "
         "0.07-0.08 m across at 3-5 m, ~0.02 rad); elevation from the lambda/2 row offset, "
         "~0.04 rad; 0.05 covers the worse axis with margin. Not the 15 deg resolution, "
-        "which is no std", unit="rad", gt=0)
+        "which is no std. The tracker widens it when its innovations show more "
+        "(tracker.cross_range_noise_window)", unit="rad", gt=0)
     velocity_resolution_mps: float = param(0.295, "delta-v of the radar profile (paper eq. 3)",
                                            unit="m/s", gt=0)
     min_full_velocity_span_rad: float = param(
@@ -231,11 +232,33 @@ class TrackerConfig:
     initial_mode_prob: tuple[float, ...] = param((0.9, 0.1), "initial [CV, CA] probabilities",
                                                  ge=0, le=1, length=2)
     model_gate_probability: float = param(
-        0.999, "per-model gate: a model whose NIS exceeds this chi-square(6) quantile keeps "
-        "its prediction (unless it is the most probable model)", gt=0, lt=1)
+        0.999, "per-model gate: a model whose NIS exceeds this chi-square quantile (dof: the "
+        "update's dimension, 4 for position and radial velocity, 6 for position and "
+        "velocity) keeps its prediction (unless it is the most probable model)", gt=0, lt=1)
     association_gate_probability: float = param(
-        0.999, "GNN gate: chi-square(6) quantile of the Mahalanobis cost; also the cost of "
-        "leaving a track unassigned", gt=0, lt=1)
+        0.999, "GNN gate: a candidate can be assigned to a track when the Mahalanobis d^2 of "
+        "its position and radial velocity is within this chi-square(4) quantile (6 dof on "
+        "position and velocity when the candidates carry no Doppler); the assignment "
+        "takes as many gated pairs as it can, of least total d^2 + ln|S|", gt=0, lt=1)
+    initiation_exclusion_probability: float = param(
+        0.999999, "a candidate left unassigned starts no track when its position lies "
+        "within this chi-square(3) quantile of the prediction of a live track that missed "
+        "this frame (the same object outside its gate: a rare gate miss, or a cluster that "
+        "took in a stray point), or within the association gate of one that took another "
+        "candidate (its object split into two clusters)", gt=0, lt=1)
+    cross_range_noise_window: int = param(
+        50, "updates over which the tracker estimates how much noisier the candidates' "
+        "positions are, across and along the line of sight, than their covariance says "
+        "(covariance matching on the innovations) and widens it by that; the scales never "
+        "go below 1, so the configured detection.angle_std_rad is a floor (0: no "
+        "estimate)", ge=0, le=1_000_000)
+    max_cross_range_noise_scale: float = param(
+        16.0, "largest of those factors on the position variance (16: the angle std up to "
+        "4 times the configured)", ge=1, le=10_000)
+    reidentify_s: float = param(
+        0.5, "a track deleted by misses is remembered this long after its last update: an "
+        "unassigned candidate inside the gate of its prediction continues it, with its "
+        "id, instead of starting a new track (0: never)", unit="s", ge=0, le=60)
     safe_bound_m: float = param(
         0.5, "SAFE gate: output the winning model only while the drift bound B on the jump "
         "of (x, y, z, vx, vy, vz) between mixture and winner stays at or below this; it "
@@ -259,6 +282,9 @@ class TrackerConfig:
                 yield "transition", f"row {i} sums to {sum(row)}, not 1"
         if abs(sum(self.initial_mode_prob) - 1.0) > 1e-9:
             yield "initial_mode_prob", f"sums to {sum(self.initial_mode_prob)}, not 1"
+        if self.reidentify_s > self.max_dt_s:
+            yield "reidentify_s", (f"{self.reidentify_s} s is longer than max_dt_s "
+                                   f"({self.max_dt_s} s), the longest prediction step")
 
 
 # ----------------------------------------------------------------------- avoidance

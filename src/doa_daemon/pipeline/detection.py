@@ -638,13 +638,14 @@ class Candidates:
     Capacity K = ``detection.max_candidates``; rows ``[:count]`` are valid, nearest
     first; ``t_s`` is the frame's time. Beyond the contract's fields:
     ``radial_velocity_mps`` (the mean ego-compensated radial velocity of the
-    cluster), ``radial_velocity_var_mps2`` (its variance) and ``los_ned`` (the
-    unit line of sight from the radar to the centroid), for a tracker that
-    applies the Doppler as a scalar measurement.
+    cluster), ``radial_velocity_var_mps2`` (its variance), ``los_ned`` (the
+    unit line of sight from the radar to the centroid) and ``radar_origin_ned_m``
+    (the radar's position in NED in this frame), with which the tracker applies
+    the Doppler as a measurement of u . v along its own line of sight.
     """
 
     __slots__ = ("box_max", "box_min", "centroid", "count", "cov", "full_velocity",
-                 "los_ned", "meas", "n_points", "radial_velocity_mps",
+                 "los_ned", "meas", "n_points", "radar_origin_ned_m", "radial_velocity_mps",
                  "radial_velocity_var_mps2", "snr_db", "t_s")
 
     def __init__(self, capacity: int) -> None:
@@ -661,6 +662,7 @@ class Candidates:
         self.radial_velocity_mps = np.zeros(capacity)
         self.radial_velocity_var_mps2 = np.zeros(capacity)
         self.los_ned = np.zeros((capacity, 3))
+        self.radar_origin_ned_m = np.zeros(3)
 
     @property
     def capacity(self) -> int:
@@ -833,6 +835,7 @@ class Detector:
         t3 = time.perf_counter_ns()
         cands.count = count
         cands.t_s = t_s
+        cands.radar_origin_ned_m[:] = self.origin_ned_m
         self.n_clusters = max(n_clusters, 0)
         stage_times.set("clustering", t1 - t0)
         stage_times.set("candidates", t2 - t1)
