@@ -210,6 +210,7 @@ class Daemon:
         self._silence_hint = ""
         self._frames_seen = 0
         self._bytes_at_frame = 0
+        self._bytes_after_frame_ns = 0  # when the first byte after the last frame came
         self.vehicle = VehicleMonitor(cfg.px4, self.core.ego)
         self.policy = OffboardPolicy(cfg.px4)
         self.setpoint_guard = SetpointGuard(cfg.avoidance.a_max_mps2, cfg.px4.position_limit_m,
@@ -515,11 +516,19 @@ class Daemon:
         bytes_in = self.radar.bytes_in if self.radar is not None else 0
         if core.frames != self._frames_seen:
             self._frames_seen, self._bytes_at_frame = core.frames, bytes_in
+            self._bytes_after_frame_ns = 0
+        elif bytes_in != self._bytes_at_frame and not self._bytes_after_frame_ns:
+            self._bytes_after_frame_ns = now
         silence_ns = int(self.cfg.daemon.radar_silence_s * 1e9)
         reference = core.last_frame_ns or self._ready_ns
         silent = reference > 0 and now - reference > silence_ns
         if silent:
-            hint = self._radar_silence_hint(bytes_in - self._bytes_at_frame)
+            # Bytes are judged unparseable only once they have had two frame periods
+            # to complete a frame: the head of a frame in flight when the radar
+            # resumes is not a changed cause (and is not logged as one).
+            unparsed = (self._bytes_after_frame_ns > 0
+                        and now - self._bytes_after_frame_ns >= 2 * self.frame_period_ns)
+            hint = self._radar_silence_hint(bytes_in - self._bytes_at_frame if unparsed else 0)
             if not self._radar_silent or hint != self._silence_hint:
                 self.log.warning("radar_silent", silent_s=round((now - reference) / 1e9, 3),
                                  frames=core.frames,
