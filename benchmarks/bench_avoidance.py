@@ -105,9 +105,11 @@ def bench_scene(k: int, repeats: int) -> dict:
                          a._obs[:n], a._miss_cov, a._tcount)
 
     def k_acbf():
-        B.barrier_kernel(t, a._ego_vel, a._a_nom, a._obs[:n], a._miss_cov, a._fired_prev,
-                         a._q, a._state, a._g, a._h, a._row_slot, a._row_dir, a._row_key,
-                         a._work3, a._bout, a._bcount)
+        B.barrier_kernel(t, a._ego_pos, a._ego_vel, a._a_nom, a._obs[:n], a._miss_cov[:n],
+                         tr.pos, tr.vel, tr.cov, a._fired_prev[:n], a._q, a._p, a._state,
+                         a._mem, a._mem_cov, a._mem_obs, a._mem_mc, a._g, a._h,
+                         a._row_slot, a._row_dir, a._row_key, a._new_threat[:n], a._work3,
+                         a._work66, a._v_evasive, a._bout, a._bcount)
 
     out = np.zeros(3)
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import math
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -62,7 +64,12 @@ def test_threat_gives_an_evasive_command_with_the_contract_fields() -> None:
     st = StageTimes()
     cmd = av.step(0.0, Z, Z, Z, _head_on(), st)
     assert cmd.active and cmd.triggered and cmd.obstacle_id == 42
-    assert cmd.accel_ned_mps2[1] == pytest.approx(-CFG.a_max_mps2 * CFG.barrier_authority)
+    # full authority, west (away from the ball's side), turned back from the ball by
+    # at most max_retreat_deg
+    a = cmd.accel_ned_mps2
+    assert np.linalg.norm(a) == pytest.approx(CFG.a_max_mps2 * CFG.barrier_authority)
+    assert a[1] < 0.0 and a[0] <= 0.0 and a[2] == 0.0
+    assert math.degrees(math.atan2(-a[0], -a[1])) <= CFG.max_retreat_deg + 1e-9
     assert cmd.d_t_m == pytest.approx(np.hypot(4.0, 0.1))
     assert cmd.d_crit_m > 0 and not cmd.fallback and cmd.residual <= CFG.projection_tolerance
     for stage in ("trigger", "acbf", "projection"):

@@ -107,26 +107,103 @@ def test_the_demand_plans_for_the_achievable_acceleration_with_the_margin() -> N
     assert demands["margin"] == pytest.approx(min(cap, demands["ideal"] * 1.2 ** 2))
 
 
-def test_lateral_mode_moves_horizontally_perpendicular_to_the_approach() -> None:
-    av = _avoider()
-    tr = _tracks()
-    # coming from the north-east and from above, slightly to the right
-    vel = np.array([-4.0, -4.0, 1.0])
-    _put(tr, 0, -vel * 1.2 + np.array([0.1, -0.1, 0.3]), vel)
-    a_nom = np.array([0.3, -0.2, -0.7])
-    cmd = None
+def _fire_lateral(av: Avoider, tr: TrackArrays, vel: np.ndarray, a_nom: np.ndarray):
+    """Fly one track of velocity ``vel`` at the vehicle until the manoeuvre starts;
+    returns the command and the line of sight (obstacle minus vehicle) at the trigger."""
     start = tr.pos.copy()
     for k in range(150):
         t = 0.01 * k
         tr.pos[:] = start + tr.vel * t
         cmd = av.step(t, Z, Z, a_nom, tr)
         if cmd.active:
-            break
-    assert cmd is not None and cmd.active
+            return cmd, tr.pos[0].copy()
+    raise AssertionError("the manoeuvre never started")
+
+
+def test_lateral_mode_moves_horizontally_perpendicular_to_the_line_of_sight() -> None:
+    av = _avoider(max_retreat_deg=0.0)          # the letter's pure sideways escape
+    tr = _tracks()
+    # coming from the north-east and from above, slightly to the right
+    vel = np.array([-4.0, -4.0, 1.0])
+    _put(tr, 0, -vel * 1.2 + np.array([0.1, -0.1, 0.3]), vel)
+    a_nom = np.array([0.3, -0.2, -0.7])
+    cmd, los = _fire_lateral(av, tr, vel, a_nom)
     corr = cmd.accel_ned_mps2 - a_nom
     assert corr[2] == 0.0                                   # vertical keeps the nominal
-    assert abs(corr[:2] @ vel[:2]) < 1e-9 * np.linalg.norm(corr)   # perpendicular
+    assert abs(corr[:2] @ los[:2]) < 1e-9 * np.linalg.norm(corr) * np.linalg.norm(los)
     assert np.linalg.norm(corr) > 1.0
+
+
+def test_a_young_tracks_cross_range_velocity_does_not_turn_the_escape() -> None:
+    """The threat's normal comes from its line of sight, which the radar measures, not
+    from the cross-range velocity a young track has barely observed: a 3 m/s error
+    across a 6.5 m/s head-on approach (25 deg) leaves the escape where it was."""
+    escapes = []
+    for cross_mps in (0.0, 3.0, -3.0):
+        av = _avoider(max_retreat_deg=0.0)
+        tr = _tracks()
+        vel = np.array([-6.5, cross_mps, 0.0])
+        _put(tr, 0, (4.5, 0.05, 0.0), vel)
+        tr.cov[0] = np.diag([0.05] * 3 + [9.0] * 3)
+        cmd = av.step(0.0, Z, Z, Z, tr)
+        assert cmd.active
+        escapes.append(abs(cmd.accel_ned_mps2[:2]) / np.linalg.norm(cmd.accel_ned_mps2[:2]))
+    for e in escapes[1:]:
+        np.testing.assert_allclose(e, escapes[0], atol=1e-12)
+    assert escapes[0][1] > 0.99                          # sideways (east or west)
+
+
+def test_the_retreat_angle_maximises_the_miss() -> None:
+    """_retreat_angle_rad against a brute-force maximisation of
+    cos(phi) T(phi)^2 over a fine grid (module docstring, "Which side")."""
+    phi_max = math.radians(45.0)
+    for range_m, closing, t_act, a_lat in ((4.5, 6.5, 0.09, 5.0), (3.0, 8.4, 0.09, 5.0),
+                                           (5.0, 3.0, 0.09, 5.0), (4.0, 6.5, 0.06, 8.0)):
+        got = B._retreat_angle_rad(range_m, closing, t_act, a_lat, phi_max)
+        r_go = range_m - closing * t_act
+
+        def miss(phi):
+            if phi == 0.0:
+                return (r_go / closing) ** 2
+            a_r = a_lat * math.sin(phi)
+            disc = closing ** 2 - 2 * a_r * r_go
+            if disc <= 0:
+                return -math.inf
+            return math.cos(phi) * ((closing - math.sqrt(disc)) / a_r) ** 2
+
+        grid = np.linspace(0.0, phi_max, 901)
+        best = max(grid, key=miss)
+        step = phi_max / B._RETREAT_STEPS
+        assert abs(got - best) <= step / 2 + 1e-9, (range_m, closing, got, best)
+        assert miss(got) >= miss(0.0)                 # never worse than sideways
+    # an ideal vehicle could outrun the ball by retreating at 25 deg and more (the ball
+    # would never arrive): the angle stops short of that, it does not run away
+    got = B._retreat_angle_rad(4.0, 6.5, 0.06, 15.0, phi_max)
+    r_go = 4.0 - 6.5 * 0.06
+    assert 6.5 ** 2 - 2 * 15.0 * math.sin(got) * r_go > 0.0
+    assert 6.5 ** 2 - 2 * 15.0 * math.sin(got + phi_max / B._RETREAT_STEPS) * r_go <= 0.0
+    assert B._retreat_angle_rad(4.5, -1.0, 0.09, 5.0, phi_max) == 0.0   # receding
+    assert B._retreat_angle_rad(4.5, 6.5, 0.09, 5.0, 0.0) == 0.0        # disabled
+
+
+def test_the_escape_turns_back_from_a_fast_threat() -> None:
+    """With the retreat the correction has a component away from the obstacle and
+    still none vertically; the angle is the one that maximises the miss."""
+    av = _avoider()
+    tr = _tracks()
+    vel = np.array([-6.5, 0.0, 0.0])
+    _put(tr, 0, (4.5, 0.05, 0.0), vel)
+    cmd = av.step(0.0, Z, Z, Z, tr)
+    assert cmd.active
+    corr = cmd.accel_ned_mps2
+    assert corr[2] == 0.0
+    angle = math.atan2(-corr[0], abs(corr[1]))          # back from the perpendicular
+    row = av._mem_obs[0]
+    expected = B._retreat_angle_rad(row[T.C_RANGE], -row[T.C_RANGE_RATE],
+                                    av._q[B.Q_T_ACT], av._q[B.Q_A_LAT],
+                                    math.radians(CFG.max_retreat_deg))
+    assert expected > math.radians(10.0)
+    assert angle == pytest.approx(expected, abs=0.02)
 
 
 def test_full_mode_uses_all_three_axes() -> None:
@@ -183,6 +260,40 @@ def test_a_lost_track_is_evaded_on_its_prediction_until_it_has_passed() -> None:
     assert t == pytest.approx(t_pass + CFG.pass_margin_s, abs=0.021)
     assert t - t0 >= CFG.hold_min_s
     assert av.counters["steps_predicting_a_threat"] > 0
+
+
+def test_a_predicted_threat_keeps_the_manoeuvres_own_velocity() -> None:
+    """While a threat is predicted without a track, the velocity the manoeuvre has added
+    (the no-return row's v_evasive) is still the vehicle's velocity minus its velocity
+    at the start: predicting a threat must not overwrite it (it once shared scratch
+    with the prediction's covariance). Once the threat has passed, the row allows
+    braking down to k_ret times that velocity, never less."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (5.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.escape_ned[1])
+    v_e = np.array([0.0, 2.0 * side, 0.0])                  # moving out along the escape
+    tr.status[0] = 0                                          # the track is lost
+    t = t0
+    passed_rows = []
+    for _ in range(120):
+        t += 0.01
+        a_nom = np.array([0.0, -3.0 * side, 0.0])             # the hold pulls back
+        cmd = av.step(t, Z, v_e, a_nom, tr)
+        if not cmd.active:
+            break
+        assert cmd.predicted_threats == 1
+        np.testing.assert_allclose(av._v_evasive, v_e, atol=1e-12)
+        g, h, slot, _ = _rows(av)
+        k = int(np.flatnonzero(slot >= 0)[0])
+        n = g[k, :2]
+        if t > t0 + 5.0 / 7.0 + 0.05:                         # the prediction has passed
+            passed_rows.append(float(h[k] + n @ a_nom[:2]))    # the bound on n . a
+    assert passed_rows
+    k_ret = CFG.no_return_gain_per_s
+    for bound in passed_rows:
+        assert bound == pytest.approx(-k_ret * abs(v_e[1]) * abs(n[1]), rel=1e-9)
 
 
 def test_a_new_track_on_the_lost_threat_is_the_same_threat() -> None:
@@ -322,7 +433,7 @@ def test_two_threats_get_one_consistent_escape() -> None:
 
 def test_speed_barrier_row_and_its_priority() -> None:
     """v . a <= k_v (v_max^2 - |v|^2) / 2 is a row; it yields to an obstacle barrier."""
-    av = _avoider()
+    av = _avoider(max_retreat_deg=0.0)          # the obstacle normal: due east
     tr = _tracks()
     v_e = np.array([0.0, 6.9, 0.0])                          # almost v_max, moving east
     a_nom = np.array([0.5, -1.0, 0.2])
@@ -378,7 +489,7 @@ def test_a_threat_found_passing_behind_the_escape_is_not_chased() -> None:
     """A 2 m pass-by first seen on the wrong side: once its miss lies beyond R_sum on
     the far side of the escape (by more than its std), its row would have the vehicle
     race the ball across its own path. It gets no row: no push towards it."""
-    av = _avoider()
+    av = _avoider(max_retreat_deg=0.0)          # the normal: across the line of sight
     tr = _tracks()
     _put(tr, 0, (6.0, 0.02, 0.0), (-6.0, 0.0, 0.0))
     t0, cmd = _trigger(av, tr)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import math
+
 import numpy as np
 import pytest
 
@@ -56,12 +58,16 @@ def test_ball_thrown_at_a_hovering_vehicle_triggers_in_time(speed, seed) -> None
     assert np.all(np.abs(accel) <= a_max + 1e-9)           # the actuator box, per axis
     # the ball passes 0.3 m to the vehicle's west. The trigger fires on the first
     # estimates, whose side is a coin flip at that miss, and the side is latched: the
-    # evasion is a full-authority lateral push, east or west, never both while the ball
-    # comes in (this vehicle does not move: the ball then flies through it, and what
-    # the radar makes of that afterwards is not this test's business)
+    # evasion is a full-authority push, east or west (turned back from the ball by at
+    # most max_retreat_deg), never both while the ball comes in (this vehicle does not
+    # move: the ball then flies through it, and what the radar makes of that
+    # afterwards is not this test's business)
     coming = accel[:int(0.9 * (t_ca - t) / 0.01)]
     pushes = coming[np.abs(coming[:, 1]) > 1.0]
-    assert np.abs(pushes[0][1]) > 0.9 * a_max
+    retreat = math.radians(Config().avoidance.max_retreat_deg)
+    assert np.linalg.norm(pushes[0][:2]) > 0.9 * a_max
+    assert np.abs(pushes[0][1]) > 0.9 * a_max * math.cos(retreat)
+    assert pushes[0][0] <= 0.0                               # never towards the ball
     assert len(set(np.sign(pushes[:, 1]))) == 1
 
 

@@ -367,6 +367,12 @@ class AvoidanceConfig:
         4.0, "k_ret: until a threat has passed, the velocity away from its path may fall "
         "to zero but not reverse, n . a >= -k_ret (n . v) (the largest braking is k_ret "
         "times that speed)", unit="1/s", gt=0, le=100)
+    max_retreat_deg: float = param(
+        30.0, "a threat's escape turns back from the perpendicular of its line of sight, "
+        "away from it, by the angle phi (at most this) that maximises the miss "
+        "1/2 a_lat cos(phi) T(phi)^2, T the time the obstacle needs to arrive while the "
+        "vehicle retreats at a_lat sin(phi) (the retreat buys time; 0: the letter's pure "
+        "sideways escape)", unit="deg", ge=0, le=60)
     decision_latency_s: float = param(0.025, "time until the next decision can act: one "
                                       "radar frame (10 ms) plus t_end (15 ms)", unit="s",
                                       ge=0)

@@ -199,6 +199,7 @@ class Avoider:
         q[_b.Q_MAX_COAST] = cfg.max_prediction_s
         q[_b.Q_REID_GATE] = cfg.reidentify_gate_m
         q[_b.Q_RETURN_GAIN] = cfg.no_return_gain_per_s
+        q[_b.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
         self._p, self._q = p, q
         self._dim = 2 if cfg.lateral_only else 3
         # trigger stage
@@ -239,6 +240,7 @@ class Avoider:
         self._ego_pos = np.zeros(3)
         self._ego_vel = np.zeros(3)
         self._a_nom = np.zeros(3)
+        self._v_evasive = np.zeros(3)
         self.command = AvoidanceCommand()
         self.last_status = -1
         self.reset()
@@ -331,8 +333,8 @@ class Avoider:
                               self._p, self._state, self._mem, self._mem_cov,
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
-                              new_threat, self._work3, self._work66, self._bout,
-                              self._bcount)
+                              new_threat, self._work3, self._work66, self._v_evasive,
+                              self._bout, self._bcount)
         t2 = time.perf_counter_ns()
         if self._bout[_b.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start

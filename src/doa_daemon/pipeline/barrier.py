@@ -80,7 +80,18 @@ with the larger worst clearance over every risky obstacle (each obstacle's miss
 measured along its own perpendicular on that side). Every
 obstacle row then takes the sign that agrees with e, so several obstacles give
 one consistent escape and a noisy estimate that flips sides never reverses a
-manoeuvre in progress. (Revisiting the side on newer estimates was tried: a
+manoeuvre in progress. A threat's normal is latched when it becomes a threat:
+the horizontal perpendicular of its line of sight (for a collision course the
+relative velocity lies along the line of sight, which the radar measures from
+the first frame, while a young track's cross-range velocity is still a prior of
+~10 m/s std and would turn the normal by tens of degrees, towards the ball as
+often as not), turned back away from the obstacle by the retreat angle phi
+(``max_retreat_deg`` at most) that maximises the miss 1/2 a_lat cos(phi) T(phi)^2,
+T(phi) the time the obstacle needs to arrive while the vehicle also retreats at
+a_lat sin(phi) (:func:`_retreat_angle_rad`; about 20-30 deg for a 6.5 m/s ball
+first seen at 4-5 m by a PX4-like vehicle, where the best full step of the
+closed-loop oracle lies too). In full 3-D mode the normal follows the miss
+direction instead, latched to its side. (Revisiting the side on newer estimates was tried: a
 reversal lets the old commands still in the actuation pipe act first, the new
 side then looks worse and a reversal back follows, an oscillation through the
 vehicle's own delay; in the reference-EKF campaign it turned 0 of 500 unsafe
@@ -162,7 +173,8 @@ Q_PASS_MARGIN = 16   # a threat is kept this long past its closest approach [s]
 Q_MAX_COAST = 17     # longest a threat is predicted without a track [s]
 Q_REID_GATE = 18     # re-identification gate around a threat's prediction [m]
 Q_RETURN_GAIN = 19   # k_ret of the no-return row n . a >= -k_ret (n . v_ego) [1/s]
-N_QPARAMS = 20
+Q_RETREAT_MAX = 20   # largest retreat angle of a threat's escape [rad]
+N_QPARAMS = 21
 
 # manoeuvre state
 S_ACTIVE = 0
@@ -221,6 +233,8 @@ _TINY = 1e-12
 _REID_DV_MIN_MPS = 2.0
 #: below this horizontal approach speed the approach gives no direction [m/s]
 _SLOW_OBSTACLE_MPS = 0.5
+#: the retreat angles searched: 0 and _RETREAT_STEPS equal steps up to Q_RETREAT_MAX
+_RETREAT_STEPS = 9
 
 
 @numba.njit(cache=True)
@@ -235,6 +249,79 @@ def _perpendicular(vx: float, vy: float, out: np.ndarray) -> bool:
     out[0] = 0.0
     out[1] = 1.0
     return False
+
+
+@numba.njit(cache=True)
+def _sign_to_escape(out: np.ndarray, escape: np.ndarray, row: np.ndarray) -> None:
+    """Turn the horizontal normal ``out`` to the escape side: the side of e, or of the
+    obstacle's miss when ``out`` lies across e."""
+    ref0, ref1 = escape[0], escape[1]
+    if abs(out[0] * ref0 + out[1] * ref1) < 0.2:
+        ref0, ref1 = row[C_MISS], row[C_MISS + 1]
+    if out[0] * ref0 + out[1] * ref1 < 0.0:
+        out[0] = -out[0]
+        out[1] = -out[1]
+
+
+@numba.njit(cache=True)
+def _retreat_angle_rad(range_m: float, closing_mps: float, t_act_s: float,
+                       a_lat_mps2: float, phi_max_rad: float) -> float:
+    """The escape's angle back from the perpendicular, away from the obstacle, that
+    maximises the miss (module docstring, "Which side").
+
+    Escaping at phi back from the perpendicular with the achievable acceleration a
+    after the actuation delay t_act, the obstacle (range R, closing at V) needs
+    T(phi) to arrive, V T = R' + 1/2 a sin(phi) T^2 with R' = R - V t_act, and the
+    miss grows by 1/2 a cos(phi) T(phi)^2: the retreat buys time, the perpendicular
+    distance. The best phi of 0 and ``_RETREAT_STEPS`` equal steps up to
+    ``phi_max_rad`` is returned (0 when the obstacle is not closing or already
+    within the delay).
+    """
+    r_go = range_m - closing_mps * t_act_s
+    if not (closing_mps > 0.0 and r_go > 0.0 and a_lat_mps2 > 0.0 and phi_max_rad > 0.0):
+        return 0.0
+    best_phi = 0.0
+    t0 = r_go / closing_mps
+    best = t0 * t0
+    for k in range(1, _RETREAT_STEPS + 1):
+        phi = phi_max_rad * k / _RETREAT_STEPS
+        a_r = a_lat_mps2 * math.sin(phi)
+        disc = closing_mps * closing_mps - 2.0 * a_r * r_go
+        if disc <= 0.0:
+            break                 # the retreat alone outruns it: no gain in going further
+        t = (closing_mps - math.sqrt(disc)) / a_r
+        gain = math.cos(phi) * t * t
+        if gain > best:
+            best, best_phi = gain, phi
+    return best_phi
+
+
+@numba.njit(cache=True)
+def _line_of_sight_normal(row: np.ndarray, escape: np.ndarray, q: np.ndarray,
+                          out: np.ndarray) -> None:
+    """A new threat's normal: the horizontal perpendicular of its line of sight, on the
+    escape side, turned back from the obstacle by :func:`_retreat_angle_rad`
+    (module docstring, "Which side").
+
+    The line of sight is the relative position p_ego - p_obs = m - v t_ca of the
+    table row. For an obstacle on a collision course the relative velocity lies along
+    it (constant bearing), and the radar measures it directly, to its angle std,
+    from the first frame; the perpendicular of the estimated velocity would turn
+    with a young track's cross-range velocity, which only the bearing's drift over
+    many frames observes (std ~10 m/s at first sight).
+    """
+    t_ca = row[C_TCA]
+    rx = row[C_MISS] - row[C_VEL] * t_ca
+    ry = row[C_MISS + 1] - row[C_VEL + 1] * t_ca
+    _perpendicular(rx, ry, out)
+    _sign_to_escape(out, escape, row)
+    rn = math.sqrt(rx * rx + ry * ry)
+    if rn > _TINY:
+        phi = _retreat_angle_rad(row[C_RANGE], -row[C_RANGE_RATE], q[Q_T_ACT], q[Q_A_LAT],
+                                 q[Q_RETREAT_MAX])
+        c, s = math.cos(phi), math.sin(phi)
+        out[0] = c * out[0] + s * rx / rn
+        out[1] = c * out[1] + s * ry / rn
 
 
 @numba.njit(cache=True)
@@ -258,12 +345,9 @@ def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.
         if vx * vx + vy * vy < _SLOW_OBSTACLE_MPS ** 2:
             vx, vy = row[C_VEL], row[C_VEL + 1]
         _perpendicular(vx, vy, out)
-        ref0, ref1 = latched[0], latched[1]
-        if ref0 * ref0 + ref1 * ref1 < 0.25:
-            ref0, ref1 = escape[0], escape[1]
-            if abs(out[0] * ref0 + out[1] * ref1) < 0.2:
-                ref0, ref1 = row[C_MISS], row[C_MISS + 1]
-        if out[0] * ref0 + out[1] * ref1 < 0.0:
+        if latched[0] * latched[0] + latched[1] * latched[1] < 0.25:
+            _sign_to_escape(out, escape, row)
+        elif out[0] * latched[0] + out[1] * latched[1] < 0.0:
             out[0] = -out[0]
             out[1] = -out[1]
         return
@@ -551,7 +635,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    mem_obs: np.ndarray, mem_mc: np.ndarray, g: np.ndarray, h: np.ndarray,
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
-                   out: np.ndarray, counters: np.ndarray) -> int:
+                   v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
@@ -562,7 +646,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     obstacle row in row_dir. row_key (M,): a stable identity per row for warm
     starts (obstacle slot i: i; box face j, side s: T + 2 j + s; speed barrier:
     T + 6; threat k: T + 7 + k). new_threat (T,) int8, work3 (3,), work66 (6, 6):
-    scratch.
+    scratch. v_evasive (3,): out, the velocity the manoeuvre has added (its own
+    array: a threat predicted without a track uses all of work66).
     """
     n_slots = obs.shape[0]
     n_mem = mem.shape[0]
@@ -571,7 +656,6 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     active = state[S_ACTIVE] > 0.5
     a_nom_norm = math.sqrt(a_nom[0] ** 2 + a_nom[1] ** 2 + a_nom[2] ** 2)
     escape = state[S_ESCAPE:S_ESCAPE + 3]
-    v_evasive = work66[3, :3]          # the velocity the manoeuvre has added
     for j in range(3):
         v_evasive[j] = ego_vel[j] - state[S_V_START + j] if active else 0.0
     for k in range(N_OUT):
@@ -673,9 +757,12 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             mem[k_free, M_T_PASS] = 0.0
             _store_threat(mem, mem_cov, mem_obs, mem_mc, k_free, i, t_s, obs, miss_cov,
                           pos, vel, cov)
-            for j in range(3):
-                work3[j] = 0.0
-            _obstacle_normal(obs[i], d, v_evasive, escape, work3, work66[1])
+            if lateral:
+                _line_of_sight_normal(obs[i], escape, q, work66[1])
+            else:
+                for j in range(3):
+                    work3[j] = 0.0
+                _obstacle_normal(obs[i], d, v_evasive, escape, work3, work66[1])
             for j in range(3):
                 mem[k_free, M_N + j] = work66[1, j]
         state[S_D_T] = obs[first, C_RANGE]
@@ -712,9 +799,13 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         row = mem_obs[k]
         passed = not (row[C_TCA] > 0.0) or t_s >= mem[k, M_T_PASS]
         latched = mem[k, M_N:M_N + 3]
-        _obstacle_normal(row, d, v_evasive, escape, latched, work3)
-        for j in range(3):
-            latched[j] = work3[j]
+        if lateral:
+            for j in range(3):
+                work3[j] = latched[j]      # the threat's line-of-sight normal, kept
+        else:
+            _obstacle_normal(row, d, v_evasive, escape, latched, work3)
+            for j in range(3):
+                latched[j] = work3[j]
         if _passes_behind(row, mem_mc[k], work3, q[Q_R_SUM]):
             # it passes beyond R_sum on the far side of our escape: chasing it across
             # its path is the one thing not to do; no row this frame
@@ -796,3 +887,4 @@ def _other_constrained(obs: np.ndarray, i: int, horizon: float, mem: np.ndarray,
         if mem[k, M_USED] > 0.5 and int(mem[k, M_SLOT]) == i:
             return False
     return True
+
