@@ -8,12 +8,15 @@
 #   make test-timing   the timing thresholds (200 Hz period, latency, stream gaps under
 #                      faults): an idle machine
 #   make fuzz          the long fuzzing campaign (10^6 inputs per parser)
+#   make acceptance    issue 9's closed-loop acceptance, 100 throws a row, as a result
+#                      file (benchmarks/results/sim_acceptance.md)
+#   make test-campaign the same criteria as tests (-m campaign)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
 
-.PHONY: run replay compile test test-timing soak fuzz bench clean
+.PHONY: run replay compile test test-timing test-campaign soak fuzz bench acceptance clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -56,6 +59,16 @@ fuzz: $(VENV)/.installed-test
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m benchmarks
+
+# issue 9's acceptance in closed loop (100 throws a row): benchmarks/results/sim_acceptance.*
+acceptance: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
+	$(BIN)/python -m benchmarks.sim_acceptance
+
+# the same criteria as tests (100 throws a row, about 5 minutes on 2 cores)
+test-campaign: $(VENV)/.installed-test
+	$(BIN)/doa-daemon compile --with-sim
+	$(BIN)/python -m pytest -m campaign
 
 clean:
 	rm -rf $(VENV) .numba_cache .pytest_cache .hypothesis

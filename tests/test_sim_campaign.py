@@ -1,8 +1,9 @@
 """Closed loop with the real chain: the campaign's pieces, and avoidance judged on it.
 
 The default suite runs a bounded version of the acceptance (20 throws on the rows
-that decide it); ``make campaign`` runs the issue's acceptance at 100 throws a row
-(``-m campaign``), the figures of the README's table.
+that decide it); ``make test-campaign`` runs the issue's acceptance at 100 throws a
+row (``-m campaign``), the figures of the README's table
+(``benchmarks/results/sim_acceptance.md``).
 """
 
 from __future__ import annotations
@@ -116,3 +117,73 @@ def test_sim_cli_prints_the_table_and_json(capsys) -> None:
         main(["sim", "--throws", "0"])
     assert info.value.code == 2
     assert "must be at least 1" in capsys.readouterr().err
+
+
+# ------------------------------------------------- avoidance judged in closed loop
+def _rows(vehicle: str, names: list[str], throws: int, **kw) -> dict[str, object]:
+    rows, _ = run_campaign(CFG, [SCENARIOS[n] for n in names], vehicle, throws, 2026, **kw)
+    return {r.scenario: r for r in rows}
+
+
+def test_bounded_acceptance_px4() -> None:
+    """20 throws a row against the PX4-like vehicle (the issue's rows; 100 throws in the
+    campaign tier). Deterministic: seeded throws on a virtual clock."""
+    rows = _rows("px4", ["head-on-5", "head-on-6.5", "side-45", "forward-1", "two-balls"], 20)
+    assert rows["head-on-5"].collisions == 0
+    for name in ("side-45", "forward-1", "two-balls"):
+        assert rows[name].saveable_avoided_rate >= 0.9, rows[name]
+    # 6.5 m/s: the 100-throw figure is 88 %, its losses mostly the side chosen before the
+    # ball's cross-range velocity is observable
+    fast = rows["head-on-6.5"]
+    assert fast.saveable_avoided_rate >= 0.8, fast
+    assert fast.side_saveable >= fast.saveable_avoided
+    for r in rows.values():
+        assert r.triggers == r.n and r.ended_before_pass == 0, r
+
+
+def test_bounded_acceptance_ideal_and_slower() -> None:
+    rows = _rows("ideal", ["head-on-6.5", "head-on-8.4", "two-balls"], 20)
+    for r in rows.values():
+        assert r.collisions == 0, r
+    base = _rows("px4", ["side-45", "two-balls"], 20)
+    slow = _rows("px4", ["side-45", "two-balls"], 20, slower_factor=1.3)
+    for name in ("side-45", "two-balls"):
+        assert (base[name].saveable_avoided_rate - slow[name].saveable_avoided_rate
+                <= 0.10), (base[name], slow[name])
+        assert slow[name].model_warnings == slow[name].triggers   # told it is slower
+        assert base[name].model_warnings == 0
+
+
+@pytest.fixture(scope="module")
+def acceptance():
+    from doa_daemon.sim.acceptance import run_acceptance
+
+    verdicts, _ = run_acceptance(CFG, 100, 2026)
+    return {(v.criterion.vehicle, v.criterion.scenario, v.criterion.metric): v
+            for v in verdicts}
+
+
+def _criterion_params():
+    from doa_daemon.sim.acceptance import CRITERIA
+
+    # Criteria the shipped avoider does not meet, each with the reason measured; strict:
+    # a change that meets one fails here until the README and this list are updated.
+    open_ = {
+        ("px4", "head-on-6.5"): "88 % of saveable throws: the side is a coin flip at first "
+        "sight (93 % were saveable on the side taken)",
+        ("px4", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be evaded "
+        "before its miss is observable: 72 % triggers, from 30 % below 5 m/s",
+        ("px4", "pass-by-2"): "2 m is inside the letter's risk zone (R_sum + theta/sqrt(alpha) "
+        "+ c_alpha sigma = 1.3 m + 2.7 sigma) with the radar's cross-range sigma",
+    }
+    for c in CRITERIA:
+        reason = open_.get((c.vehicle, c.scenario))
+        marks = [pytest.mark.xfail(reason=reason, strict=True)] if reason else []
+        yield pytest.param(c, marks=marks, id=f"{c.vehicle}-{c.scenario}-{c.metric}")
+
+
+@pytest.mark.campaign
+@pytest.mark.parametrize("criterion", list(_criterion_params()))
+def test_issue_9_acceptance(acceptance, criterion) -> None:
+    v = acceptance[(criterion.vehicle, criterion.scenario, criterion.metric)]
+    assert v.passed, (criterion, v.value, v.detail)

@@ -24,9 +24,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 from doa_daemon.config import Config
-from doa_daemon.sim.campaign import SCENARIOS, CampaignRow, run_campaign
+from doa_daemon.sim.campaign import SCENARIOS, CampaignRow, ThrowOutcome, run_campaign
 
-__all__ = ["CRITERIA", "Criterion", "Verdict", "format_verdicts", "run_acceptance"]
+__all__ = ["CRITERIA", "Criterion", "Verdict", "format_speed_bands", "format_verdicts",
+           "run_acceptance"]
 
 SLOWER = 1.3
 
@@ -79,15 +80,19 @@ def _rows_needed() -> dict[str, list[str]]:
 
 
 def run_acceptance(cfg: Config, throws: int, seed: int, *, jobs: int | None = None,
-                   progress: Callable[[int, int], None] | None = None
+                   progress: Callable[[int, int], None] | None = None,
+                   outcomes: list[tuple[str, ThrowOutcome]] | None = None
                    ) -> tuple[list[Verdict], list[CampaignRow]]:
-    """Fly the rows and judge every criterion (module docstring)."""
+    """Fly the rows and judge every criterion (module docstring); every throw's outcome
+    is appended to ``outcomes`` (with its vehicle) when given."""
     rows: dict[tuple[str, str], CampaignRow] = {}
     for vehicle, names in _rows_needed().items():
         base, _, factor = vehicle.partition(" x")
-        got, _ = run_campaign(cfg, [SCENARIOS[n] for n in names], base, throws, seed,
-                              slower_factor=float(factor) if factor else 1.0, jobs=jobs,
-                              progress=progress)
+        got, flown = run_campaign(cfg, [SCENARIOS[n] for n in names], base, throws, seed,
+                                  slower_factor=float(factor) if factor else 1.0,
+                                  jobs=jobs, progress=progress)
+        if outcomes is not None:
+            outcomes.extend((vehicle, o) for o in flown)
         for r in got:
             r.vehicle = vehicle
             rows[(vehicle, r.scenario)] = r
@@ -131,3 +136,28 @@ def format_verdicts(verdicts: list[Verdict], throws: int) -> str:
 def verdicts_as_dicts(verdicts: list[Verdict]) -> list[dict]:
     return [dict(asdict(v.criterion), value=v.value, passed=v.passed, detail=v.detail)
             for v in verdicts]
+
+
+#: the speed bands of the pass-by report [m/s]
+SPEED_BANDS_MPS = ((3.0, 5.0), (5.0, 6.5), (6.5, 8.4))
+
+
+def format_speed_bands(outcomes: list[tuple[str, ThrowOutcome]]) -> str:
+    """Triggers on the pass-bys by the ball's speed: a ball first seen at 4-6 m arrives
+    within the time a PX4-like vehicle needs to escape (about 0.9 s with the margin)
+    once it is faster than about 5 m/s; such a throw must be evaded before its miss
+    can be known, the slower ones can be watched."""
+    lines = ["| vehicle | row | " + " | ".join(f"{lo:g}-{hi:g} m/s" for lo, hi in
+                                               SPEED_BANDS_MPS) + " |",
+             "|---|---|" + "---|" * len(SPEED_BANDS_MPS)]
+    keys = sorted({(v, o.scenario) for v, o in outcomes if not o.threat})
+    for vehicle, scenario in keys:
+        cells = []
+        for k, (lo, hi) in enumerate(SPEED_BANDS_MPS):
+            last = k == len(SPEED_BANDS_MPS) - 1
+            band = [o for v, o in outcomes if v == vehicle and o.scenario == scenario
+                    and lo <= o.speed_mps and (o.speed_mps <= hi if last else o.speed_mps < hi)]
+            fired = sum(o.triggered for o in band)
+            cells.append(f"{fired}/{len(band)} triggers" if band else "-")
+        lines.append(f"| {vehicle} | {scenario} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -33,8 +33,15 @@ What is scored, per throw:
   path until the first frame in which the radar has a point of a ball, then
   commands full lateral acceleration in the best of 16 horizontal directions
   (chosen with the truth) and holds it; the same vehicle model flies it;
+* saveable on the side taken: the oracle restricted to the directions within
+  90 deg of the manoeuvre's escape direction (the side: the perpendicular of the
+  approach, before any retreat) at its first command. A saveable throw that is not
+  saveable on that side was lost to the side choice (at first sight a ball aimed
+  within a few tenths of a metre of the centre gives no side: its cross-range
+  velocity is not yet observed), not to the manoeuvre;
 * triggered, d_t, d_crit (at the first trigger), the lead of the first trigger
-  before the closest approach, side flips (the sign of the lateral evasive
+  before the closest approach, the excursion (the vehicle's largest horizontal
+  distance from its nominal path until ``tail_s`` after the pass), side flips (the sign of the lateral evasive
   correction changing during one threat), the ball's track ids, and whether the
   manoeuvre ended before the ball had passed.
 
@@ -208,6 +215,13 @@ class ThrowOutcome:
     fallbacks: int = 0
     frames: int = 0
     model_optimistic: bool = False         # the response monitor found the vehicle slower
+    # the oracle restricted to the escape side the avoider took (full steps within 90 deg
+    # of the manoeuvre's escape direction): a saveable throw that is not saveable on that side
+    # was lost to the side choice, not to the manoeuvre
+    side_saveable: bool = False
+    # the vehicle's largest horizontal distance from its nominal path (the hold point, or
+    # where forward flight would have taken it), until tail_s after the pass [m]
+    excursion_m: float = 0.0
 
 
 # ----------------------------------------------------------------------- throws
@@ -265,16 +279,20 @@ def _nominal_config(cfg: Config, settings: SimSettings, forward_mps: float) -> C
 # ----------------------------------------------------------------------- oracle
 def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
             t_detect_s: float, t_end_s: float, vel0: np.ndarray, a_cmd_mps2: float,
-            collision_m: list[float]) -> float:
-    """Closest margin d_s - r_collision of the best full lateral step from ``t_detect_s``."""
+            collision_m: list[float], side_ned: np.ndarray | None = None
+            ) -> tuple[float, float]:
+    """Closest margin d_s - r_collision of the best full lateral step from ``t_detect_s``,
+    over all directions and over those within 90 deg of ``side_ned`` (-inf without)."""
     step = settings.step_s
     n = int(round((t_end_s - t_detect_s) / step)) + 1
     t = t_detect_s + step * np.arange(n)
     balls = [_ball_positions(th, t) for th in throws]
     pos0 = np.asarray(settings.hover_ned_m) + vel0 * t_detect_s
-    best = -math.inf
+    best = best_side = -math.inf
     for k in range(settings.oracle_directions):
         ang = 2.0 * math.pi * k / settings.oracle_directions
+        on_side = side_ned is not None and (
+            math.cos(ang) * side_ned[0] + math.sin(ang) * side_ned[1] > 0.0)
         veh = Vehicle(params, pos0, vel0)
         veh.command((a_cmd_mps2 * math.cos(ang), a_cmd_mps2 * math.sin(ang), 0.0))
         traj = np.empty((n, 3))
@@ -285,7 +303,9 @@ def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
         margin = min(float(np.min(np.linalg.norm(b - traj, axis=1))) - c
                      for b, c in zip(balls, collision_m, strict=True))
         best = max(best, margin)
-    return best
+        if on_side:
+            best_side = max(best_side, margin)
+    return best, best_side
 
 
 # ---------------------------------------------------------------------- the loop
@@ -297,6 +317,7 @@ class _Sink:
         self.core_ref = core_ref
         self.evade = evade
         self.first_command_s = math.nan
+        self.first_command_ned: np.ndarray | None = None   # its escape direction (side)
         self.t_s = 0.0
 
     def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
@@ -305,6 +326,8 @@ class _Sink:
         self.autopilot.acceleration_setpoint(accel_ned_mps2)
         if math.isnan(self.first_command_s):
             self.first_command_s = self.t_s
+            e = self.core_ref[0].chain.avoider.command.escape_ned
+            self.first_command_ned = np.array([e[0], e[1], 0.0])
         return True
 
     def manoeuvre_ended(self) -> None:
@@ -461,6 +484,8 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
         margin = min(margin, float(d.min()) - c)
     out.d_s_m = d_s
     out.collided = margin < 0.0
+    nominal = pos0 + np.outer(t_grid, vel0)
+    out.excursion_m = float(np.max(np.linalg.norm((traj - nominal)[:, :2], axis=1)))
     out.frames = core.frames
     out.model_optimistic = evade and core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
@@ -468,10 +493,12 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     out.detected = not math.isnan(t_detect)
     if out.detected:
         out.detect_lead_s = t_pass - t_detect
-        oracle_margin = _oracle(throws, params, settings, t_detect, t_end, vel0,
-                                cfg.avoidance.a_max_mps2, collision)
+        oracle_margin, side_margin = _oracle(throws, params, settings, t_detect, t_end,
+                                             vel0, cfg.avoidance.a_max_mps2, collision,
+                                             sink.first_command_ned)
         out.oracle_d_s_m = oracle_margin + collision[0]
         out.saveable = oracle_margin >= 0.0
+        out.side_saveable = side_margin >= 0.0
     if not math.isnan(sink.first_command_s):
         t_cmd = sink.first_command_s
         i0 = int(round(t_cmd / step))
@@ -512,6 +539,9 @@ class CampaignRow:
     ended_before_pass: int
     fallbacks: int
     model_warnings: int
+    side_saveable: int = 0     # saveable throws not lost to the side taken (or untriggered)
+    excursion_median_m: float = math.nan   # the vehicle's largest distance from its path
+    excursion_max_m: float = math.nan
 
     @property
     def collision_rate(self) -> float:
@@ -552,7 +582,11 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
                          if outcomes else math.nan),
         ended_before_pass=sum(o.ended_before_pass for o in outcomes),
         fallbacks=sum(o.fallbacks for o in outcomes),
-        model_warnings=sum(o.model_optimistic for o in outcomes))
+        model_warnings=sum(o.model_optimistic for o in outcomes),
+        side_saveable=sum(o.saveable and (o.side_saveable or not o.triggered)
+                          for o in outcomes),
+        excursion_median_m=median(o.excursion_m for o in outcomes),
+        excursion_max_m=max((o.excursion_m for o in outcomes), default=math.nan))
 
 
 _WORKER: dict = {}
@@ -612,7 +646,9 @@ def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
 def format_rows(rows: Sequence[CampaignRow]) -> str:
     """A Markdown table of the campaign (one row per scenario)."""
     head = ("| scenario | vehicle | throws | saveable | collisions | saveable avoided | "
+            "saveable on the side taken | "
             "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
+            "excursion median / max (m) | "
             "side flips | tracks/ball | ended early | slower-vehicle warnings |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
@@ -626,8 +662,10 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
         lines.append(
             f"| {r.scenario} | {r.vehicle} | {r.n} | {pct(r.saveable, r.n)} | "
             f"{pct(r.collisions, r.n)} | {pct(r.saveable_avoided, r.saveable)} | "
+            f"{pct(r.side_saveable, r.saveable)} | "
             f"{pct(r.triggers, r.n)} | {num(r.d_t_median_m)} | "
-            f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | {r.side_flips} | "
+            f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | "
+            f"{num(r.excursion_median_m, 1)} / {num(r.excursion_max_m, 1)} | {r.side_flips} | "
             f"{num(r.tracks_per_ball, 1)} | {r.ended_before_pass} | {r.model_warnings} |")
     return "\n".join(lines)
 
@@ -744,11 +782,17 @@ def _cmd_sim(args) -> int:
 def _cmd_acceptance(args, cfg: Config) -> int:
     import json
 
-    from doa_daemon.sim.acceptance import format_verdicts, run_acceptance, verdicts_as_dicts
+    from doa_daemon.sim.acceptance import (
+        format_speed_bands,
+        format_verdicts,
+        run_acceptance,
+        verdicts_as_dicts,
+    )
 
     progress = stderr_progress if sys.stderr.isatty() and not args.json else None
+    outcomes: list = []
     verdicts, rows = run_acceptance(cfg, args.throws, args.seed, jobs=args.jobs,
-                                    progress=progress)
+                                    progress=progress, outcomes=outcomes)
     if args.json:
         json.dump({"seed": args.seed, "throws": args.throws,
                    "verdicts": verdicts_as_dicts(verdicts),
@@ -760,4 +804,8 @@ def _cmd_acceptance(args, cfg: Config) -> int:
         print(format_rows(rows))
         print()
         print(format_verdicts(verdicts, args.throws))
+        print()
+        print("pass-bys by the ball's speed (faster than about 5 m/s, a ball first seen at "
+              "4-6 m must be evaded before its miss can be known):")
+        print(format_speed_bands(outcomes))
     return 0 if all(v.passed for v in verdicts) else 1
