@@ -31,8 +31,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "--distance)")
     p.add_argument("--distance", type=positive_float, default=5.0, metavar="M",
                    help="with --speed: how far ahead the balls start (default 5)")
-    p.add_argument("--miss", type=float, default=0.2, metavar="M",
-                   help="how far from the vehicle's centre the balls are aimed (default 0.2)")
+    p.add_argument("--miss", type=float, default=0.0, metavar="M",
+                   help="how far from the vehicle's centre the balls are aimed, to its west "
+                        "(default 0: at the centre; off centre, the side the avoider picks "
+                        "at first sight is a coin flip, see the README)")
     p.add_argument("--spacing", type=positive_float, default=3.0, metavar="S",
                    help="seconds a throw is watched for after its release (default 3); "
                         "the next one waits until the vehicle is back at its hold point")

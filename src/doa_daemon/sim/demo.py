@@ -49,7 +49,7 @@ class DemoThrow:
     """One ball: its speed, and how far from the vehicle's centre it is aimed."""
 
     speed_mps: float
-    miss_m: float = 0.2
+    miss_m: float = 0.0             # 0: aimed at the vehicle's centre
     miss_angle_rad: float = 0.0     # 0: passes on the right of the throw line (west)
     distance_m: float = 5.0
     height_m: float = 0.0
@@ -314,10 +314,11 @@ def _print_throw(say: _Printer, o: ThrowOutcome, throw, truth: np.ndarray, total
                  spec: DemoThrow) -> None:
     say.line()
     side = "west" if spec.miss_angle_rad == 0.0 else f"at {spec.miss_angle_rad:.2f} rad"
+    aim = ("aimed at the vehicle's centre" if spec.miss_m == 0.0 else
+           f"aimed to pass {spec.miss_m:.2f} m from the vehicle's centre ({side})")
     say.line(f"throw {o.number} of {total}: a ball at {o.speed_mps:.1f} m/s from "
-             f"{spec.distance_m:.1f} m ahead, aimed to pass {o.aimed_miss_m:.2f} m from the "
-             f"vehicle's centre ({side}): a hit if it does not move (contact "
-             f"< {o.contact_m:.2f} m)")
+             f"{spec.distance_m:.1f} m ahead, {aim}: a hit if it does not move (it would "
+             f"pass {o.aimed_miss_m:.2f} m from the centre; contact < {o.contact_m:.2f} m)")
     for t, text in o.events:
         say.event(t, text)
     if o.closest_m is None:
