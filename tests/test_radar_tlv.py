@@ -860,7 +860,11 @@ def test_a_frame_ending_like_a_magic_word_is_held_then_emitted() -> None:
 def lossy_streams(draw):
     """Back-to-back frames (what a radar sends) losing bytes anywhere, the way a UART
     overrun loses them; the magic word after a damaged frame arrives whole (rule 3's
-    proviso: with that one gone too, the damage can end exactly on a frame boundary)."""
+    proviso: with that one gone too, the damage can end exactly on a frame boundary).
+    A frame whose own magic word loses a byte makes its boundary with the frame
+    before ambiguous: the tail of that frame may complete the magic word (its payload
+    ending in 0x02 and the next magic's 0x02 lost read exactly like one of its own
+    0x02s lost), so that frame may be dropped; it must still never come out changed."""
     dialect = draw(st.sampled_from(DIALECTS))
     specs = draw(st.lists(frame_specs(dialect), min_size=2, max_size=6))
     frames = [encode(dialect, s) for s in specs]
@@ -874,7 +878,10 @@ def lossy_streams(draw):
             lo = 0 if head_ok else _MAGIC_LEN
             for _ in range(draw(st.integers(1, 3))):
                 if len(keep) > lo:
-                    del keep[draw(st.integers(lo, len(keep) - 1))]
+                    at = draw(st.integers(lo, len(keep) - 1))
+                    del keep[at]
+                    if at < _MAGIC_LEN and sent:            # the boundary is ambiguous
+                        sent[-1] = (sent[-1][0], False)
         sent.append((raw, bytes(keep) == raw))
         stream += keep
     return dialect, frames, sent, bytes(stream)
