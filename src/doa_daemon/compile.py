@@ -283,10 +283,11 @@ def compile_kernels(cfg: Config, *, jobs: int | None = None,
     return report
 
 
-#: CPU seconds each group took to compile from nothing on the 2-core Xeon VM of the
-#: benchmarks (numba 0.68): only used to share the groups out evenly.
-_COST_S = {"tracking": 11.0, "parser": 8.0, "detection": 7.5, "avoidance": 5.5,
-           "statistics": 1.0, "vehicle": 1.5}
+#: Seconds each group took to compile from nothing on the 2-core Xeon VM of the
+#: benchmarks (numba 0.68, two processes at once; `doa-daemon compile` prints them):
+#: only used to share the groups out evenly.
+_COST_S = {"tracking": 22.4, "parser": 10.6, "avoidance": 8.2, "detection": 6.0,
+           "statistics": 0.1, "vehicle": 1.5}
 
 
 def partition(groups: Sequence[str], workers: int) -> list[list[str]]:

@@ -1099,6 +1099,7 @@ class StreamParser:
         self._next = 0
         self._scratch = Frame(max_points)
         self._empty = np.zeros(0, dtype=np.uint8)
+        self._empty.flags.writeable = False  # the same kernel signature as feed()'s input
         self._active: Iterator[Frame] | None = None
         self._active_started = False
         # arrival_ns of the feed that brought the last byte of a frame held by rule 3
