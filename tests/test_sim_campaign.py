@@ -187,3 +187,19 @@ def _criterion_params():
 def test_issue_9_acceptance(acceptance, criterion) -> None:
     v = acceptance[(criterion.vehicle, criterion.scenario, criterion.metric)]
     assert v.passed, (criterion, v.value, v.detail)
+
+
+def test_pass_bys_are_reported_by_speed_band() -> None:
+    from doa_daemon.sim.acceptance import format_speed_bands
+    from doa_daemon.sim.campaign import ThrowOutcome
+
+    def out(speed: float, triggered: bool, threat: bool = False) -> ThrowOutcome:
+        return ThrowOutcome("pass-by-3", 0, speed, 0.06, threat, False, 3.0, True, 3.0,
+                            True, triggered)
+
+    outcomes = [("px4", out(3.0, False)), ("px4", out(4.9, True)), ("px4", out(5.0, True)),
+                ("px4", out(8.4, True)), ("px4", out(6.0, True, threat=True))]
+    table = format_speed_bands(outcomes).splitlines()
+    assert table[0] == "| vehicle | row | 3-5 m/s | 5-6.5 m/s | 6.5-8.4 m/s |"
+    # threats are not pass-bys; 5.0 opens the second band, 8.4 closes the last
+    assert table[2:] == ["| px4 | pass-by-3 | 1/2 triggers | 1/1 triggers | 1/1 triggers |"]

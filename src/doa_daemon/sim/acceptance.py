@@ -156,7 +156,8 @@ def format_speed_bands(outcomes: list[tuple[str, ThrowOutcome]]) -> str:
         for k, (lo, hi) in enumerate(SPEED_BANDS_MPS):
             last = k == len(SPEED_BANDS_MPS) - 1
             band = [o for v, o in outcomes if v == vehicle and o.scenario == scenario
-                    and lo <= o.speed_mps and (o.speed_mps <= hi if last else o.speed_mps < hi)]
+                    and not o.threat and lo <= o.speed_mps
+                    and (o.speed_mps <= hi if last else o.speed_mps < hi)]
             fired = sum(o.triggered for o in band)
             cells.append(f"{fired}/{len(band)} triggers" if band else "-")
         lines.append(f"| {vehicle} | {scenario} | " + " | ".join(cells) + " |")
