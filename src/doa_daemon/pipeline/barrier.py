@@ -327,7 +327,8 @@ def _line_of_sight_normal(row: np.ndarray, escape: np.ndarray, q: np.ndarray,
 @numba.njit(cache=True)
 def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.ndarray,
                      latched: np.ndarray, out: np.ndarray) -> None:
-    """The normal of one obstacle's row, on the manoeuvre's side.
+    """The normal of an obstacle that is not a threat (and of the side choice), on the
+    manoeuvre's side; a threat's normal is :func:`_line_of_sight_normal`, latched.
 
     Lateral mode (d = 2): the horizontal perpendicular of the approach, the
     obstacle's velocity relative to the vehicle's velocity *before* the manoeuvre
