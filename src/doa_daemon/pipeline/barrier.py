@@ -328,7 +328,7 @@ def _line_of_sight_normal(row: np.ndarray, escape: np.ndarray, q: np.ndarray,
 def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.ndarray,
                      latched: np.ndarray, out: np.ndarray) -> None:
     """The normal of an obstacle that is not a threat (and of the side choice), on the
-    manoeuvre's side; a threat's normal is :func:`_line_of_sight_normal`, latched.
+    manoeuvre's side (in lateral mode a threat's is :func:`_line_of_sight_normal`, latched).
 
     Lateral mode (d = 2): the horizontal perpendicular of the approach, the
     obstacle's velocity relative to the vehicle's velocity *before* the manoeuvre
