@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["non_negative_float", "positive_float", "positive_int"]
+__all__ = ["factor_at_least_one", "non_negative_float", "positive_float", "positive_int"]
 
 
 def _number(text: str) -> float:
@@ -46,5 +46,13 @@ def positive_int(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def factor_at_least_one(text: str) -> float:
+    """A finite factor >= 1 (how many times slower, say)."""
+    value = _number(text)
+    if not value >= 1.0:
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 1")
     return value

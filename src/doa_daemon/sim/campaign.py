@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from doa_daemon.argtypes import factor_at_least_one, positive_int
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
@@ -317,7 +318,7 @@ class _Sink:
         self.core_ref = core_ref
         self.evade = evade
         self.first_command_s = math.nan
-        self.first_command_ned: np.ndarray | None = None   # its escape direction (side)
+        self.escape_ned: np.ndarray | None = None   # the first manoeuvre's side
         self.t_s = 0.0
 
     def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
@@ -327,7 +328,7 @@ class _Sink:
         if math.isnan(self.first_command_s):
             self.first_command_s = self.t_s
             e = self.core_ref[0].chain.avoider.command.escape_ned
-            self.first_command_ned = np.array([e[0], e[1], 0.0])
+            self.escape_ned = np.array([e[0], e[1], 0.0])
         return True
 
     def manoeuvre_ended(self) -> None:
@@ -495,7 +496,7 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
         out.detect_lead_s = t_pass - t_detect
         oracle_margin, side_margin = _oracle(throws, params, settings, t_detect, t_end,
                                              vel0, cfg.avoidance.a_max_mps2, collision,
-                                             sink.first_command_ned)
+                                             sink.escape_ned)
         out.oracle_d_s_m = oracle_margin + collision[0]
         out.saveable = oracle_margin >= 0.0
         out.side_saveable = side_margin >= 0.0
@@ -693,14 +694,14 @@ def add_parser(sub) -> object:
                    help="vehicle model (repeatable; default: px4 and ideal)")
     p.add_argument("--scenario", action="append", choices=list(SCENARIOS), metavar="NAME",
                    help=f"scenario class (repeatable; default: all of {', '.join(SCENARIOS)})")
-    p.add_argument("--throws", type=_positive_int, default=100, metavar="N",
+    p.add_argument("--throws", type=positive_int, default=100, metavar="N",
                    help="throws per scenario (default 100)")
     p.add_argument("--seed", type=int, default=2026, help="campaign seed (default 2026)")
     p.add_argument("--ball", choices=list(BALLS), default="tennis",
                    help="ball size (default tennis, 0.1 m)")
-    p.add_argument("--slower", type=_factor, default=1.0, metavar="F",
+    p.add_argument("--slower", type=factor_at_least_one, default=1.0, metavar="F",
                    help="fly a vehicle F times slower than the model (lags x F, limits / F)")
-    p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
     p.add_argument("--acceptance", action="store_true",
@@ -716,30 +717,6 @@ def add_parser(sub) -> object:
                    help="TOML configuration (default: the paper's values)")
     p.set_defaults(func=_cmd_sim)
     return p
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
-
-
-def _factor(text: str) -> float:
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 1.0):
-        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 1")
-    return value
 
 
 def _cmd_sim(args) -> int:
@@ -782,12 +759,7 @@ def _cmd_sim(args) -> int:
 def _cmd_acceptance(args, cfg: Config) -> int:
     import json
 
-    from doa_daemon.sim.acceptance import (
-        format_speed_bands,
-        format_verdicts,
-        run_acceptance,
-        verdicts_as_dicts,
-    )
+    from doa_daemon.sim.acceptance import format_report, run_acceptance, verdicts_as_dicts
 
     progress = stderr_progress if sys.stderr.isatty() and not args.json else None
     outcomes: list = []
@@ -801,11 +773,5 @@ def _cmd_acceptance(args, cfg: Config) -> int:
     else:
         print(f"doa-daemon sim --acceptance: {args.throws} throws a row, seed {args.seed}, "
               "tennis ball, the shipped configuration")
-        print(format_rows(rows))
-        print()
-        print(format_verdicts(verdicts, args.throws))
-        print()
-        print("pass-bys by the ball's speed (faster than about 5 m/s, a ball first seen at "
-              "4-6 m must be evaded before its miss can be known):")
-        print(format_speed_bands(outcomes))
+        print(format_report(verdicts, rows, outcomes, args.throws))
     return 0 if all(v.passed for v in verdicts) else 1
