@@ -18,13 +18,7 @@ import time
 
 from benchmarks._harness import write_result
 from doa_daemon.config import Config
-from doa_daemon.sim.acceptance import (
-    format_speed_bands,
-    format_verdicts,
-    run_acceptance,
-    verdicts_as_dicts,
-)
-from doa_daemon.sim.campaign import format_rows
+from doa_daemon.sim.acceptance import format_report, run_acceptance, verdicts_as_dicts
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,16 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     verdicts, rows = run_acceptance(Config(), args.throws, args.seed, jobs=args.jobs,
                                     outcomes=outcomes)
     wall_s = time.monotonic() - t0
-    passed = sum(v.passed for v in verdicts)
     table = (f"{args.throws} seeded throws a row (seed {args.seed}), tennis ball (0.1 m) "
              f"from 4-6 m, the shipped configuration; {len(outcomes)} throws in "
-             f"{wall_s:.0f} s.\n\n"
-             + format_rows(rows) + "\n\n"
-             + f"{passed} of {len(verdicts)} criteria pass:\n\n"
-             + format_verdicts(verdicts, args.throws) + "\n\n"
-             + "Pass-bys by the ball's speed (faster than about 5 m/s, a ball first seen "
-               "at 4-6 m must be evaded before its miss can be known):\n\n"
-             + format_speed_bands(outcomes))
+             f"{wall_s:.0f} s.\n\n" + format_report(verdicts, rows, outcomes, args.throws))
     write_result("sim_acceptance", {
         "throws": args.throws, "seed": args.seed, "wall_s": wall_s,
         "verdicts": verdicts_as_dicts(verdicts),

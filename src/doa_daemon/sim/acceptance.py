@@ -24,10 +24,16 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 from doa_daemon.config import Config
-from doa_daemon.sim.campaign import SCENARIOS, CampaignRow, ThrowOutcome, run_campaign
+from doa_daemon.sim.campaign import (
+    SCENARIOS,
+    CampaignRow,
+    ThrowOutcome,
+    format_rows,
+    run_campaign,
+)
 
-__all__ = ["CRITERIA", "Criterion", "Verdict", "format_speed_bands", "format_verdicts",
-           "run_acceptance"]
+__all__ = ["CRITERIA", "Criterion", "Verdict", "format_report", "format_speed_bands",
+           "format_verdicts", "run_acceptance"]
 
 SLOWER = 1.3
 
@@ -162,3 +168,16 @@ def format_speed_bands(outcomes: list[tuple[str, ThrowOutcome]]) -> str:
             cells.append(f"{fired}/{len(band)} triggers" if band else "-")
         lines.append(f"| {vehicle} | {scenario} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def format_report(verdicts: list[Verdict], rows: list[CampaignRow],
+                  outcomes: list[tuple[str, ThrowOutcome]], throws: int) -> str:
+    """The rows, the verdicts and the pass-bys by speed, as ``doa-daemon sim
+    --acceptance`` prints them and ``benchmarks/sim_acceptance.py`` stores them."""
+    passed = sum(v.passed for v in verdicts)
+    return (format_rows(rows) + "\n\n"
+            + f"{passed} of {len(verdicts)} criteria pass:\n\n"
+            + format_verdicts(verdicts, throws) + "\n\n"
+            + "Pass-bys by the ball's speed (faster than about 5 m/s, a ball first seen at "
+              "4-6 m must be evaded before its miss can be known):\n\n"
+            + format_speed_bands(outcomes))
