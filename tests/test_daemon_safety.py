@@ -156,6 +156,15 @@ class Harness:
     def last(self):
         return self.ep.setpoints()[-1]
 
+    def start_manoeuvre(self) -> None:
+        """PX4 in OFFBOARD, 50 ms of the hold stream, then one evasive decision: the
+        next setpoint is its acceleration."""
+        self.vehicle(OFFBOARD)
+        self.tick(10)
+        assert self.evade()
+        self.tick(1)
+        assert self.last().type_mask == messages.TYPE_MASK_ACCELERATION
+
 
 @pytest.fixture(autouse=True)
 def _harness_clock(monkeypatch):
@@ -208,11 +217,7 @@ def test_offboard_is_never_requested_while_disarmed() -> None:
 
 def test_no_evasion_outside_offboard_and_a_hold_at_the_vehicle_s_position_instead() -> None:
     h = Harness()
-    h.vehicle(OFFBOARD)
-    h.tick(10)
-    assert h.evade()
-    h.tick(1)
-    assert h.last().type_mask == messages.TYPE_MASK_ACCELERATION
+    h.start_manoeuvre()
     h.vehicle(POSCTL)                  # the pilot takes over mid-manoeuvre
     h.tick(1)
     assert _is_hold_at(h.last(), h.pos)
@@ -271,11 +276,7 @@ def test_a_stale_evasive_command_is_not_repeated_but_replaced_by_a_hold_in_place
 
 def test_stale_ego_during_a_manoeuvre_stops_the_acceleration() -> None:
     h = Harness()
-    h.vehicle(OFFBOARD)
-    h.tick(10)
-    h.evade()
-    h.tick(1)
-    assert h.last().type_mask == messages.TYPE_MASK_ACCELERATION
+    h.start_manoeuvre()
     for _ in range(60):                # 300 ms without ego samples, decisions continue
         h.t += 5 * MS
         h.evade()
@@ -386,11 +387,7 @@ def test_an_internal_error_ends_the_run_in_order_with_a_hold_last() -> None:
     import asyncio
 
     h = Harness()
-    h.vehicle(OFFBOARD)
-    h.tick(10)
-    h.evade()
-    h.tick(1)
-    assert h.last().type_mask == messages.TYPE_MASK_ACCELERATION
+    h.start_manoeuvre()
 
     async def broken_start() -> None:
         raise RuntimeError("a defect at start")
