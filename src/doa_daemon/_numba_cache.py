@@ -22,12 +22,11 @@ goes stale. So the keyed directory is created and tested here; when that fails
 the run uses a keyed directory in a fresh temporary base instead (removed at
 exit) and :data:`PROBLEM` says why, for the CLI to print.
 
-:func:`install_call_policy` makes a kernel that calls another with a literal
-constant (``_total_len(buf, s, 3)``) compile the callee once for the argument's
-type, not once per constant value, the default that more than doubled the
-parser's compile time. :func:`configure` installs it the moment Numba finishes
-importing (or at once if it already has), so commands that never touch Numba do
-not pay for importing it.
+:mod:`doa_daemon._numba_policy` (how Numba compiles our kernels: fewer
+specialisations, cheaper optimisation of callees, no unused wrappers) is installed
+the moment Numba finishes importing (or at once if it already has), so commands
+that never touch Numba do not pay for importing it. Its source is part of the key:
+it decides the machine code.
 """
 
 from __future__ import annotations
@@ -42,6 +41,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from doa_daemon import _numba_policy
+
 _PACKAGE = Path(__file__).resolve().parent
 #: Why the configured cache directory could not be used ("" when it could).
 PROBLEM = ""
@@ -51,7 +52,7 @@ PROBLEM = ""
 #: simulators around it (hil, sitl, demo) are wiring, and editing them must not
 #: throw the whole cache away.
 KERNEL_SOURCES = ("pipeline/**/*.py", "sim/vehicle.py", "radar_tlv.py", "config.py",
-                  "errors.py", "_numba_cache.py")
+                  "errors.py", "_numba_cache.py", "_numba_policy.py")
 
 
 def kernel_sources() -> list[Path]:
@@ -117,55 +118,11 @@ def _unwritable(directory: str) -> str:
     return ""
 
 
-_policy_installed = False
-
-
-def install_call_policy() -> bool:
-    """Type a kernel's calls to our other kernels by the arguments' types, not values.
-
-    Numba types a constant argument as a literal (``Literal[int](3)``) and, by
-    default, compiles the callee once per distinct constant: the parser's header
-    helpers were compiled four times each, its point decoder twice (24 instead
-    of 44 functions for the parser). Here a call from one of our kernels to
-    another is first typed with the literals widened to their types
-    (``types.unliteral``); only a callee that cannot compile that way (it needs
-    the constant, e.g. as a tuple index) gets the literal, as before. The machine
-    code computes the same values either way. Numba's own functions are not
-    affected. Returns False, and changes nothing, on a Numba without the hook.
-    """
-    global _policy_installed
-    if _policy_installed:
-        return True
-    try:
-        from numba.core import errors, types
-        from numba.core.types.functions import Dispatcher
-    except ImportError:
-        return False
-    original = getattr(Dispatcher, "get_call_type", None)
-    if original is None:
-        return False
-
-    def get_call_type(self, context, args, kws):
-        module = getattr(self.dispatcher.py_func, "__module__", None) or ""
-        if module.startswith("doa_daemon."):
-            plain = tuple(types.unliteral(a) for a in args)
-            plain_kws = {k: types.unliteral(v) for k, v in kws.items()}
-            if plain != tuple(args) or plain_kws != kws:
-                try:
-                    return original(self, context, plain, plain_kws)
-                except errors.TypingError:
-                    pass
-        return original(self, context, args, kws)
-
-    Dispatcher.get_call_type = get_call_type
-    _policy_installed = True
-    return True
-
-
 def _install_policy_with_numba() -> None:
-    """:func:`install_call_policy` now if Numba is loaded, else right after it loads."""
+    """:func:`doa_daemon._numba_policy.install` now if Numba is loaded, else right
+    after it loads."""
     if "numba" in sys.modules:
-        install_call_policy()
+        _numba_policy.install()
     elif not any(isinstance(f, _AfterNumba) for f in sys.meta_path):
         sys.meta_path.insert(0, _AfterNumba())
 
@@ -184,7 +141,7 @@ class _AfterNumba(importlib.abc.MetaPathFinder):
 
         def exec_then_install(module) -> None:
             exec_module(module)
-            install_call_policy()
+            _numba_policy.install()
 
         spec.loader.exec_module = exec_then_install
         return spec
