@@ -250,30 +250,30 @@ DEFAULT_PLATFORM = {"sdk1": 0xA1443, "sdk3": 0xA1843, "area_scanner_44": 0xA6843
 
 
 # ------------------------------------------------------------------ byte access (Numba)
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _u16(buf, i):
     return np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _i16(buf, i):
     v = _u16(buf, i)
     return v - 65536 if v >= 32768 else v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _i8(buf, i):
     v = np.int64(buf[i])
     return v - 256 if v >= 128 else v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _u32(buf, i):
     return (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8) | (np.int64(buf[i + 2]) << 16)
             | (np.int64(buf[i + 3]) << 24))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _f32(buf, i):
     return np.float64(buf[i:i + 4].view(np.float32)[0])
 
