@@ -47,6 +47,9 @@ def test_groups_compile_in_worker_processes_at_once(tmp_path) -> None:
     result = _run(COMPILE.format(groups=("statistics", "vehicle"), jobs=2), tmp_path)
     assert result.returncode == 0, result.stderr
     assert "2 processes" in result.stderr.splitlines()[0]
+    # the longer share in the calling process itself, the other in a worker
+    assert "compiling vehicle (this process)" in result.stderr
+    assert "compiling statistics (process " in result.stderr
     done = {g: (names, error) for g, names, _, error in json.loads(result.stdout)}
     assert done == {"statistics": (["pipeline.latency._bank_record"], ""),
                     "vehicle": (["sim.vehicle._advance"], "")}
@@ -111,6 +114,6 @@ def test_the_groups_are_shared_out_evenly_and_each_once() -> None:
     shares = kernels.partition(kernels.SERVICE_GROUPS + kernels.SIM_GROUPS, 2)
     assert sorted(g for share in shares for g in share) == sorted(
         kernels.SERVICE_GROUPS + kernels.SIM_GROUPS)
-    assert shares[0][0] == "tracking" and shares[1][0] == "parser"   # longest first
+    assert shares[0][0] == "tracking" and shares[1][0] == "avoidance"   # longest first
     assert len(kernels.partition(["parser"], 4)) == 1                 # no idle process
     assert [len(s) for s in kernels.partition(list(kernels.SERVICE_GROUPS), 8)] == [1] * 5

@@ -4,14 +4,16 @@ Numba compiles a kernel the first time it is called and, with ``cache=True``,
 stores the machine code on disk (in the directory keyed by the kernel sources,
 :mod:`doa_daemon._numba_cache`). Later processes load it in well under a second.
 The first start after an install or an upgrade must compile everything: about
-35 s of CPU on this project's 2-core VM, several times that on a Pi 4B.
-So that first start is made fast and visible:
+35 s of CPU on this project's 2-core VM (48 s before :mod:`doa_daemon._numba_policy`
+cut Numba's per-function work), several times that on a Pi 4B. So that first start
+is made fast and visible:
 
 - the kernels are warmed in independent **groups** (:data:`SERVICE_GROUPS`): the
   radar parser, detection, tracking, avoidance and the latency histograms. A
   group's kernels share no compiled callee with another group's, so the groups
-  compile in separate processes at once, one per usable core (``--jobs``), the
-  groups shared out evenly among them (:func:`partition`);
+  compile at once, one share per usable core (``--jobs``), the groups shared out
+  evenly (:func:`partition`): the longest share in the calling process itself,
+  each other share in a worker process;
 - every step is reported on stderr as it happens (which group, how many kernels
   and functions, how long), so nobody stares at a silent terminal;
 - a group that compiled completely leaves a marker in the cache directory
@@ -200,6 +202,8 @@ def cached_groups(groups: Sequence[str], cache_dir: str | None = None) -> list[s
 
 def warm_group(group: str, cfg: Config) -> GroupResult:
     """Warm ``group``'s kernels in this process; mark the group cached when it worked."""
+    if group not in _WARMERS:
+        raise ValueError(_unknown(group))
     with compile_events() as result:
         _WARMERS[group](cfg)
     result.group = group
@@ -210,6 +214,10 @@ def warm_group(group: str, cfg: Config) -> GroupResult:
     except OSError:
         pass  # an unwritable cache only costs the next start its compile
     return result
+
+
+def _unknown(group: str) -> str:
+    return f"unknown kernel group {group!r} (known: {', '.join(_WARMERS)})"
 
 
 def _usable_cpus() -> int:
@@ -269,10 +277,7 @@ def compile_kernels(cfg: Config, *, jobs: int | None = None,
     if workers == 1:
         for group in todo:
             say(f"{group}: compiling ...")
-            try:
-                result = warm_group(group, cfg)
-            except Exception as exc:  # noqa: BLE001 - reported; the caller's warm-up retries
-                result = GroupResult(group, 0.0, error=f"{type(exc).__name__}: {exc}")
+            result = _warm_reporting_errors(group, cfg)
             report.results.append(result)
             say(_describe(result))
     else:
@@ -284,10 +289,10 @@ def compile_kernels(cfg: Config, *, jobs: int | None = None,
 
 
 #: Seconds each group took to compile from nothing on the 2-core Xeon VM of the
-#: benchmarks (numba 0.68, two processes at once; `doa-daemon compile` prints them):
-#: only used to share the groups out evenly.
-_COST_S = {"tracking": 22.4, "parser": 10.6, "avoidance": 8.2, "detection": 6.0,
-           "statistics": 0.1, "vehicle": 1.5}
+#: benchmarks (numba 0.68, ``doa-daemon compile --jobs 1 --with-sim``, which prints
+#: them): only used to share the groups out evenly.
+_COST_S = {"tracking": 14.7, "parser": 4.9, "avoidance": 6.9, "detection": 5.1,
+           "statistics": 0.1, "vehicle": 0.3}
 
 
 def partition(groups: Sequence[str], workers: int) -> list[list[str]]:
@@ -304,15 +309,25 @@ def partition(groups: Sequence[str], workers: int) -> list[list[str]]:
 
 
 def _run_workers(cfg: Config, todo: list[str], workers: int, say) -> list[GroupResult]:
-    """Warm ``todo``'s groups in ``workers`` subprocesses at once (:func:`partition`);
-    each prints a JSON line per group as it finishes it."""
+    """Warm ``todo``'s groups ``workers`` shares at a time (:func:`partition`): the
+    longest share in this process, each other one in a subprocess that prints a
+    JSON line per group as it finishes it.
+
+    This process compiling a share itself saves a process start and, afterwards,
+    loading that share's kernels from the cache: both on the longest path. A
+    printer thread reports every group as it is done, from whichever process.
+    """
     import queue
     import threading
 
     config_toml = to_toml(cfg).encode()
     done: queue.Queue = queue.Queue()
+    shares = partition(todo, workers)
+    own = max(shares, key=lambda share: sum(_COST_S.get(g, 1.0) for g in share))
     procs = []
-    for share in partition(todo, workers):
+    for share in shares:
+        if share is own:
+            continue
         proc = subprocess.Popen([sys.executable, "-m", "doa_daemon.compile", *share],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE)
@@ -322,24 +337,43 @@ def _run_workers(cfg: Config, todo: list[str], workers: int, say) -> list[GroupR
         procs.append(proc)
         say(f"compiling {', '.join(share)} (process {proc.pid}) ...")
     results: dict[str, GroupResult] = {}
-    last_note = time.monotonic()
+    printer = threading.Thread(target=_report, args=(todo, done, results, say), daemon=True)
+    printer.start()
+    say(f"compiling {', '.join(own)} (this process) ...")
     try:
-        while len(results) < len(todo):
-            try:
-                result = done.get(timeout=0.5)
-            except queue.Empty:
-                if time.monotonic() - last_note >= 15.0:
-                    last_note = time.monotonic()
-                    say(f"still compiling: {', '.join(g for g in todo if g not in results)}")
-                continue
-            results[result.group] = result
-            say(_describe(result))
+        for group in own:
+            done.put(_warm_reporting_errors(group, cfg))
+        printer.join()
     finally:
         for proc in procs:
             if proc.poll() is None:
                 proc.kill()
             proc.wait()
     return [results[g] for g in todo]
+
+
+def _warm_reporting_errors(group: str, cfg: Config) -> GroupResult:
+    try:
+        return warm_group(group, cfg)
+    except Exception as exc:  # noqa: BLE001 - reported; the caller's warm-up retries
+        return GroupResult(group, 0.0, error=f"{type(exc).__name__}: {exc}")
+
+
+def _report(todo: list[str], done, results: dict[str, GroupResult], say) -> None:
+    """Say each group's result as it arrives, and every 15 s what is still compiling."""
+    import queue
+
+    last_note = time.monotonic()
+    while len(results) < len(todo):
+        try:
+            result = done.get(timeout=0.5)
+        except queue.Empty:
+            if time.monotonic() - last_note >= 15.0:
+                last_note = time.monotonic()
+                say(f"still compiling: {', '.join(g for g in todo if g not in results)}")
+            continue
+        results[result.group] = result
+        say(_describe(result))
 
 
 def _collect(proc: subprocess.Popen, share: list[str], done) -> None:
@@ -366,8 +400,7 @@ def _worker_main(groups: list[str]) -> int:
 
     unknown = [g for g in groups if g not in _WARMERS]
     if unknown:
-        print(f"unknown kernel group {unknown[0]!r} (known: {', '.join(_WARMERS)})",
-              file=sys.stderr)
+        print(_unknown(unknown[0]), file=sys.stderr)
         return 2
     cfg = config_from_mapping(tomllib.loads(sys.stdin.read()), "<compile worker stdin>")
     for group in groups:
