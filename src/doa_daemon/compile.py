@@ -4,7 +4,7 @@ Numba compiles a kernel the first time it is called and, with ``cache=True``,
 stores the machine code on disk (in the directory keyed by the kernel sources,
 :mod:`doa_daemon._numba_cache`). Later processes load it in well under a second.
 The first start after an install or an upgrade must compile everything: about
-35 s of CPU on this project's 2-core VM (48 s before :mod:`doa_daemon._numba_policy`
+33 s of CPU on this project's 2-core VM (48 s before :mod:`doa_daemon._numba_policy`
 cut Numba's per-function work), several times that on a Pi 4B. So that first start
 is made fast and visible:
 
