@@ -3,7 +3,9 @@
     python -m benchmarks.bench_detection [--quick]
 
 For frames of 20, 100, 500 and 2,000 points, every point dynamic (the worst
-case: DBSCAN sees them all), the three stages of the paper's Table IV
+case: DBSCAN sees them all) and a one-frame window (``detection.window_frames =
+1``, so the clustered cloud is the frame: the shipped two-frame window clusters
+twice as many points), the three stages of the paper's Table IV
 (clustering, candidates, boxes) are timed by the detector itself (the
 ``StageTimes`` it fills, Python call overhead included), next to
 ``sklearn.cluster.DBSCAN(eps=0.5, min_samples=2).fit`` on the same NED points,
@@ -79,7 +81,7 @@ def bench_sizes(quick: bool) -> dict:
     from sklearn.cluster import DBSCAN
 
     cfg = Config()
-    det_cfg = dataclasses.replace(cfg.detection, max_window_points=max(SIZES))
+    det_cfg = dataclasses.replace(cfg.detection, max_window_points=max(SIZES), window_frames=1)
     det = Detector(det_cfg, cfg.mounting, max(SIZES))
     det.warm_up()
     rng = np.random.default_rng(2024)
