@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import io
 
 import msgpack
@@ -253,3 +254,60 @@ def test_a_malformed_recording_never_ends_in_a_traceback(tiny_recording, tmp_pat
             run()
         except DoaError as exc:
             assert str(path) in str(exc)
+
+
+# ------------------------------------------------------------------- Ctrl-C, output
+class _CancelledAt:
+    """The two calls of the frame path the replay loop makes; at frame ``n`` it does
+    what asyncio.run does on Ctrl-C: it cancels the replay's task."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.fed = 0
+
+    def set_ego(self, *args) -> None:
+        pass
+
+    def feed(self, chunk: bytes, t_ns: int) -> None:
+        self.fed += 1
+        if self.fed == self.n:
+            asyncio.current_task().cancel()
+
+    def flush(self, t_ns: int) -> None:
+        pass
+
+
+@pytest.mark.parametrize("speed", [0.0, 1.0])
+def test_ctrl_c_stops_an_unpaced_or_late_replay_within_a_few_frames(speed) -> None:
+    """Unpaced (speed 0), or paced but behind its schedule (a 1 us frame period), the
+    loop never had to sleep: a Ctrl-C waited for the end of the whole input."""
+    from doa_daemon import replay as rp
+
+    core = _CancelledAt(100)
+    frames = (b"x" for _ in range(20_000))
+    with pytest.raises(asyncio.CancelledError):
+        asyncio.run(rp._replay_capture(core, frames, Config(), speed, 1e-6))
+    assert 100 <= core.fed <= 100 + rp._YIELD_EVERY_FRAMES
+
+
+class _Flushes(io.StringIO):
+    """Text output that notes how many lines it held at each flush."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flushed_at: list[int] = []
+
+    def flush(self) -> None:
+        self.flushed_at.append(self.getvalue().count("\n"))
+        super().flush()
+
+
+def test_a_paced_replay_shows_each_line_as_it_happens() -> None:
+    """Into a pipe, Python's output went out in 8 KiB blocks: a paced replay's header and
+    its events arrived seconds late (a watcher saw the dodge after it was over)."""
+    out = _Flushes()
+    replay(Config(), SAMPLE_PATH, speed=20.0, out=out)     # the 2 s sample in 0.1 s
+    lines = out.getvalue().splitlines()
+    events = [i + 1 for i, line in enumerate(lines) if " s  frame " in line]
+    assert out.flushed_at[0] == 1                           # the header, before frame 1
+    assert events and set(events) <= set(out.flushed_at)

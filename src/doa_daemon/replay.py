@@ -122,8 +122,9 @@ class _Printer:
     """Prints track births and deaths, triggers and commands as they happen."""
 
     def __init__(self, out: TextIO, t0_ns: int, quiet: bool,
-                 mavlink: _MavlinkOutput | None = None) -> None:
+                 mavlink: _MavlinkOutput | None = None, flush: bool = False) -> None:
         self.out = out
+        self.flush = flush   # a paced replay: each line when it happens, not in blocks
         self.mavlink = mavlink
         self.t0_ns = t0_ns
         self.quiet = quiet
@@ -163,7 +164,7 @@ class _Printer:
             events.append("manoeuvre ended: back to the nominal path")
         self.was_active = bool(cmd.active)
         for e in events:
-            print(f"{head}  {e}", file=self.out)
+            print(f"{head}  {e}", file=self.out, flush=self.flush)
 
 
 def _cut(blocks: Iterable[bytes]) -> Iterator[bytes]:
@@ -216,11 +217,19 @@ def capture_period(cfg: Config, path: str | Path, frame_period_s: float | None
     return cfg.radar.frame_period_s, "radar.frame_period_s (the frames carry no timeCpuCycles)"
 
 
-async def _pace(start_wall: float, virtual_s: float, speed: float) -> None:
-    if speed > 0:
-        delay = start_wall + virtual_s / speed - time.perf_counter()
-        if delay > 0:
-            await asyncio.sleep(delay)
+#: At ``--speed 0`` the replay yields to the event loop once every this many frames:
+#: the only moment a Ctrl-C (asyncio cancels the replay) can take effect.
+_YIELD_EVERY_FRAMES = 16
+
+
+async def _pace(start_wall: float, virtual_s: float, speed: float, k: int) -> None:
+    """Wait until frame ``k``'s time at ``speed`` (none at 0); yield to the loop either
+    way now and then, so that Ctrl-C stops a replay that runs behind or unpaced."""
+    delay = start_wall + virtual_s / speed - time.perf_counter() if speed > 0 else 0.0
+    if delay > 0:
+        await asyncio.sleep(delay)
+    elif speed > 0 or k % _YIELD_EVERY_FRAMES == 0:
+        await asyncio.sleep(0)
 
 
 async def _with_output(mavlink: _MavlinkOutput | None, run) -> None:
@@ -250,7 +259,7 @@ async def _replay_capture(core: Core, chunks: Iterable[bytes], cfg: Config, spee
     t_ns = t0_ns
     for k, chunk in enumerate(chunks):
         t_ns = t0_ns + int(round((k + 1) * frame_period_s * 1e9))
-        await _pace(start, (t_ns - t0_ns) / 1e9, speed)
+        await _pace(start, (t_ns - t0_ns) / 1e9, speed, k)
         core.feed(chunk, t_ns)
     core.flush(t_ns)
 
@@ -294,7 +303,7 @@ async def _replay_recording(core: Core, records: Iterable[list[Any]], speed: flo
                             printer: _Printer, comparison: _Comparison) -> None:
     start = time.perf_counter()
     t_first: int | None = None
-    for record in records:
+    for k, record in enumerate(records):
         kind, t_ns = record[0], record[1]
         if kind == "decision":
             comparison.add(_decision_key(record[3], record[4], record[5]))
@@ -304,7 +313,7 @@ async def _replay_recording(core: Core, records: Iterable[list[Any]], speed: flo
         if t_first is None:
             t_first = t_ns
             printer.t0_ns = t_ns
-        await _pace(start, (t_ns - t_first) / 1e9, speed)
+        await _pace(start, (t_ns - t_first) / 1e9, speed, k)
         apply_input(core, record)
     # the recorded run never saw an end of stream: no held frame is processed here
     core.parser.flush()
@@ -372,7 +381,7 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         recorder = Recorder(Path(record_dir) / f"replay-{Path(source).stem}-{stamp}.rec",
                             to_toml(cfg))
     output = _MavlinkOutput(cfg, mavlink) if mavlink else None
-    printer = _Printer(out, 0, quiet, output)
+    printer = _Printer(out, 0, quiet, output, flush=speed > 0)
     core = Core(cfg, recorder=recorder, observer=printer, live_clock=False)
     core.warm_up()
     result = ReplayResult(source, kind, frame_period_s=period, frame_period_source=how or "")
@@ -380,7 +389,7 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
               else "recorded timing")
     print(f"replay {source}: {kind}, {timing}, "
           f"speed {'as fast as possible' if speed <= 0 else f'{speed:g}x'}"
-          + (f", MAVLink to {mavlink}" if mavlink else ""), file=out)
+          + (f", MAVLink to {mavlink}" if mavlink else ""), file=out, flush=True)
     if period is not None and frame_period_s is None and not math.isclose(
             period, cfg.radar.frame_period_s, rel_tol=0.05):
         print(f"note: radar.frame_period_s is {cfg.radar.frame_period_s * 1e3:g} ms; this "
