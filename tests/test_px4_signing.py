@@ -64,12 +64,18 @@ def test_frames_signed_by_pymavlink_are_accepted_and_ours_pass_pymavlink_s_check
     assert checker.signing.goodsig_count == 1
 
 
+# The verdict tests below decode one datagram (UDP: nothing more will come). On a stream
+# a wrong signature's random bytes can hold a 0xFD or 0xFE that may begin a frame the
+# next read completes, so the stream waits (test_a_stream_waits_when_a_wrong_signature_
+# may hide a frame): as a stream, each failed in about 1 run of 17 (116 of 2,000 forged
+# frames were held).
 def test_require_drops_unsigned_wrongly_signed_and_replayed_frames() -> None:
     ours = _ours()
     unsigned = MavlinkCodec(1, 1).encode(messages.heartbeat())
     forged = _sent(_pymavlink(secret=bytes(32)), messages.heartbeat())
     genuine = _sent(_pymavlink(), messages.heartbeat())
-    got = ours.decode(unsigned + forged + genuine + genuine)     # the last one: a replay
+    got = ours.decode(unsigned + forged + genuine + genuine,     # the last one: a replay
+                      datagram=True)
     assert [m.get_type() for m in got] == ["HEARTBEAT"]
     c = ours.counters
     assert (c.unsigned_dropped, c.bad_signature, c.replayed) == (1, 1, 1)
@@ -80,9 +86,23 @@ def test_sign_mode_accepts_unsigned_input_but_never_a_wrong_signature() -> None:
     ours = _ours(require=False)
     unsigned = MavlinkCodec(1, 1).encode(messages.heartbeat())
     forged = _sent(_pymavlink(secret=bytes(32)), messages.heartbeat())
-    got = ours.decode(unsigned + forged)
+    got = ours.decode(unsigned + forged, datagram=True)
     assert len(got) == 1 and not got[0].doa_authenticated
     assert ours.counters.bad_signature == 1
+
+
+def test_a_stream_waits_when_a_wrong_signature_may_hide_a_frame() -> None:
+    """A wrong signature whose bytes could begin a long frame: the stream holds it (the
+    block may have been cut short) until the next read decides, then counts it."""
+    ours = _ours(require=False)
+    unsigned = MavlinkCodec(1, 1).encode(messages.heartbeat())
+    forged = bytearray(_sent(_pymavlink(secret=bytes(32)), messages.heartbeat()))
+    forged[-3:] = b"\xfd\xc8\x00"           # a v2 start declaring a 200-byte payload
+    got = ours.decode(unsigned + bytes(forged))
+    assert len(got) == 1 and ours.counters.bad_signature == 0     # undecided, not lost
+    later = ours.decode(unsigned * 12)         # enough bytes to judge the candidate
+    assert ours.counters.bad_signature == 1 and len(later) == 12
+    assert ours.counters.signature_damaged == 0
 
 
 def test_a_new_stream_more_than_a_minute_old_is_a_replay() -> None:
