@@ -67,9 +67,9 @@ def is_ours(py_func) -> bool:
 
 
 def install() -> bool:
-    """Install every policy (idempotent); True when all four are in place."""
-    steps = (install_call_policy, _install_callee_optimisation, _install_wrapper_policy,
-             _install_fast_flag_equality)
+    """Install every policy (idempotent); True when all are in place."""
+    steps = (install_call_policy, _install_depth_counter, _install_callee_optimisation,
+             _install_wrapper_policy, _install_fast_flag_equality)
     return all([step() for step in steps])
 
 
@@ -120,17 +120,13 @@ class _CompileDepth:
     depth = 0
 
 
-def _install_callee_optimisation() -> bool:
-    """Libraries of nested compiles get Numba's cheap module pipeline (item 2 above)."""
-    if "callee" in _installed:
+def _install_depth_counter() -> bool:
+    """Keep :class:`_CompileDepth` from Numba's compile events (items 2 and 3 need it)."""
+    if "depth" in _installed:
         return True
     try:
-        from numba.core import codegen, event
+        from numba.core import event
     except ImportError:
-        return False
-    library_class = getattr(codegen, "CPUCodeLibrary", None)
-    full = getattr(library_class, "_optimize_final_module", None)
-    if full is None or not hasattr(codegen.CPUCodegen, "_module_pass_manager"):
         return False
 
     class _Depth(event.Listener):
@@ -139,6 +135,25 @@ def _install_callee_optimisation() -> bool:
 
         def on_end(self, ev) -> None:
             _CompileDepth.depth -= 1
+
+    event.register("numba:compile", _Depth())
+    _installed.add("depth")
+    return True
+
+
+def _install_callee_optimisation() -> bool:
+    """Libraries of nested compiles get Numba's cheap module pipeline (item 2 above)."""
+    if "callee" in _installed:
+        return True
+    try:
+        from numba.core import codegen
+    except ImportError:
+        return False
+    library_class = getattr(codegen, "CPUCodeLibrary", None)
+    full = getattr(library_class, "_optimize_final_module", None)
+    if (full is None or not hasattr(codegen.CPUCodegen, "_module_pass_manager")
+            or "depth" not in _installed):
+        return False
 
     def optimize_final_module(self) -> None:
         if _CompileDepth.depth <= 1:      # what Python calls: the full pipeline, as ever
@@ -151,7 +166,6 @@ def _install_callee_optimisation() -> bool:
         cheap.run(self._final_module, builder)
         self.doa_cheap_optimisation = True
 
-    event.register("numba:compile", _Depth())
     library_class._optimize_final_module = optimize_final_module
     _installed.add("callee")
     return True
@@ -181,7 +195,7 @@ def _install_wrapper_policy() -> bool:
     add_overload = getattr(dispatcher_class, "add_overload", None)
     compile_ = getattr(dispatcher_class, "compile", None)
     save_overload = getattr(caching.Cache, "save_overload", None)
-    if None in (customise, add_overload, compile_, save_overload):
+    if None in (customise, add_overload, compile_, save_overload) or "depth" not in _installed:
         return False
 
     def customize_flags(self, flags):
