@@ -194,10 +194,18 @@ def test_a_mavlink_port_that_cannot_open_is_named_without_a_traceback() -> None:
 
 
 # ---------------------------------------------------------------------- Ctrl-C
+# A shell ignores SIGINT for the commands it runs in the background, and Python keeps an
+# inherited SIG_IGN: under `make test &` the child would not see the Ctrl-C at all. The
+# child starts with the SIGINT of a terminal, whoever runs the test.
+_WITH_TERMINAL_SIGINT = ("import signal, sys; signal.signal(signal.SIGINT, "
+                         "signal.default_int_handler); from doa_daemon.cli import main; "
+                         "sys.exit(main(sys.argv[1:]))")
+
+
 def test_ctrl_c_during_a_replay_says_so() -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "doa_daemon", "--replay", str(SAMPLE_PATH),
-                             "--speed", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen([sys.executable, "-c", _WITH_TERMINAL_SIGINT, "--replay",
+                             str(SAMPLE_PATH), "--speed", "1"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().startswith("replay ")   # running, paced at 1x
         time.sleep(0.3)
