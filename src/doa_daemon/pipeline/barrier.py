@@ -336,9 +336,9 @@ def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.
     has added). The vehicle's own evasive motion must not turn the normal: the
     perpendicular of the current relative velocity would rotate towards the
     obstacle's direction of travel and steer the vehicle along the ball's path.
-    Signed to agree with ``latched`` when given (non-zero), else with the escape
-    direction (its miss decides when the perpendicular is across e). Full mode:
-    the miss direction, kept on the latched side.
+    Signed to the escape direction (its miss decides when the perpendicular is
+    across e): a threat's latched normal never comes here in lateral mode. Full
+    mode: the miss direction, kept on the ``latched`` side when given (non-zero).
     """
     if d == 2:
         vx = row[C_VEL] - v_evasive[0]
@@ -346,11 +346,7 @@ def _obstacle_normal(row: np.ndarray, d: int, v_evasive: np.ndarray, escape: np.
         if vx * vx + vy * vy < _SLOW_OBSTACLE_MPS ** 2:
             vx, vy = row[C_VEL], row[C_VEL + 1]
         _perpendicular(vx, vy, out)
-        if latched[0] * latched[0] + latched[1] * latched[1] < 0.25:
-            _sign_to_escape(out, escape, row)
-        elif out[0] * latched[0] + out[1] * latched[1] < 0.0:
-            out[0] = -out[0]
-            out[1] = -out[1]
+        _sign_to_escape(out, escape, row)
         return
     s = 0.0
     for j in range(3):
@@ -888,4 +884,3 @@ def _other_constrained(obs: np.ndarray, i: int, horizon: float, mem: np.ndarray,
         if mem[k, M_USED] > 0.5 and int(mem[k, M_SLOT]) == i:
             return False
     return True
-
