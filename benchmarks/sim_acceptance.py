@@ -17,15 +17,16 @@ import argparse
 import time
 
 from benchmarks._harness import write_result
+from doa_daemon.argtypes import positive_int
 from doa_daemon.config import Config
 from doa_daemon.sim.acceptance import format_report, run_acceptance, verdicts_as_dicts
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.sim_acceptance")
-    ap.add_argument("--throws", type=int, default=100)
+    ap.add_argument("--throws", type=positive_int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--jobs", type=positive_int, default=None)
     args = ap.parse_args(argv)
     outcomes: list = []
     t0 = time.monotonic()
