@@ -41,9 +41,9 @@ What is scored, per throw:
   velocity is not yet observed), not to the manoeuvre;
 * triggered, d_t, d_crit (at the first trigger), the lead of the first trigger
   before the closest approach, the excursion (the vehicle's largest horizontal
-  distance from its nominal path until ``tail_s`` after the pass), side flips (the sign of the lateral evasive
-  correction changing during one threat), the ball's track ids, and whether the
-  manoeuvre ended before the ball had passed.
+  distance from its nominal path until ``tail_s`` after the pass), side flips (the
+  sign of the lateral evasive correction changing during one threat), the ball's
+  track ids, and whether the manoeuvre ended before the ball had passed.
 
 Each throw is seeded by (campaign seed, scenario, index), so a row is the same
 throws whatever ``jobs`` is. Nothing here reads a wall clock.
