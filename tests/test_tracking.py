@@ -283,7 +283,8 @@ def doppler_nees_runs(cfg: TrackerConfig, *, seed: int = 0, runs: int = RUNS,
     for run in range(runs):
         tracker.reset()
         if scales is not None:
-            tracker._noise[:] = scales
+            tracker._noise[:4] = scales[:4]     # the estimate, as if just learnt
+            tracker._noise[4] = math.nan
         truth = simulate("straight", rng, cfg)
         for k in range(STEPS):
             cands.radial([truth[k, :6]], rng, noise_scale=noise_scale)
@@ -603,10 +604,27 @@ def _learn(noise_scale: float, targets: int = 12) -> Tracker:
     for run in range(targets):
         tracker.reset()                   # forgets the tracks, keeps the noise scales
         truth = simulate("straight", rng, cfg)
-        for k in range(STEPS):
-            tracker.step(100.0 * run + k * DT_S,
+        for k in range(STEPS):            # one target after the other, 1 s apart
+            tracker.step((STEPS * DT_S + 1.0) * run + k * DT_S,
                          cands.radial([truth[k, :6]], rng, noise_scale=noise_scale))
     return tracker
+
+
+def test_the_noise_scales_are_forgotten_after_a_quiet_spell(warm) -> None:
+    """Learnt from a radar twice as noisy as configured, the scales are above 1; after
+    ``noise_memory_s`` without a track they are exactly 1 again (a fresh tracker's), so
+    an episode cannot widen a later ball's covariance; within the memory they stay."""
+    tracker = _learn(4.0)
+    t_end = float(tracker._noise[4])
+    assert tracker.cross_range_noise_scale > 2.0 and tracker.along_range_noise_scale > 1.2
+    memory = tracker.cfg.noise_memory_s
+    empty = Candidates().set([], [])
+    tracker.step(t_end + 0.9 * memory, empty)
+    assert tracker.cross_range_noise_scale > 2.0
+    tracker.step(t_end + 1.1 * memory, empty)
+    assert tracker.cross_range_noise_scale == 1.0 and tracker.along_range_noise_scale == 1.0
+    fresh = Tracker(tracker.cfg)
+    assert np.array_equal(tracker._noise, fresh._noise, equal_nan=True)
 
 
 @pytest.mark.parametrize(("noise_scale", "cross", "along"),

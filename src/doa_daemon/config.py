@@ -255,6 +255,11 @@ class TrackerConfig:
     max_cross_range_noise_scale: float = param(
         16.0, "largest of those factors on the position variance (16: the angle std up to "
         "4 times the configured)", ge=1, le=10_000)
+    noise_memory_s: float = param(
+        5.0, "those factors are forgotten (back to 1) when no track has given a sample for "
+        "this long: they describe the radar as recent tracks showed it, and an episode "
+        "(static scatterers tracked from a stale ego pose) must not widen the next ball's "
+        "covariance", unit="s", gt=0, le=3600)
     reidentify_s: float = param(
         0.5, "a track deleted by misses is remembered this long after its last update: an "
         "unassigned candidate inside the gate of its prediction continues it, with its "

@@ -69,7 +69,10 @@ the normal case):
   S(t) growing as in :mod:`.trigger`, and constrained on that prediction;
 * a threat is dropped ``pass_margin_s`` after it has passed the vehicle (it has
   crossed the plane through the vehicle normal to its own velocity, whatever the
-  vehicle does meanwhile), or when it has gone ``max_prediction_s`` without a track.
+  vehicle does meanwhile), or when it has gone ``max_prediction_s`` without a track;
+* the memory lives only as long as the manoeuvre: when it ends (no rows left after
+  t_min, or t_max) every threat goes with it, so nothing carries over to the next
+  one. A firing track is a known threat only when both its slot and its id match.
 
 A track that fires within the gate of a threat that another track already
 backs is the same ball (a duplicate track) and does not become a second threat.
@@ -625,6 +628,21 @@ def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.n
 
 
 @numba.njit(cache=True)
+def _end_manoeuvre(state: np.ndarray, mem: np.ndarray) -> None:
+    """The manoeuvre is over: no threat outlives it.
+
+    The threat memory exists only while a manoeuvre is in force (module docstring,
+    "Threats and commitment"). A threat left behind would be matched, by its track
+    slot, to whatever track takes that slot next, and a ball there would never become
+    a threat: after a clutter episode against real PX4 a stale threat in slot 0 kept
+    six balls in a row from triggering for 42 s.
+    """
+    state[S_ACTIVE] = 0.0
+    for k in range(mem.shape[0]):
+        mem[k, M_USED] = 0.0
+
+
+@numba.njit(cache=True)
 def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: np.ndarray,
                    obs: np.ndarray, miss_cov: np.ndarray, pos: np.ndarray, vel: np.ndarray,
                    cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray, tp: np.ndarray,
@@ -709,8 +727,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         for k in range(n_mem):
             if mem[k, M_USED] < 0.5:
                 continue
-            if int(mem[k, M_SLOT]) == i:
-                known = True
+            if int(mem[k, M_SLOT]) == i and mem[k, M_ID] == obs[i, C_ID]:
+                known = True                       # the track that backs a threat
             elif _near_threat(mem, mem_cov, k, t_s, pos, vel, i, q[Q_REID_GATE]) < math.inf:
                 known = True                       # a duplicate track of a threat
                 counters[BK_DUPLICATES] += 1
@@ -725,8 +743,6 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         counters[BK_TRIGGERS] += 1
         if not active:
             counters[BK_MANOEUVRES] += 1
-            for k in range(n_mem):
-                mem[k, M_USED] = 0.0
             for j in range(3):
                 work3[j] = 0.0
             _choose_escape(obs, first, d, mem, mem_obs, work66[0], work3, escape)
@@ -768,9 +784,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     if active and t_s - state[S_T_START] >= q[Q_HOLD_MAX]:
         counters[BK_HOLD_MAX] += 1
         active = False
-        state[S_ACTIVE] = 0.0
-        for k in range(n_mem):
-            mem[k, M_USED] = 0.0
+        _end_manoeuvre(state, mem)
     out[O_D_T] = state[S_D_T]
     out[O_VREL_T] = state[S_VREL_T]
     out[O_THREAT_ID] = -1.0
@@ -836,7 +850,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     out[O_OBSTACLE_ROWS] = m
     if m == 0 and t_s - state[S_T_START] >= q[Q_HOLD_MIN]:
         counters[BK_ENDED] += 1
-        state[S_ACTIVE] = 0.0
+        _end_manoeuvre(state, mem)
         return 0
     out[O_ACTIVE] = 1.0
     for j in range(3):

@@ -178,15 +178,16 @@ C_DOPPLER = _C["doppler_updates"]
 
 # Float parameters (one array, filled once from TrackerConfig).
 (P_Q_CV, P_Q_CA, P_SAFE_BOUND, P_SAFE_DOMINANCE, P_MAX_DT, P_RIDGE, P_REID_S,
- P_NOISE_WEIGHT, P_NOISE_MAX) = range(9)
-P_INIT_ACC_VAR = 9          # 3 entries (N, E, D)
-P_INIT_MU = 12              # N_MODELS entries
+ P_NOISE_WEIGHT, P_NOISE_MAX, P_NOISE_MEMORY) = range(10)
+P_INIT_ACC_VAR = 10         # 3 entries (N, E, D)
+P_INIT_MU = 13              # N_MODELS entries
 N_FPARAMS = P_INIT_MU + N_MODELS
 I_CONFIRM_HITS, I_DELETE_MISSES, I_NOISE_SETTLE = 0, 1, 2
 N_IPARAMS = 3
 # the position noise scales (one array): across the line of sight, the scale in force
-# and its running estimate; along it, the same
-NOISE_SCALE, NOISE_ESTIMATE, NOISE_SCALE_ALONG, NOISE_ESTIMATE_ALONG = 0, 1, 2, 3
+# and its running estimate; along it, the same; the time of the last sample (NaN: none)
+NOISE_SCALE, NOISE_ESTIMATE, NOISE_SCALE_ALONG, NOISE_ESTIMATE_ALONG, NOISE_T_LAST = range(5)
+N_NOISE = 5
 # per-frame flags: the candidates are the detector's (Doppler, boxes, origin)
 FLAG_DOPPLER = 0
 # Gates (one (3, N_MEAS + 1) array: row, then the measurement's dimension m):
@@ -438,7 +439,7 @@ def _widen(R, z, origin, extra_cross, extra_along, work):
 
 
 @numba.njit(cache=True)
-def _learn_noise(st, k, z, cov, origin):
+def _learn_noise(st, k, z, cov, origin, t_s):
     """One sample of each position noise scale from track k's position innovation.
 
     Covariance matching (Mehra, "Approaches to adaptive filtering", IEEE TAC 17(5),
@@ -457,7 +458,9 @@ def _learn_noise(st, k, z, cov, origin):
     force are those, clipped to [1, ``max_cross_range_noise_scale``]: the
     configured noise is a floor, so the tracker can only become less confident
     than configured. Tracks with fewer than NOISE_SETTLE_HITS hits do not count
-    (their prediction is still the initial prior's).
+    (their prediction is still the initial prior's). The estimate is the radar's as
+    the tracks of the last ``noise_memory_s`` showed it: without a sample for that
+    long it is forgotten (:func:`_forget_noise`).
     """
     w = st.fparams[P_NOISE_WEIGHT]
     if not w > 0.0 or st.hits[k] < st.iparams[I_NOISE_SETTLE]:
@@ -494,6 +497,8 @@ def _learn_noise(st, k, z, cov, origin):
     sample = 0.5 * (nis - tr)
     sample_along = (na * na - pa) / ra if ra > 0.0 else math.nan
     top = st.fparams[P_NOISE_MAX]
+    if math.isfinite(sample) or math.isfinite(sample_along):
+        st.noise[NOISE_T_LAST] = t_s
     if math.isfinite(sample):
         est = (1.0 - w) * st.noise[NOISE_ESTIMATE] + w * sample
         st.noise[NOISE_ESTIMATE] = est
@@ -502,6 +507,26 @@ def _learn_noise(st, k, z, cov, origin):
         est = (1.0 - w) * st.noise[NOISE_ESTIMATE_ALONG] + w * sample_along
         st.noise[NOISE_ESTIMATE_ALONG] = est
         st.noise[NOISE_SCALE_ALONG] = min(max(est, 1.0), top)
+
+
+@numba.njit(cache=True)
+def _forget_noise(st, t_s):
+    """Forget the noise scales' estimate after ``noise_memory_s`` without a sample.
+
+    The scales describe the radar as recent tracks showed it. Kept for ever they
+    carry one episode into the next: innovations of static scatterers that a stale
+    ego pose made look like moving tracks had put them at 1.9 and 3.7 in a flight
+    against real PX4, and a ball thrown 8 s later was tracked with covariances two
+    to four times too wide. After a quiet spell the tracker is as configured again,
+    exactly as a fresh one.
+    """
+    t_last = st.noise[NOISE_T_LAST]
+    if math.isfinite(t_last) and t_s - t_last > st.fparams[P_NOISE_MEMORY]:
+        st.noise[NOISE_SCALE] = 1.0
+        st.noise[NOISE_ESTIMATE] = 1.0
+        st.noise[NOISE_SCALE_ALONG] = 1.0
+        st.noise[NOISE_ESTIMATE_ALONG] = 1.0
+        st.noise[NOISE_T_LAST] = math.nan
 
 
 @numba.njit(cache=True)
@@ -1170,6 +1195,7 @@ def _tracker_step(t_s, meas, cov_in, full, vr, vr_var, origin, box_min, box_max,
         return
     counters = st.counters
     st.flags[FLAG_DOPPLER] = doppler
+    _forget_noise(st, t_s)
     n = min(n_in, meas.shape[0], st.R.shape[0])
     if n_in > n:
         counters[C_CAND_OVERFLOW] += n_in - n
@@ -1192,7 +1218,7 @@ def _tracker_step(t_s, meas, cov_in, full, vr, vr_var, origin, box_min, box_max,
         st.row_ok[a] = True
         if m >= 0:
             if doppler:
-                _learn_noise(st, k, meas[st.valid[m]], cov_in[st.valid[m]], origin)
+                _learn_noise(st, k, meas[st.valid[m]], cov_in[st.valid[m]], origin, t_s)
             st.row_ok[a] = _updater(st, k, meas[st.valid[m]], m, _kind(st, m), origin)
             _confirm_hit(st, k, t_s)
     if doppler:
@@ -1289,6 +1315,7 @@ class Tracker:
         window = cfg.cross_range_noise_window
         fp[P_NOISE_WEIGHT] = 1.0 / window if window > 0 else 0.0
         fp[P_NOISE_MAX] = cfg.max_cross_range_noise_scale
+        fp[P_NOISE_MEMORY] = cfg.noise_memory_s
         fp[P_INIT_ACC_VAR:P_INIT_ACC_VAR + 3] = cfg.init_acc_var_m2ps4
         fp[P_INIT_MU:P_INIT_MU + M] = cfg.initial_mode_prob
         ip = np.zeros(N_IPARAMS, dtype=np.int64)
@@ -1301,7 +1328,8 @@ class Tracker:
         self._dims = np.array(MODEL_DIMS, dtype=np.int64)
         self._clock = np.full(1, np.nan)
         self._next_id = np.ones(1, dtype=np.int64)
-        self._noise = np.ones(4)
+        self._noise = np.ones(N_NOISE)
+        self._noise[NOISE_T_LAST] = np.nan
         # the memory of deleted tracks
         self._lost_valid = np.zeros(T, dtype=np.bool_)
         self._lost = {
