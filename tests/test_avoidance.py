@@ -77,6 +77,34 @@ def test_threat_gives_an_evasive_command_with_the_contract_fields() -> None:
     assert av.counters["triggers"] == 1 and av.counters["projection_converged"] == 1
 
 
+def test_a_frame_that_may_not_start_holds_the_fire_for_the_next_one() -> None:
+    """may_start False (the frame's static world disagreed with the ego state): no
+    threat, no manoeuvre, counted; the next frame that may starts it (the fire counts
+    as a rising edge there). A manoeuvre in force is not stopped by such a frame."""
+    av = Avoider(CFG, 4)
+    tr = _head_on()
+    cmd = av.step(0.0, Z, Z, Z, tr, may_start=False)
+    assert not cmd.active and not cmd.triggered
+    assert av.counters["fires_held_distrusted"] == 1 and av.counters["triggers"] == 0
+    cmd = av.step(0.01, Z, Z, Z, tr)
+    assert cmd.active and cmd.triggered and cmd.obstacle_id == 42
+    cmd = av.step(0.02, Z, Z, Z, tr, may_start=False)
+    assert cmd.active and not cmd.triggered
+
+
+def test_an_obstacle_slower_than_the_least_speed_is_no_threat() -> None:
+    """Moving like the static world (0.8 m/s over the ground, under
+    min_obstacle_speed_mps): its loss and timing would fire, it does not."""
+    av = Avoider(CFG, 4)
+    tr = _head_on()
+    tr.pos[0] = (1.5, 0.1, 0.0)
+    tr.vel[0] = (-0.8, 0.0, 0.0)
+    cmd = av.step(0.0, Z, Z, Z, tr)
+    assert not cmd.active and av.counters["obstacles_too_slow"] == 1
+    tr.vel[0] = (-1.2, 0.0, 0.0)
+    assert av.step(0.01, Z, Z, Z, tr).triggered
+
+
 def test_non_finite_inputs_are_counted_and_never_leave_the_stage() -> None:
     av = Avoider(CFG, 4)
     tr = _head_on()

@@ -210,6 +210,10 @@ def _quiet_s(cfg: Config) -> float:
 
 
 def _quiet(world: _EpisodeWorld, chain: Chain, duration_s: float) -> None:
+    """The quiet spell: the room, seen right, and nothing that moves (from here on the
+    radar makes no ghost points either: a ghost is a moving object, which a chain may
+    rightly still be dodging when the probe is thrown)."""
+    world.radar.params = dataclasses.replace(world.radar.params, ghost_points_per_frame=0.0)
     ego = EgoState()
     n = int(round(duration_s / _FRAME_S))
     for k in range(n):

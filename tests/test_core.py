@@ -113,3 +113,28 @@ def test_a_frame_held_by_the_parser_keeps_the_time_of_its_last_byte() -> None:
     assert core.feed(held, 1_000_000_000) == 0             # held: 02 may begin a magic word
     assert core.feed(nxt, 1_010_000_000) == 2
     assert seen == [1_000_000_000, 1_010_000_000]
+
+
+def test_a_frame_is_placed_with_the_pose_at_its_measurement_time() -> None:
+    """The vehicle flies east at 3 m/s; PX4's samples come every 11 ms, each valid
+    8 ms before it arrives. A frame whose last byte arrives at t is placed with the
+    pose at t - wire time - radar.measurement_latency_s, interpolated between the
+    samples valid around then, not with the newest sample."""
+    from doa_daemon.radar_tlv import encode_frame
+
+    core = Core(CFG, live_clock=False)
+    core.warm_up()
+    v = np.array([0.0, 3.0, 0.0])
+    t_rx = 1_000_000_000
+    for k in range(20):
+        t_valid = 900_000_000 + k * 11_000_000
+        core.set_ego(t_valid + 8_000_000, v * t_valid * 1e-9, v, (1.0, 0.0, 0.0, 0.0),
+                     t_valid, t_valid)
+    frame = encode_frame("sdk3", 1, [[0.0, 3.0, 0.0, 1.0]] * 2)
+    core.feed(frame + encode_frame("sdk3", 2, [[0.0, 3.0, 0.0, 1.0]] * 2)[:8], t_rx)
+    assert core.frames == 1
+    wire_ns = len(frame) * 10 * 10**9 // CFG.radar.data_baud
+    t_meas = t_rx - 8 * 10 * 10**9 // CFG.radar.data_baud - wire_ns \
+        - CFG.radar.measurement_latency_s * 1e9
+    np.testing.assert_allclose(core.frame_ego.pos_ned_m, v * t_meas * 1e-9, atol=1e-6)
+    assert not np.allclose(core.ego.pos_ned_m, core.frame_ego.pos_ned_m, atol=1e-3)

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from scipy.stats import chi2
 from sklearn.cluster import DBSCAN
 
-from doa_daemon.config import Config, DetectionConfig, MountingConfig
+from doa_daemon.config import Config, DetectionConfig, EgoCheckConfig, MountingConfig
 from doa_daemon.pipeline import frames
 from doa_daemon.pipeline.detection import (
     COUNTER_NAMES,
@@ -95,8 +95,17 @@ class Scene:
                        times or StageTimes(), **kw)
 
 
-def detector(**changes) -> Detector:
-    return Detector(dataclasses.replace(DEFAULT, **changes), MountingConfig(), 256)
+#: for frames of one target and nothing static: to the ego check a lone object that
+#: fills the frame moves as the world would (no frame can tell them apart), so the
+#: tests of a cluster's own estimates run without it
+NO_EGO_CHECK = EgoCheckConfig(enabled=False)
+
+
+def detector(ego_check: bool = True, **changes) -> Detector:
+    """A detector with DEFAULT's keys but ``changes``; ``ego_check`` False: without the
+    static world's check of the ego velocity (it compensates with what it is given)."""
+    return Detector(dataclasses.replace(DEFAULT, **changes), MountingConfig(), 256,
+                    EgoCheckConfig() if ego_check else NO_EGO_CHECK)
 
 
 def clutter(rng, scene: Scene, n: int) -> np.ndarray:
@@ -137,7 +146,7 @@ def test_static_clutter_from_a_vehicle_in_flight_is_static() -> None:
         assert after["static_points"] - before["static_points"] == 150
         # without ego compensation the points the vehicle's motion moves by more
         # than the threshold would pass as dynamic
-        probe = detector()
+        probe = detector(ego_check=False)
         scene.run(probe, pts, vel=np.zeros(3))
         moving = int((np.abs(pts[:, 3]) >= DEFAULT.dynamic_threshold_mps).sum())
         assert counters(probe)["dynamic_points"] == moving
@@ -303,7 +312,8 @@ def test_candidates_beyond_capacity_keep_the_nearest() -> None:
     ranges = np.array([9.0, 3.0, 12.0, 5.0, 7.0, 4.0])
     p = np.concatenate([sph(r, az, 0.0) + [[0, 0, 0], [0.1, 0, 0]]
                         for r, az in zip(ranges, np.linspace(-0.8, 0.8, 6), strict=True)])
-    det = detector(max_candidates=4)
+    # six objects moving alike and nothing static (NO_EGO_CHECK)
+    det = detector(ego_check=False, max_candidates=4)
     assert scene.run(det, scene.points(scene.to_ned(p), (2.0, 0.0, 0.0))) == 4
     assert counters(det)["candidate_overflow"] == 2
     got = np.linalg.norm(det.candidates.centroid[:4], axis=1)
@@ -567,7 +577,7 @@ def test_nees_of_a_point_target_is_consistent(r, az, el) -> None:
 def test_nees_of_independent_returns_is_not_optimistic() -> None:
     """8 returns with independent errors, counted as 8 measurements."""
     cfg = dataclasses.replace(DEFAULT, eps_m=50.0, min_points=1, max_independent_points=8)
-    det = Detector(cfg, MountingConfig(), 64)
+    det = Detector(cfg, MountingConfig(), 64, NO_EGO_CHECK)
     scene = Scene()
     r, az, el = 5.0, 0.2, 0.05
 
@@ -587,7 +597,7 @@ def test_least_squares_velocity_of_a_wide_target() -> None:
     estimated, and its covariance is consistent (angle noise 0.1 rad)."""
     cfg = dataclasses.replace(DEFAULT, eps_m=50.0, min_points=1, max_independent_points=40,
                               angle_std_rad=0.1)
-    det = Detector(cfg, MountingConfig(), 64)
+    det = Detector(cfg, MountingConfig(), 64, NO_EGO_CHECK)
     scene = Scene(q=quat([0, 0, 1], -0.4))
     v = np.array([1.0, -3.0, 2.0])
 

@@ -10,7 +10,8 @@ the file, the dotted key and the reason (:class:`~doa_daemon.errors.ConfigError`
     print(to_toml(cfg))                # the effective configuration, re-loadable
 
 Sections mirror the domain: ``radar`` (ports, wire format), ``mounting`` (radar
-on the vehicle), ``detection``, ``tracker``, ``avoidance``, ``bounds`` (section III
+on the vehicle), ``detection``, ``ego_check`` (the static world's Doppler against the
+ego velocity), ``tracker``, ``avoidance``, ``bounds`` (section III
 analysis defaults), ``px4`` (the vehicle link) and ``daemon`` (process wiring).
 """
 
@@ -34,6 +35,7 @@ __all__ = [
     "Config",
     "DaemonConfig",
     "DetectionConfig",
+    "EgoCheckConfig",
     "MountingConfig",
     "Px4Config",
     "RadarConfig",
@@ -97,6 +99,12 @@ class RadarConfig:
                           ge=1, le=4096)
     frame_period_s: float = param(0.010, "radar frame period T_f (paper IV-A: 10 ms)",
                                   unit="s", gt=0)
+    measurement_latency_s: float = param(
+        0.004, "from the instant a frame measures (the middle of its chirps) to its first "
+        "byte on the data UART: the rest of the chirps and the on-chip processing (the "
+        "letter's profile: 128 chirps of 20 us, then FFTs, CFAR and angle estimation). A "
+        "frame is placed with the ego pose at its last byte's time, less its wire time "
+        "and this", unit="s", ge=0, le=0.5)
     sdk1_velocity_resolution_mps: float = param(
         0.295, "SDK 1.x radars only: m/s per dopplerIdx step of their Q-format points, "
         "the Doppler FFT bin of that radar's profile (`doa-daemon radar-profile` prints "
@@ -203,6 +211,66 @@ class DetectionConfig:
         1, "most points of a cluster counted as independent measurements when its "
         "position and radial velocity are averaged (1: a cluster is one measurement, "
         "its points share the target's error)", ge=1, le=65535)
+
+
+# ----------------------------------------------------------------------- ego check
+@dataclass(frozen=True)
+class EgoCheckConfig:
+    """The radar's own velocity from the static world's Doppler, against the ego state.
+
+    Each frame, a robust fit of the points' ego-compensated radial velocities
+    (Kellner et al., ITSC 2013) measures how far the ego velocity PX4 reports is
+    from the radar's; the equations and verdicts are in ``pipeline/ego_motion.py``.
+    """
+
+    enabled: bool = param(True, "check every frame's ego velocity against its static "
+                          "returns (and correct or distrust it)")
+    min_static_points: int = param(
+        8, "fewer usable points than this: the frame is not checked (open sky)", ge=3,
+        le=65535)
+    min_inlier_fraction: float = param(
+        0.5, "the best rigid velocity must explain at least this share of the frame's "
+        "points, else the frame is distrusted (its static world moves in a way no ego "
+        "velocity explains: a stale attitude or position)", gt=0, le=1)
+    inlier_sigmas: float = param(
+        3.0, "a point fits a velocity when its residual radial velocity is within this many "
+        "standard deviations (the Doppler's, and the direction error times the speed)",
+        gt=0, le=100)
+    tolerance_mps: float = param(
+        0.25, "a fitted difference up to this is agreement: PX4's velocity is used as is",
+        unit="m/s", ge=0, le=10)
+    agreement_probability: float = param(
+        0.999, "a fitted difference within this chi-square(3) quantile of its own "
+        "uncertainty is agreement, whatever its size (the vertical is poorly observed)",
+        gt=0, lt=1)
+    max_correction_mps: float = param(
+        3.0, "a fitted difference beyond this is not corrected: the frame is distrusted",
+        unit="m/s", gt=0, le=50)
+    prior_std_mps: float = param(
+        2.0, "prior std of the horizontal difference (a ridge towards PX4's velocity): "
+        "what the frame observes poorly stays with PX4", unit="m/s", gt=0, le=100)
+    vertical_prior_std_mps: float = param(
+        0.5, "prior std of the vertical difference: the +-20 deg field of view observes "
+        "it poorly, and PX4 takes it from its barometer and accelerometers too",
+        unit="m/s", gt=0, le=100)
+    hypotheses: int = param(24, "random three-point fits tried besides PX4's own velocity "
+                            "(RANSAC, deterministic)", ge=0, le=1000)
+    min_azimuth_spread_deg: float = param(
+        30.0, "the points must surround the radar at least as widely horizontally as a "
+        "uniform spread this wide (else the frame is not checked: one object, moving "
+        "rigidly, would pass for the world)", unit="deg", gt=0, le=180)
+    min_range_span_m: float = param(
+        1.0, "... and over at least this much range (an object, however close and wide, "
+        "is at one range to within its size)", unit="m", ge=0, le=100)
+    hold_s: float = param(
+        0.1, "a frame with too few points to be checked takes the verdict (and the "
+        "correction) of a frame this recent that corrected or distrusted the ego velocity",
+        unit="s", ge=0, le=1.0)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        if self.tolerance_mps >= self.max_correction_mps:
+            yield "tolerance_mps", (f"{self.tolerance_mps} is not below max_correction_mps "
+                                    f"{self.max_correction_mps}")
 
 
 # ------------------------------------------------------------------------- tracker
@@ -368,6 +436,10 @@ class AvoidanceConfig:
         "threat's prediction is that threat, not a new trigger", unit="m", ge=0)
     max_threats: int = param(4, "threats one manoeuvre remembers (buffer size)", ge=1,
                              le=32)
+    min_obstacle_speed_mps: float = param(
+        1.0, "an obstacle slower than this over the ground moves like the static world (a "
+        "scatterer tracked from an ego state that was briefly wrong): it never becomes a "
+        "threat. A thrown ball flies at 2 m/s and more", unit="m/s", ge=0, le=20)
     no_return_gain_per_s: float = param(
         4.0, "k_ret: until a threat has passed, the velocity away from its path may fall "
         "to zero but not reverse, n . a >= -k_ret (n . v) (the largest braking is k_ret "
@@ -460,6 +532,13 @@ class Px4Config:
                                        "came for this long (PX4 sends 1 Hz)", unit="s", gt=0)
     ego_timeout_s: float = param(0.2, "ego state older than this stops evasive output",
                                  unit="s", gt=0)
+    ego_history_samples: int = param(
+        64, "samples of each ego stream (position, attitude) kept to place a radar frame "
+        "with the pose at its measurement time (64: 0.3 s of attitude at 200 Hz)", ge=2,
+        le=4096)
+    ego_max_extrapolation_s: float = param(
+        0.05, "a frame measured after the newest position sample is placed with that "
+        "sample moved on at its velocity for at most this long", unit="s", ge=0, le=1.0)
     allow_mode_switch: bool = param(False, "the daemon may request OFFBOARD itself: only while "
                                     "the vehicle is armed, and never again once the pilot "
                                     "or a failsafe chose another mode (until a restart or "
@@ -565,6 +644,7 @@ class Config:
     radar: RadarConfig = field(default_factory=RadarConfig)
     mounting: MountingConfig = field(default_factory=MountingConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
+    ego_check: EgoCheckConfig = field(default_factory=EgoCheckConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     avoidance: AvoidanceConfig = field(default_factory=AvoidanceConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)

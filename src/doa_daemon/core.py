@@ -24,7 +24,7 @@ import numpy as np
 from doa_daemon.config import Config
 from doa_daemon.pipeline.avoidance import AvoidanceCommand
 from doa_daemon.pipeline.chain import Chain
-from doa_daemon.pipeline.ego import EgoState
+from doa_daemon.pipeline.ego import EgoHistory, EgoState
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.px4.nominal import NominalController
 from doa_daemon.radar_tlv import Frame, StreamParser
@@ -59,7 +59,11 @@ class Core:
         self.cfg = cfg
         self.parser = StreamParser.from_config(cfg.radar)
         self.chain = Chain(cfg)
-        self.ego = EgoState()
+        self.ego = EgoState()            # the newest samples, as they arrive
+        self.ego_history = EgoHistory(cfg.px4.ego_history_samples,
+                                      cfg.px4.ego_max_extrapolation_s)
+        self.frame_ego = EgoState()      # the pose the last frame was placed with
+        self._measurement_latency_ns = int(round(cfg.radar.measurement_latency_s * 1e9))
         self.nominal = NominalController(cfg.px4)
         self.response = ResponseMonitor.from_config(cfg)
         self.stats = LatencyStats()
@@ -73,7 +77,8 @@ class Core:
         self.evasive_accel = np.zeros(3)
         self.evasive_stamp_ns = 0
         self.last_frame_ns = 0
-        self.last_step_ns = 0
+        self.last_step_ns = 0            # arrival time of the last frame (or coast)
+        self._last_chain_ns = 0          # the chain's time at it (a measurement time)
         self._bytes_fed = 0
         # wire time of one byte at the data baud (8N1), in ns x 1000 (integer maths)
         self._wire_ns_per_byte_x1000 = 10 * 10**12 // cfg.radar.data_baud
@@ -99,20 +104,31 @@ class Core:
             self.recorder.anchor(t_ns)
 
     def ego_updated(self, t_ns: int) -> None:
-        """The ego state changed (PX4 sample); record it in arrival order.
+        """The ego state changed (PX4 sample); keep its samples in the history and
+        record it in arrival order, with the times its samples are valid at.
 
         Only once it is known (position and attitude): a replayed ego record is a
         complete state, so recording a position before the first attitude made
         replay process steps the service had skipped (``steps_without_ego``)."""
-        self.response.ego(t_ns * 1e-9, self.ego.vel_ned_mps)
-        if self.recorder is not None and self.ego.known:
-            self.recorder.ego(t_ns, self.ego.pos_ned_m, self.ego.vel_ned_mps,
-                              self.ego.q_ned_from_body)
+        ego = self.ego
+        self.response.ego(t_ns * 1e-9, ego.vel_ned_mps)
+        self.ego_history.push(ego)
+        if self.recorder is not None and ego.known:
+            self.recorder.ego(t_ns, ego.pos_ned_m, ego.vel_ned_mps, ego.q_ned_from_body,
+                              ego.pos_valid_ns, ego.att_valid_ns)
 
-    def set_ego(self, t_ns: int, pos, vel, q) -> None:
-        """A complete ego state (recording or configured hover), taken verbatim."""
-        self.ego.assign(pos, vel, q, t_ns)
+    def set_ego(self, t_ns: int, pos, vel, q, pos_valid_ns: int | None = None,
+                att_valid_ns: int | None = None) -> None:
+        """A complete ego state (recording or configured hover), taken verbatim; its
+        samples are valid at their receive time unless told otherwise."""
+        self.ego.assign(pos, vel, q, t_ns, pos_valid_ns, att_valid_ns)
         self.ego_updated(t_ns)
+
+    def measured_at_ns(self, frame: Frame, t_ns: int) -> int:
+        """When a frame whose last byte came at ``t_ns`` measured the scene: less its
+        wire time at the data baud (8N1) and ``radar.measurement_latency_s``."""
+        wire_ns = frame.total_packet_len * self._wire_ns_per_byte_x1000 // 1000
+        return t_ns - wire_ns - self._measurement_latency_ns
 
     # -- input ----------------------------------------------------------------------
     def feed(self, data: bytes, t_ns: int) -> int:
@@ -168,20 +184,28 @@ class Core:
             self.steps_without_ego += 1
             return
         start_ns = self.clock_ns()
-        t_s = t_ns * 1e-9
         if not self.nominal.anchored:
             self.anchor(t_ns)
-        self.nominal.update(self.ego, t_s)
+        # the chain runs on the frame's measurement time, with the pose at that time;
+        # never before its previous step, so that its time only moves forward
+        t_meas_ns = t_ns if frame is None else self.measured_at_ns(frame, t_ns)
+        t_meas_ns = max(t_meas_ns, self._last_chain_ns + 1)
+        t_s = t_meas_ns * 1e-9
+        ego = self.frame_ego
+        if not self.ego_history.at(t_meas_ns, ego):
+            ego.copy_from(self.ego)
+        self.nominal.update(self.ego, t_ns * 1e-9)
         a_nom = self.nominal.accel_nominal_ned_mps2
         if frame is not None:
             snr = frame.snr_db if frame.has_side_info else None
-            cmd = self.chain.run_frame(frame.points, snr, self.ego, a_nom, t_s,
+            cmd = self.chain.run_frame(frame.points, snr, ego, a_nom, t_s,
                                        n_points=frame.n_points)
             self.frames += 1
             self.last_frame_ns = t_ns
         else:
-            cmd = self.chain.run_empty(self.ego, a_nom, t_s)
+            cmd = self.chain.run_empty(ego, a_nom, t_s)
         self.last_step_ns = t_ns
+        self._last_chain_ns = t_meas_ns
         if cmd.triggered:
             self.triggers += 1
         self.response.command(t_s, cmd.accel_ned_mps2, cmd.active, a_nom)

@@ -90,9 +90,13 @@ class Recorder:
     def raw(self, t_ns: int, data: bytes) -> None:
         self._write(["raw", t_ns, data])
 
-    def ego(self, t_ns: int, pos, vel, q) -> None:
-        self._write(["ego", t_ns, [float(v) for v in pos], [float(v) for v in vel],
-                     [float(v) for v in q]])
+    def ego(self, t_ns: int, pos, vel, q, pos_valid_ns: int | None = None,
+            att_valid_ns: int | None = None) -> None:
+        record = ["ego", t_ns, [float(v) for v in pos], [float(v) for v in vel],
+                  [float(v) for v in q]]
+        if pos_valid_ns is not None and att_valid_ns is not None:
+            record.append([int(pos_valid_ns), int(att_valid_ns)])
+        self._write(record)
 
     def coast(self, t_ns: int) -> None:
         self._write(["coast", t_ns])

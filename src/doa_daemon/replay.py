@@ -329,7 +329,11 @@ def apply_input(core: Core, record: list[Any]) -> bool:
     if kind == "raw":
         core.feed(record[2], t_ns)
     elif kind == "ego":
-        core.set_ego(t_ns, record[2], record[3], record[4])
+        valid = record[5] if len(record) > 5 else None
+        if _valid_times(valid):
+            core.set_ego(t_ns, record[2], record[3], record[4], valid[0], valid[1])
+        else:                          # a recording from before the samples' times
+            core.set_ego(t_ns, record[2], record[3], record[4])
     elif kind == "coast":
         core.coast(t_ns)
     elif kind == "anchor":
@@ -337,6 +341,12 @@ def apply_input(core: Core, record: list[Any]) -> bool:
     else:
         return False
     return True
+
+
+def _valid_times(v: Any) -> bool:
+    """An ego record's optional sixth field: [pos_valid_ns, att_valid_ns], integers."""
+    return (isinstance(v, list) and len(v) == 2
+            and all(type(x) is int and 0 <= x < (1 << 63) for x in v))  # noqa: E721
 
 
 def recorded_config(source: str, toml_text: str) -> Config:

@@ -144,7 +144,7 @@ class _Writer:
         ns = self.wall_ns(t_ns)
         ts = _stamp(m, ns)
         life = m.Duration(0, int(2 * core.cfg.radar.frame_period_s * 1e9))
-        ego = core.ego
+        ego = core.frame_ego           # the pose the frame was placed with
         self.log("/vehicle/pose", m.PoseInFrame(timestamp=ts, frame_id=FRAME,
                                                 pose=self._pose(ego.pos_ned_m,
                                                                 ego.q_ned_from_body)), ns)
@@ -201,7 +201,7 @@ class _Writer:
         ned = pts[:, :3] @ det.rot_ned_from_radar.T + det.origin_ned_m
         rng = np.linalg.norm(ned - det.origin_ned_m, axis=1)
         u = (ned - det.origin_ned_m) / np.maximum(rng, 1e-9)[:, None]
-        v_comp = pts[:, 3] + u @ core.ego.vel_ned_mps      # detection's ego compensation
+        v_comp = pts[:, 3] + u @ det.radar_velocity_ned_mps   # detection's compensation
         snr = frame.snr_db[:n] if frame.has_side_info else np.full(n, np.nan)
         rows = np.column_stack([ned, v_comp, snr]) if n else np.zeros((0, 5))
         dynamic = np.abs(v_comp) >= core.cfg.detection.dynamic_threshold_mps

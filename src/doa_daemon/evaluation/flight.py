@@ -94,7 +94,7 @@ class _Collector:
         r["t_ns"].append(t_ns)
         r["frame_number"].append(frame.frame_number if frame is not None else -1)
         r["n_points"].append(frame.n_points if frame is not None else 0)
-        ego = core.ego
+        ego = core.frame_ego           # the pose the frame was placed with
         r["ego_pos"].append(ego.pos_ned_m.copy())
         r["ego_vel"].append(ego.vel_ned_mps.copy())
         r["ego_q"].append(ego.q_ned_from_body.copy())

@@ -138,10 +138,11 @@ _COUNTER_NAMES = (
     "projection_runs", "projection_converged", "projection_feasible", "fallbacks",
 )
 _TRIGGER_COUNTER_NAMES = ("nonfinite_tracks", "obstacles_considered", "obstacles_at_risk",
-                          "obstacles_firing")
+                          "obstacles_firing", "obstacles_too_slow")
 _BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_max_reached",
                           "threats_reidentified", "steps_predicting_a_threat",
-                          "duplicate_tracks_of_a_threat", "threat_rows_passing_behind")
+                          "duplicate_tracks_of_a_threat", "threat_rows_passing_behind",
+                          "fires_held_distrusted")
 
 
 class Avoider:
@@ -178,6 +179,7 @@ class Avoider:
         p[_t.P_A_LAT] = cfg.lateral_accel_mps2
         p[_t.P_MARGIN] = cfg.timing_margin
         p[_t.P_D_MAX] = cfg.r_sum_m
+        p[_t.P_MIN_SPEED] = cfg.min_obstacle_speed_mps
         q = np.zeros(_b.N_QPARAMS)
         q[_b.Q_R_SUM] = cfg.r_sum_m
         q[_b.Q_D_CL] = cfg.clearance_offset_m
@@ -290,8 +292,13 @@ class Avoider:
     # ------------------------------------------------------------------- step
     def step(self, t_s: float, ego_pos_ned: np.ndarray, ego_vel_ned: np.ndarray,
              a_nominal_ned: np.ndarray, tracks: TracksLike,
-             stage_times: StageTimes | None = None) -> AvoidanceCommand:
-        """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection)."""
+             stage_times: StageTimes | None = None, *,
+             may_start: bool = True) -> AvoidanceCommand:
+        """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
+
+        ``may_start`` False: no new threat and no new manoeuvre from this call (the
+        frame's static world disagreed with the ego state); a manoeuvre in force goes on.
+        """
         cfg = self.cfg
         cmd = self.command
         count = self._count
@@ -334,7 +341,7 @@ class Avoider:
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
-                              self._bout, self._bcount)
+                              self._bout, self._bcount, may_start)
         t2 = time.perf_counter_ns()
         if self._bout[_b.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start

@@ -76,6 +76,8 @@ the normal case):
 
 A track that fires within the gate of a threat that another track already
 backs is the same ball (a duplicate track) and does not become a second threat.
+A frame whose static world disagrees with the ego state (``pipeline.ego_motion``:
+distrusted) makes no new threat: the static world never starts a manoeuvre.
 
 Which side. At the start of a manoeuvre the escape direction e is chosen once:
 of the two horizontal perpendiculars of the firing threat's approach, the one
@@ -229,7 +231,8 @@ BK_REIDENTIFIED = 4   # a lost threat taken up again by another track
 BK_PREDICTED = 5      # calls with a threat predicted without a track
 BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
 BK_PASSING_BEHIND = 7  # threat rows left out: it passes beyond R_sum behind the escape
-N_BCOUNTERS = 8
+BK_HELD = 8           # fires held back: the frame's static world disagreed with the ego
+N_BCOUNTERS = 9
 
 _TINY = 1e-12
 #: a re-identified track's velocity may differ from the threat's by this at least [m/s]
@@ -650,7 +653,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    mem_obs: np.ndarray, mem_mc: np.ndarray, g: np.ndarray, h: np.ndarray,
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
-                   v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray) -> int:
+                   v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
+                   may_start: bool = True) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
@@ -662,7 +666,10 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     starts (obstacle slot i: i; box face j, side s: T + 2 j + s; speed barrier:
     T + 6; threat k: T + 7 + k). new_threat (T,) int8, work3 (3,), work66 (6, 6):
     scratch. v_evasive (3,): out, the velocity the manoeuvre has added (its own
-    array: a threat predicted without a track uses all of work66).
+    array: a threat predicted without a track uses all of work66). ``may_start``
+    False: this frame makes no new threat and starts no manoeuvre (its static world
+    disagreed with the ego state); a fire then counts as a rising edge in the next
+    frame that may.
     """
     n_slots = obs.shape[0]
     n_mem = mem.shape[0]
@@ -719,9 +726,12 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for i in range(n_slots):
         fired = obs[i, C_VALID] > 0.5 and obs[i, C_FIRE] > 0.5
         rising = fired and (fired_prev[i] == 0 or not active)
-        fired_prev[i] = 1 if fired else 0
+        fired_prev[i] = 1 if fired and may_start else 0
         new_threat[i] = 0
         if not rising:
+            continue
+        if not may_start:
+            counters[BK_HELD] += 1                 # not on a frame the ego check distrusts
             continue
         known = False
         for k in range(n_mem):

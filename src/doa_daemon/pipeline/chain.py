@@ -50,16 +50,25 @@ class Chain:
 
     def run_frame(self, points_xyzv: np.ndarray, snr_db: np.ndarray | None, ego: EgoState,
                   accel_nominal_ned: np.ndarray, t_s: float,
-                  n_points: int | None = None) -> AvoidanceCommand:
-        """Run every stage on one frame's points (radar frame, rows ``[:n_points]``)."""
+                  n_points: int | None = None, *, may_start: bool = True) -> AvoidanceCommand:
+        """Run every stage on one frame's points (radar frame, rows ``[:n_points]``).
+
+        The frame's static returns check the ego velocity (``pipeline.ego_motion``):
+        detection compensates with the velocity the check settles on (PX4's, or the
+        radar's own when it corrects PX4's), and the avoidance takes the same as the
+        vehicle's velocity, so that the obstacles' velocities and the vehicle's are
+        relative to one world. A frame the check distrusts, or one the caller says
+        may not (``may_start`` False), starts no manoeuvre.
+        """
         st = self.stage_times
         st.reset()
-        self.n_candidates = self.detector.run(points_xyzv, snr_db, ego.pos_ned_m,
-                                              ego.vel_ned_mps, ego.q_ned_from_body, t_s, st,
-                                              n_points=n_points)
-        self.tracker.step(t_s, self.detector.candidates, st)
-        return self.avoider.step(t_s, ego.pos_ned_m, ego.vel_ned_mps, accel_nominal_ned,
-                                 self.tracker.tracks, st)
+        det = self.detector
+        self.n_candidates = det.run(points_xyzv, snr_db, ego.pos_ned_m, ego.vel_ned_mps,
+                                    ego.q_ned_from_body, t_s, st, n_points=n_points)
+        self.tracker.step(t_s, det.candidates, st)
+        return self.avoider.step(t_s, ego.pos_ned_m, det.radar_velocity_ned_mps,
+                                 accel_nominal_ned, self.tracker.tracks, st,
+                                 may_start=may_start and det.ego_may_start)
 
     def run_empty(self, ego: EgoState, accel_nominal_ned: np.ndarray,
                   t_s: float) -> AvoidanceCommand:

@@ -102,8 +102,10 @@ import time
 import numba
 import numpy as np
 
-from doa_daemon.config import Config, DetectionConfig, MountingConfig
+from doa_daemon.config import Config, DetectionConfig, EgoCheckConfig, MountingConfig
 from doa_daemon.pipeline import dbscan as _db
+from doa_daemon.pipeline.chi2 import chi2_quantile
+from doa_daemon.pipeline import ego_motion as _em
 from doa_daemon.pipeline import frames
 from doa_daemon.pipeline.latency import StageTimes
 
@@ -149,10 +151,15 @@ COUNTER_NAMES = (
     "candidate_overflow",      # clusters beyond max_candidates (the farthest dropped)
     "candidates",              # candidates output
     "full_velocity_candidates",  # of which with a least-squares velocity
+    "ego_unchecked_frames",    # too few static returns to check the ego velocity
+    "ego_agreeing_frames",     # the static world's Doppler agrees with the ego velocity
+    "ego_corrected_frames",    # compensated with the radar's own velocity instead
+    "ego_distrusted_frames",   # the static world disagrees beyond a correction
 )
 (C_FRAMES, C_EMPTY, C_BAD_EGO, C_REJECTED, C_NONFINITE, C_NONFINITE_SNR, C_BAD_SNR,
  C_INPUT_OVERFLOW, C_OUT_OF_RANGE, C_STATIC, C_DYNAMIC, C_WINDOW_OVERFLOW, C_CLUSTERS,
- C_CANDIDATE_OVERFLOW, C_CANDIDATES, C_FULL_VELOCITY) = range(len(COUNTER_NAMES))
+ C_CANDIDATE_OVERFLOW, C_CANDIDATES, C_FULL_VELOCITY, C_EGO_UNCHECKED, C_EGO_AGREES,
+ C_EGO_CORRECTED, C_EGO_DISTRUSTED) = range(len(COUNTER_NAMES))
 
 _AXES = {"xyz": (1.0, 1.0, 1.0), "xy": (1.0, 1.0, 0.0), "xz": (1.0, 0.0, 1.0),
          "yz": (0.0, 1.0, 1.0)}
@@ -173,12 +180,8 @@ def ingest_frame(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
     counters[C_INPUT_OVERFLOW] += n_in - n
     kept = 0
     for i in range(n):
-        x = float(points[i, 0])
-        y = float(points[i, 1])
-        z = float(points[i, 2])
-        v = float(points[i, 3])
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-                and math.isfinite(v)):
+        finite, x, y, z, v = frames.radar_point(points, i)
+        if not finite:
             counters[C_NONFINITE] += 1
             continue
         r, ux, uy, uz = frames.line_of_sight(rot, x, y, z)
@@ -241,13 +244,20 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                  min_range_m: float, max_range_m: float, axis_mask: np.ndarray,
                  rot: np.ndarray, origin: np.ndarray, slots: np.ndarray,
                  slot_count: np.ndarray, state: np.ndarray, win: np.ndarray,
-                 xyz: np.ndarray, counters: np.ndarray) -> int:
-    """The ``clustering`` stage up to DBSCAN: pose, dynamic filter, window.
+                 xyz: np.ndarray, t_s: float, ego_params: np.ndarray,
+                 ego_held: np.ndarray, ego_u: np.ndarray,
+                 ego_e: np.ndarray, ego_idx: np.ndarray, ego_best: np.ndarray,
+                 ego_a: np.ndarray, ego_work: np.ndarray, vel_used: np.ndarray,
+                 ego_stats: np.ndarray, counters: np.ndarray) -> int:
+    """The ``clustering`` stage up to DBSCAN: pose, ego check, dynamic filter, window.
 
-    ``ego`` = (p_ego (3), v_ego (3), q (4)) in NED. Advances the window by one
-    slot (``state[0]``, the newest slot), fills it and gathers the window into
-    ``win`` and ``xyz``; returns its number of points (also ``state[1]``), or -1
-    when the ego state is unusable (the new slot stays empty).
+    ``ego`` = (p_ego (3), v_ego (3), q (4)) in NED. The frame's static returns check
+    v_ego (:func:`~doa_daemon.pipeline.ego_motion.ego_velocity_check`, its scratch in
+    ``ego_*``); ``vel_used`` gets the velocity compensated with (v_ego or the radar's
+    own) and ``ego_stats`` the check's row. Advances the window by one slot
+    (``state[0]``, the newest slot), fills it and gathers the window into ``win``
+    and ``xyz``; returns its number of points (also ``state[1]``), or -1 when the
+    ego state is unusable (the new slot stays empty).
     """
     counters[C_FRAMES] += 1
     newest = (state[0] + 1) % slots.shape[0]
@@ -263,8 +273,15 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                                         rot, origin))
     if not usable:
         counters[C_BAD_EGO] += 1
+        for j in range(3):
+            vel_used[j] = vel[j] if math.isfinite(vel[j]) else 0.0
+        ego_stats[_em.S_STATUS] = _em.UNCHECKED
         return -1
-    slot_count[newest] = ingest_frame(points, n_in, snr, has_snr, rot, origin, vel,
+    verdict = _em.ego_velocity_check(t_s, points, n_in, rot, vel, ego_params, ego_held,
+                                     ego_u, ego_e, ego_idx, ego_best, ego_a, ego_work,
+                                     vel_used, ego_stats)
+    counters[C_EGO_UNCHECKED + verdict] += 1
+    slot_count[newest] = ingest_frame(points, n_in, snr, has_snr, rot, origin, vel_used,
                                       dynamic_threshold_mps, min_range_m, max_range_m,
                                       slots[newest], counters)
     n_win = gather_window(slots, slot_count, newest, axis_mask, win, xyz, counters)
@@ -693,17 +710,45 @@ class DetectionCounters:
         self.values.fill(0)
 
 
+def _ego_check_params(ego_cfg: EgoCheckConfig, det_cfg: DetectionConfig) -> np.ndarray:
+    """The ego check's parameter vector (``ego_motion.E_*``): its keys, and detection's
+    Doppler and angle noise and range gate."""
+    p = np.zeros(_em.N_EPARAMS)
+    p[_em.E_ENABLED] = 1.0 if ego_cfg.enabled else 0.0
+    p[_em.E_MIN_POINTS] = ego_cfg.min_static_points
+    p[_em.E_MIN_FRACTION] = ego_cfg.min_inlier_fraction
+    p[_em.E_SIGMAS] = ego_cfg.inlier_sigmas
+    p[_em.E_TOLERANCE] = ego_cfg.tolerance_mps
+    p[_em.E_MAX_CORRECTION] = ego_cfg.max_correction_mps
+    p[_em.E_PRIOR_STD] = ego_cfg.prior_std_mps
+    p[_em.E_PRIOR_STD_DOWN] = ego_cfg.vertical_prior_std_mps
+    p[_em.E_HYPOTHESES] = ego_cfg.hypotheses
+    p[_em.E_SIGMA_VR] = det_cfg.velocity_resolution_mps / SQRT12
+    p[_em.E_SIGMA_A] = det_cfg.angle_std_rad
+    p[_em.E_MIN_RANGE] = det_cfg.min_range_m
+    p[_em.E_MAX_RANGE] = det_cfg.max_range_m
+    p[_em.E_HOLD] = ego_cfg.hold_s
+    w = math.radians(ego_cfg.min_azimuth_spread_deg)
+    p[_em.E_MIN_SPREAD] = (w - math.sin(w)) / (2.0 * w)    # a uniform spread of width w
+    p[_em.E_CHI2] = chi2_quantile(ego_cfg.agreement_probability, 3)
+    p[_em.E_MIN_RANGE_SPAN] = ego_cfg.min_range_span_m
+    return p
+
+
 class Detector:
     """The detection stage's owner: buffers sized once, one kernel call per stage.
 
-    ``Detector(det_cfg, mount_cfg, max_points)``: ``max_points`` is the most points
-    a frame may bring (``radar.max_points``); more are counted and dropped.
+    ``Detector(det_cfg, mount_cfg, max_points, ego_cfg)``: ``max_points`` is the most
+    points a frame may bring (``radar.max_points``); more are counted and dropped;
+    ``ego_cfg`` the ego check (default: the configuration's defaults).
     :meth:`run` fills :attr:`candidates` and returns their number; it never raises
-    on bad data, it counts it in :attr:`counters`.
+    on bad data, it counts it in :attr:`counters`. After it,
+    :attr:`radar_velocity_ned_mps` is the velocity the frame was compensated with and
+    :attr:`ego_check` the verdict on the ego velocity (``pipeline.ego_motion``).
     """
 
     def __init__(self, det_cfg: DetectionConfig, mount_cfg: MountingConfig,
-                 max_points: int) -> None:
+                 max_points: int, ego_cfg: EgoCheckConfig | None = None) -> None:
         if max_points < 1:
             raise ValueError("max_points must be at least 1")
         self.cfg = det_cfg
@@ -719,13 +764,24 @@ class Detector:
         m = det_cfg.max_window_points
         # inputs converted to the kernels' types (ego: pos, vel, q)
         self._ego = np.zeros(EGO_SIZE)
-        self._ego_vel = self._ego[EGO_VEL:EGO_VEL + 3]
         self._points_f32 = np.zeros((self.max_points, 4), dtype=np.float32)
         self._snr_f32 = np.zeros(self.max_points, dtype=np.float32)
         self._no_snr = np.zeros(1, dtype=np.float32)
         # the radar's pose in NED of the current frame
         self.rot_ned_from_radar = np.eye(3)
         self.origin_ned_m = np.zeros(3)
+        # the ego check: parameters, scratch, the velocity used and the verdict's row
+        self._ego_params = _ego_check_params(ego_cfg or EgoCheckConfig(), det_cfg)
+        self._ego_held = np.full(_em.N_HELD, np.nan)
+        self._ego_u = np.zeros((self.max_points, 4))
+        self._ego_e = np.zeros(self.max_points)
+        self._ego_idx = np.zeros(self.max_points, dtype=np.int64)
+        self._ego_best = np.zeros(self.max_points, dtype=np.int64)
+        self._ego_a = np.zeros((3, 3))
+        self._ego_work = np.zeros((4, 3))
+        self.radar_velocity_ned_mps = np.zeros(3)
+        self.ego_check_stats = np.zeros(_em.N_STATS)
+        self._last_t_s = 0.0
         # sliding window: one slot of dynamic points per frame, the newest in state[0]
         self._slots = np.zeros((det_cfg.window_frames, self.max_points, N_COLUMNS))
         self._slot_count = np.zeros(det_cfg.window_frames, dtype=np.int64)
@@ -747,7 +803,18 @@ class Detector:
     def from_config(cls, cfg: Config, max_points: int | None = None) -> Detector:
         """A detector for ``cfg``; ``max_points`` defaults to ``cfg.radar.max_points``."""
         return cls(cfg.detection, cfg.mounting,
-                   cfg.radar.max_points if max_points is None else max_points)
+                   cfg.radar.max_points if max_points is None else max_points, cfg.ego_check)
+
+    @property
+    def ego_check(self) -> int:
+        """The last frame's verdict on the ego velocity (``ego_motion.UNCHECKED`` ...)."""
+        return int(self.ego_check_stats[_em.S_STATUS])
+
+    @property
+    def ego_may_start(self) -> bool:
+        """Whether the last frame may start a manoeuvre (``ego_motion.may_start``)."""
+        return bool(_em.may_start(self._last_t_s, self.ego_check, self._ego_held,
+                                  self._ego_params))
 
     @property
     def window_points(self) -> int:
@@ -763,6 +830,7 @@ class Detector:
         """Empty the window (e.g. after a gap in the radar stream); counters stay."""
         self._slot_count.fill(0)
         self._state.fill(0)
+        self._ego_held.fill(np.nan)
         self.candidates.count = 0
         self.n_clusters = 0
 
@@ -793,6 +861,7 @@ class Detector:
         """
         counters = self.counters.values
         cands = self.candidates
+        self._last_t_s = float(t_s)
         t0 = time.perf_counter_ns()
         pts, n_in, snr, has_snr = self._inputs(points_xyzv, snr_db, n_points)
         ego = self._ego
@@ -808,7 +877,10 @@ class Detector:
             pts, n_in, snr, has_snr, ego, self._rot_br, self._offset_b,
             c.dynamic_threshold_mps, c.min_range_m, c.max_range_m, self._axis_mask,
             self.rot_ned_from_radar, self.origin_ned_m, self._slots, self._slot_count,
-            self._state, self.window, self._xyz, counters)
+            self._state, self.window, self._xyz, float(t_s), self._ego_params,
+            self._ego_held, self._ego_u, self._ego_e,
+            self._ego_idx, self._ego_best, self._ego_a, self._ego_work,
+            self.radar_velocity_ned_mps, self.ego_check_stats, counters)
         n_clusters = 0
         if n_win > 0:
             n_clusters = _db.dbscan(
@@ -821,7 +893,8 @@ class Detector:
         if n_clusters > 0:
             count = candidates_stage(
                 self.window, int(self._state[1]), self._dbscan.labels, n_clusters,
-                self.rot_ned_from_radar, self.origin_ned_m, self._ego_vel, self._sigma_r,
+                self.rot_ned_from_radar, self.origin_ned_m, self.radar_velocity_ned_mps,
+                self._sigma_r,
                 c.angle_std_rad, self._sigma_vr, c.cross_range_velocity_std_mps,
                 self._span_var, c.max_independent_points, self._cluster_start,
                 self._order, self._selected, self._selected_range, cands.meas, cands.cov,

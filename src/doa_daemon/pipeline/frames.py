@@ -48,6 +48,7 @@ __all__ = [
     "quaternion_from_rotation",
     "quaternion_multiply",
     "radar_from_spherical",
+    "radar_point",
     "radar_pose_ned",
     "radial_velocity",
     "rotation_ned_from_body",
@@ -216,6 +217,18 @@ def inverse_transform_points(rot: np.ndarray, origin: np.ndarray, points: np.nda
         z = float(points[i, 2]) - origin[2]
         for k in range(3):
             out[i, k] = rot[0, k] * x + rot[1, k] * y + rot[2, k] * z
+
+
+@numba.njit(cache=True)
+def radar_point(points: np.ndarray, i: int) -> tuple[bool, float, float, float, float]:
+    """Row i of a radar frame's (x, y, z, v_r) points as float64, and whether all four
+    are finite."""
+    x = float(points[i, 0])
+    y = float(points[i, 1])
+    z = float(points[i, 2])
+    v = float(points[i, 3])
+    return (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+            and math.isfinite(v)), x, y, z, v
 
 
 @numba.njit(cache=True)

@@ -58,7 +58,7 @@ exact, so the relative covariance is the obstacle's.
    which fits the PX4 SITL response to 3 ms for D = 0.5..2 m
    (sim/vehicle.PX4_SITL: t_act 0.18 s, a_lat 5.3 m/s^2). The trigger fires when
 
-       L > 0   and   r' < 0   and   t_hit <= k_t t_need + t_dec,
+       L > 0   and   r' < 0   and   t_hit <= k_t t_need + t_dec   and   |v_i| >= v_min,
 
    t_dec being the time until the next decision can act (one frame plus t_end),
    r' < 0 restricting it to closing obstacles, and k_t >= 1 the timing margin:
@@ -67,7 +67,9 @@ exact, so the relative covariance is the obstacle's.
    slower than the PX4 fit needs 16 % more time for the same displacement).
    A ball that passes 3 m away is not a risk once its track has converged; a ball
    aimed at the UAV fires with R_sum + v k_t t_need to spare, beyond section III's
-   d_crit.
+   d_crit. v_min (``min_obstacle_speed_mps``) keeps obstacles that move like the
+   static world from firing: a wall the vehicle drifts towards, or a scatterer that
+   a briefly wrong ego velocity made into a track, is not a thrown object.
 
 The per-obstacle results go into a (T, N_COLS) table (columns C_*) and the
 miss covariance S(t_ca) into (T, 3, 3), which the barrier (:mod:`.barrier`)
@@ -132,14 +134,16 @@ P_SMD_GAP = 12
 P_A_LAT = 13       # achievable lateral acceleration a_lat [m/s^2]
 P_MARGIN = 14      # timing margin k_t
 P_D_MAX = 15       # largest displacement the timing plans for, R_sum [m]
-N_PARAMS = 16
+P_MIN_SPEED = 16   # an obstacle slower than this over the ground never fires [m/s]
+N_PARAMS = 17
 
 # counters written by the kernel (the owner's trigger counter array)
 K_NONFINITE_TRACKS = 0
 K_CONSIDERED = 1
 K_RISK = 2
 K_FIRE = 3
-N_COUNTERS = 4
+K_SLOW = 4         # would have fired, but moves like the static world
+N_COUNTERS = 5
 
 _TINY = 1e-12
 
@@ -319,6 +323,12 @@ def trigger_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray,
         obs[i, C_ID] = track_id[i]
         if obs[i, C_LOSS] > 0.0:
             counters[K_RISK] += 1
+        # an obstacle that moves like the static world (slower than the least speed
+        # over the ground) is not a thrown object: it never fires
+        speed2 = vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2
+        if fire and speed2 < p[P_MIN_SPEED] ** 2:
+            fire = False
+            counters[K_SLOW] += 1
         if fire:
             obs[i, C_FIRE] = 1.0
             counters[K_FIRE] += 1
