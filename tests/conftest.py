@@ -27,6 +27,28 @@ def find_captures(root: Path = ROOT, environ=os.environ) -> Path | None:
 CAPTURES = find_captures()
 
 
+def find_recordings(root: Path = ROOT, environ=os.environ) -> Path | None:
+    """Recordings of the daemon flown against real PX4: ``$DOA_RECORDINGS_DIR``, else
+    ``../shared/recordings`` beside the project root."""
+    env = environ.get("DOA_RECORDINGS_DIR")
+    if env:
+        return Path(env)
+    candidate = root.parent / "shared" / "recordings"
+    return candidate if candidate.is_dir() else None
+
+
+RECORDINGS = find_recordings()
+
+
+@pytest.fixture
+def recordings() -> Path:
+    """The recordings against real PX4 in ../shared/recordings (never copied here)."""
+    if RECORDINGS is None or not RECORDINGS.is_dir():
+        pytest.skip("recordings not found: set DOA_RECORDINGS_DIR or place "
+                    "../shared/recordings")
+    return RECORDINGS
+
+
 @pytest.fixture
 def captures() -> Path:
     """The real TI captures in ../shared/captures (never copied into the repo)."""

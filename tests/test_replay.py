@@ -311,3 +311,46 @@ def test_a_paced_replay_shows_each_line_as_it_happens() -> None:
     events = [i + 1 for i, line in enumerate(lines) if " s  frame " in line]
     assert out.flushed_at[0] == 1                           # the header, before frame 1
     assert events and set(events) <= set(out.flushed_at)
+
+
+# ------------------------------------------- the clutter episode against real PX4
+#: ../shared/recordings/README.md: the throws' releases [s from the first record] and
+#: speeds; for about 20 s before 59 s the radar frames were drawn from a pose up to
+#: 0.25-1 s older than the daemon's, so the static room seemed to move
+EPISODE_RELEASES_S = (13.3, 21.0, 27.8, 43.2, 50.3, 66.6, 74.0, 78.4, 87.8, 91.4, 95.8,
+                      99.5, 108.4, 119.0)
+
+
+def test_the_clutter_episode_against_real_px4(recordings) -> None:
+    """Against real PX4 the static room became dozens of tracks, the vehicle dodged
+    walls, and then no ball triggered for 42 s (a threat left in memory, and the noise
+    scales learnt from the walls). Now every ball released after the episode triggers
+    at 4 m or more, within 0.35 s of its release (the 3 m/s balls trigger 0.22-0.34 s
+    after release before the episode too: the trigger waits until a slow ball could
+    arrive within the time an evasion needs), and nothing but balls triggers: at most
+    one trigger between 53 s and 66.5 s, when no ball flew (four before)."""
+    path = recordings / "px4-sitl-clutter-episode.rec"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    out = io.StringIO()
+    result = replay(Config(), path, out=out)
+    triggers = []
+    for line in out.getvalue().splitlines():
+        fields = line.split()
+        if "TRIGGER" in fields:
+            t = float(fields[0])
+            d_t = float(fields[fields.index("d_t") + 1])
+            triggers.append((t, d_t))
+    assert result.frames > 11_000
+    in_episode_gap = [t for t, _ in triggers if 53.0 <= t <= 66.5]
+    assert len(in_episode_gap) <= 1, f"triggers with no ball in flight: {in_episode_gap}"
+    for release in EPISODE_RELEASES_S:
+        first = next(((t, d) for t, d in triggers if release <= t + 0.05), None)
+        assert first is not None, f"the ball released at {release} s never triggered"
+        t, d_t = first
+        if release > 60.0:
+            assert t - release <= 0.35, f"ball of {release} s triggered {t - release:.2f} s late"
+            assert d_t >= 4.0, f"ball of {release} s triggered at d_t {d_t} m"
+    # no trigger that is not a ball's (each within 1.5 s of a release)
+    for t, _ in triggers:
+        assert any(-0.05 <= t - r <= 1.5 for r in EPISODE_RELEASES_S), f"a trigger at {t} s"
