@@ -92,7 +92,9 @@ def test_the_ego_velocity_agrees_with_a_static_room() -> None:
 @pytest.mark.parametrize("error_ned", [(0.5, 0.0, 0.0), (-1.2, 0.9, 0.0), (0.0, -2.5, 0.2)])
 def test_a_wrong_ego_velocity_is_corrected_to_the_radars_own(error_ned) -> None:
     """PX4's velocity off by 0.5-2.7 m/s (a stale estimate during a sway): the fit finds
-    the radar's own velocity to a few cm/s horizontally, despite a ball's points."""
+    the radar's own velocity to a few cm/s horizontally, despite a ball's points. The
+    frame, and those within hold_s after it, start no manoeuvre: a pose as stale as that
+    velocity places the room wrong."""
     rng = np.random.default_rng(2)
     v = np.array([0.3, -1.0, 0.0])
     ball = [(np.array([0.2, 4.0, 0.0]) + rng.normal(0, 0.05, 3), np.array([0.0, -6.0, 0.0]))
@@ -103,7 +105,9 @@ def test_a_wrong_ego_velocity_is_corrected_to_the_radars_own(error_ned) -> None:
     assert status == em.CORRECTED
     assert check.vel[:2] == pytest.approx(truth_ned[:2], abs=0.06)
     assert check.stats[em.S_INLIERS] >= 28          # the room, not the ball
-    assert check.may_start(0.0, status)
+    assert not check.may_start(0.0, status)
+    assert not check.may_start(0.5 * EGO.hold_s, em.AGREES)
+    assert check.may_start(1.5 * EGO.hold_s, em.AGREES)
 
 
 def test_the_fit_matches_a_robust_regression_from_scikit_learn() -> None:
@@ -166,6 +170,24 @@ def test_a_difference_beyond_max_correction_is_distrusted_for_hold_s() -> None:
     assert status == em.AGREES and not check.may_start(1.0 + 0.5 * EGO.hold_s, status)
     status = check(1.0 + 1.5 * EGO.hold_s, good, np.zeros(3))
     assert check.may_start(1.0 + 1.5 * EGO.hold_s, status)
+
+
+def test_a_velocity_off_within_the_inlier_band_is_refined_by_the_room() -> None:
+    """Braking at 4 m/s with PX4's velocity 100 ms late: 0.6 m/s off, inside the inlier
+    band (every wall is an inlier of PX4's velocity too) but past the dynamic split's
+    threshold. The room's own velocity explains the same points significantly better:
+    it is the one compensated with, so the walls do not become slow tracks."""
+    rng = np.random.default_rng(12)
+    v = np.array([2.5, 3.0, 0.0])                     # radar frame, ~3.9 m/s
+    truth = _ned_from_radar(v)
+    error = np.array([0.35, -0.45, 0.0])
+    check = _Check()
+    band = EGO.inlier_sigmas * math.hypot(DV / math.sqrt(12.0),
+                                          DET.angle_std_rad * np.linalg.norm(truth + error))
+    assert np.linalg.norm(error) < band and np.linalg.norm(error) > DET.dynamic_threshold_mps
+    status = check(0.0, _frame(rng, _room(rng, 40), v), truth + error)
+    assert status == em.CORRECTED
+    assert np.linalg.norm(check.vel - truth) < 0.15
 
 
 def test_radial_velocities_no_rigid_motion_explains_prove_nothing() -> None:

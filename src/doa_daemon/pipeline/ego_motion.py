@@ -50,12 +50,20 @@ then least squares; radar odometry does the same in 3-D). Here:
      the chi-square(3) quantile of ``agreement_probability``: the vertical, seen from
      +-20 deg, is a noisy estimate), or delta = 0 scores as well: the ego velocity is
      used;
-   * ``CORRECTED``: |delta| is at most ``max_correction_mps``: the radar's own
+   * ``CORRECTED``: |delta| is at most ``max_correction_mps``, and either the
+     disagreement is the world's as above, or the ego velocity explains the world only
+     within the inlier band while the best velocity explains every point it does,
+     with a lower cost and significantly (a PX4 velocity 100 ms late while braking
+     at 6 m/s^2 is 0.6 m/s off, inside the band at 3 m/s but past the dynamic
+     split's threshold: the walls became slow tracks): the radar's own
      velocity, v_ego - delta, is what detection compensates with and what the
      avoidance takes as the vehicle's velocity (the obstacles' velocities are then
      relative to the same world). A PX4 velocity late by 0.25 s while the vehicle
      sways, which made the static room look like dozens of moving tracks, is
-     corrected this way;
+     corrected this way. The rest of the ego state (position, attitude) is likely as
+     late, so the frame, and every frame within ``hold_s`` after it, starts no
+     manoeuvre (:func:`may_start`): a frame whose static world disagrees with the ego
+     state never starts one on its own (an ongoing manoeuvre keeps its threats);
    * ``DISTRUSTED``: |delta| beyond ``max_correction_mps``: an ego state that far off
      is likely wrong in its position and attitude too. The ego velocity is used, and
      the frame, and every frame within ``hold_s`` after it, starts no manoeuvre
@@ -72,7 +80,7 @@ then least squares; radar odometry does the same in 3-D). Here:
    that corrected or distrusted the ego velocity, takes that frame's verdict (and
    its delta): an ego state found wrong a few frames ago is not right now because
    this frame saw little. The memory is that one verdict and the time of the last
-   distrust, ``hold_s`` long.
+   disagreement (correction or distrust), ``hold_s`` long.
 
 The result is the velocity to use (``vel_out``) and a stats row (columns S_*).
 Nothing is allocated; the kernel never reads a clock.
@@ -130,7 +138,7 @@ H_T = 0                # its time [s] (NaN: none)
 H_STATUS = 1
 H_DELTA = 2            # its delta, 3 entries [m/s]
 H_CORRECTS = 5         # 1.0: it corrected the velocity (a convincing fit)
-H_T_DISTRUST = 6       # time of the last DISTRUSTED verdict [s] (NaN: none)
+H_T_DISAGREE = 6       # time of the last CORRECTED or DISTRUSTED verdict [s] (NaN: none)
 N_HELD = 7
 
 # stats row
@@ -144,7 +152,8 @@ S_CORRECTS = 8         # 1.0: vel_out is the radar's own velocity
 S_CHI2 = 9             # delta^T C^-1 delta of the fit
 N_STATS = 10
 
-#: an azimuth sector that holds more than half of a set of points makes them an object's
+#: an azimuth sector that holds more than half of a set of points at one range (within
+#: min_range_span_m) makes them an object's
 _SECTOR_DEG = 10.0
 #: the least number of points the ego velocity fails to explain that can show the world
 #: disagrees with it (fewer are one object's or noise)
@@ -234,8 +243,10 @@ def _world_like(u: np.ndarray, idx: np.ndarray, count: int, all_points: bool,
     horizontally at least as widely as ``min_azimuth_spread_deg``
     (:func:`_azimuth_spread`), over at least ``min_range_span_m`` of range (an object,
     however close and wide, is at one range to within its size), and with no
-    ``_SECTOR_DEG`` azimuth sector holding more than half of them (one object's many
-    points and a stray ghost elsewhere are not spread). u's fourth column holds the
+    ``_SECTOR_DEG`` azimuth sector holding more than half of them within
+    ``min_range_span_m`` of one range (one object's many points and a stray ghost
+    elsewhere are not spread; a few static points that happen to share an azimuth
+    over several metres of range are). u's fourth column holds the
     ranges; the points are u[:count] (``all_points``) or u[idx[:count]]."""
     if count < 2 or _azimuth_spread(u, idx, count, all_points) < p[E_MIN_SPREAD]:
         return False
@@ -247,7 +258,7 @@ def _world_like(u: np.ndarray, idx: np.ndarray, count: int, all_points: bool,
     if hi - lo < p[E_MIN_RANGE_SPAN]:
         return False
     width = math.radians(_SECTOR_DEG)
-    for s in range(count):                    # the sector starting at each point
+    for s in range(count):                    # the cell starting at each point
         i = s if all_points else idx[s]
         a0 = math.atan2(u[i, 1], u[i, 0])
         inside = 0
@@ -256,7 +267,7 @@ def _world_like(u: np.ndarray, idx: np.ndarray, count: int, all_points: bool,
             d = math.atan2(u[j, 1], u[j, 0]) - a0
             if d < 0.0:
                 d += 2.0 * math.pi
-            if d < width:
+            if d < width and abs(u[j, 3] - u[i, 3]) < p[E_MIN_RANGE_SPAN]:
                 inside += 1
         if 2 * inside > count:
             return False
@@ -319,16 +330,18 @@ def ego_velocity_check(t_s: float, points: np.ndarray, n_in: int, rot: np.ndarra
         held[H_CORRECTS] = stats[S_CORRECTS]
         for j in range(3):
             held[H_DELTA + j] = stats[S_DELTA + j]
-    if status == DISTRUSTED:
-        held[H_T_DISTRUST] = t_s
+    if status == DISTRUSTED or status == CORRECTED:
+        held[H_T_DISAGREE] = t_s
     return status
 
 
 @numba.njit(cache=True)
 def may_start(t_s: float, status: int, held: np.ndarray, p: np.ndarray) -> bool:
-    """Whether a frame at ``t_s`` with this verdict may start a manoeuvre: it is not
-    distrusted, and no frame within ``hold_s`` before it was."""
-    return status != DISTRUSTED and not (t_s - held[H_T_DISTRUST] <= p[E_HOLD])
+    """Whether a frame at ``t_s`` with this verdict may start a manoeuvre: its static
+    world agrees with the ego state (it is neither corrected nor distrusted), and no
+    frame within ``hold_s`` before it disagreed."""
+    return (status != DISTRUSTED and status != CORRECTED
+            and not (t_s - held[H_T_DISAGREE] <= p[E_HOLD]))
 
 
 @numba.njit(cache=True)
@@ -436,7 +449,17 @@ def _check(points: np.ndarray, n_in: int, rot: np.ndarray, v_ego: np.ndarray,
     # enough share, world-like
     convincing = (best >= min_points and best >= p[E_MIN_FRACTION] * m
                   and _world_like(u, best_idx, best, False, p))
-    if not (world_fails and convincing):
+    # a refinement: the ego velocity explains the world within the inlier band, but
+    # the world's own velocity explains every point it does, and significantly better
+    refines = (convincing and best >= ego_inliers and ego_cost > best_cost
+               and norm > p[E_TOLERANCE] and chi2 > p[E_CHI2]
+               and norm <= p[E_MAX_CORRECTION])
+    if refines:
+        status = CORRECTED
+        stats[S_CORRECTS] = 1.0
+        for j in range(3):
+            vel_out[j] = v_ego[j] - delta[j]
+    elif not (world_fails and convincing):
         status = AGREES if ego_inliers >= p[E_MIN_FRACTION] * m else UNCHECKED
     elif norm <= p[E_TOLERANCE] or chi2 <= p[E_CHI2] or ego_cost <= best_cost:
         status = AGREES
