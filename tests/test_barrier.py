@@ -503,3 +503,30 @@ def test_a_threat_found_passing_behind_the_escape_is_not_chased() -> None:
     assert av.counters["threat_rows_passing_behind"] == 1
     assert cmd.active and cmd.threats == 1                   # still remembered
     assert cmd.accel_ned_mps2[1] * side <= 1e-9               # but no longer chased
+
+
+def test_a_threat_passing_behind_holds_the_manoeuvre_and_its_side() -> None:
+    """The row left out is no end of the manoeuvre: while the threat has not passed it
+    stays, and when the estimate swings back to a collision course (a young track's
+    cross-range velocity, turned by one wrong position) the push resumes on the side
+    chosen first, with no new trigger (letter radar, head-on-3 throw 11: the manoeuvre
+    ended at t_min and the next fire chose the side across the ball's path)."""
+    av = _avoider(max_retreat_deg=0.0)
+    tr = _tracks()
+    _put(tr, 0, (6.0, 0.02, 0.0), (-3.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr)
+    side = np.sign(cmd.escape_ned[1])
+    v_e = np.array([0.0, 0.5 * side, 0.0])
+    tr.vel[0] = (-3.0, 4.0 * side, 0.0)                    # swung: passing behind
+    t = t0
+    for k in range(1, int(round(1.5 * CFG.hold_min_s / 0.01))):
+        t = t0 + 0.01 * k
+        tr.pos[0] = (6.0 - 3.0 * (t - t0), 0.0, 0.0)
+        cmd = av.step(t, Z, v_e, Z, tr)
+        assert cmd.active and cmd.threats == 1
+        assert cmd.accel_ned_mps2[1] * side <= 1e-9
+    assert t - t0 > CFG.hold_min_s
+    tr.vel[0] = (-3.0, 0.0, 0.0)                           # back on a collision course
+    cmd = av.step(t + 0.01, Z, v_e, Z, tr)
+    assert not cmd.triggered and av.counters["triggers"] == 1
+    assert cmd.accel_ned_mps2[1] * side > 1.0

@@ -23,8 +23,9 @@ from doa_daemon.pipeline.latency import StageTimes
 
 IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 # one frame at a time (the letter's W = 1): these tests look at what a frame gives;
-# the window's own tests set window_frames
-DEFAULT = DetectionConfig(window_frames=1)
+# the window's own tests set window_frames. Their targets err by the range bin and
+# the angle std alone, so the centroid's wander is left out (its own test restores it)
+DEFAULT = DetectionConfig(window_frames=1, cluster_std_m=(0.0, 0.0, 0.0))
 
 
 def quat(axis, angle_rad: float) -> np.ndarray:
@@ -572,6 +573,33 @@ def test_nees_of_a_point_target_is_consistent(r, az, el) -> None:
     assert_nees(got["vel"], 3, trials)
     assert_nees(got["vr"], 1, trials)
     assert got["full"] == 0
+
+
+@pytest.mark.parametrize("r", [1.5, 4.0])
+def test_nees_with_the_centroids_wander_is_consistent(r) -> None:
+    """The default detection.cluster_std_m: each frame the whole cluster is offset in
+    the radar frame by N(0, diag(s_c^2)), as the letter's Table II measures, on top of
+    the shared angle and range error. Without the term the position NEES is 5-30."""
+    cfg = dataclasses.replace(DEFAULT, eps_m=50.0, min_points=1,
+                              cluster_std_m=DetectionConfig().cluster_std_m)
+    det = Detector(cfg, MountingConfig(), 64, NO_EGO_CHECK)
+    scene = Scene(vel=(0.0, 0.0, 0.0), q=euler_q(0.3, 0.0, 0.0))
+    az, el = 0.2, 0.1
+    u = sph(1.0, az, el)
+    wander = np.asarray(cfg.cluster_std_m)
+
+    def target(rng):
+        v = -4.0 * u
+        dr, da, de, dv = spherical_errors(rng, 1, cfg)
+        p = sph(r + dr, az + da, el + de) + rng.normal(0.0, wander, (1, 3))
+        return sph(r, az, el)[None], v, np.repeat(p, 4, axis=0), np.repeat(u @ v + dv, 4)
+
+    trials = 1500
+    got = nees_trials(det, scene, np.random.default_rng(int(r * 10)), trials, target)
+    assert_nees(got["pos"], 3, trials)
+    bare = Detector(dataclasses.replace(cfg, cluster_std_m=(0.0, 0.0, 0.0)),
+                    MountingConfig(), 64, NO_EGO_CHECK)
+    assert nees_trials(bare, scene, np.random.default_rng(1), 200, target)["pos"] > 5.0
 
 
 def test_nees_of_independent_returns_is_not_optimistic() -> None:

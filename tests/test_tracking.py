@@ -297,7 +297,7 @@ def doppler_nees_runs(cfg: TrackerConfig, *, seed: int = 0, runs: int = RUNS,
 def test_doppler_update_is_consistent(warm) -> None:
     """The (position, radial velocity) EKF with the second-order remainder: consistent
     once settled, and never optimistic before (a first-order EKF trusts the 0.085 m/s
-    Doppler while a new track's 10 m/s cross-range prior makes u . v uncertain by
+    Doppler while a new track's 5 m/s cross-range prior makes u . v uncertain by
     metres per second)."""
     cfg = TrackerConfig()
     nees = doppler_nees_runs(cfg, seed=1)

@@ -194,18 +194,35 @@ class DetectionConfig:
         0.05, "std of a cluster's azimuth/elevation as the radar estimates it (one "
         "measurement: its points share the target's angle error). TI's on-chip estimate "
         "for the 3TX x 4RX profile: azimuth from a 64-point angle FFT over the 8-element "
-        "azimuth array, ~0.02-0.03 rad at the 15 dB CFAR threshold (the letter's Table II: "
-        "0.07-0.08 m across at 3-5 m, ~0.02 rad); elevation from the lambda/2 row offset, "
-        "~0.04 rad; 0.05 covers the worse axis with margin. Not the 15 deg resolution, "
-        "which is no std. The tracker widens it when its innovations show more "
-        "(tracker.cross_range_noise_window)", unit="rad", gt=0)
+        "azimuth array, ~0.02-0.03 rad at the 15 dB CFAR threshold; elevation from the "
+        "lambda/2 row offset, ~0.04 rad; 0.05 covers the worse axis with margin. Not the "
+        "15 deg resolution, which is no std. What a small target adds whatever its range "
+        "is detection.cluster_std_m. The tracker widens the angle when its innovations "
+        "show more (tracker.cross_range_noise_window)", unit="rad", gt=0)
+    cluster_std_m: tuple[float, ...] = param(
+        (0.25, 0.18, 0.20), "std of a cluster's centroid about the object that does not "
+        "grow with range, in the radar frame (across, boresight, up): the returns of a "
+        "small, near target wander over it and its multipath. The letter's Table II "
+        "(light, 150 throws): 0.23-0.48 m across, 0.08-0.24 m along, 0.32-0.55 m up at "
+        "0-5 m, nearly flat in range, several times what the angle std gives. Added to "
+        "each candidate's position covariance and never divided by the points (0: the "
+        "angle and range alone). Up is below the table: 0.5 m lets scatterers of a "
+        "stale-posed room at different heights join into one fast vertical track (three "
+        "triggers on one at 9 m in the recorded clutter episode, none at 0.2 m); 0.2 m "
+        "costs a slow ball's track some breaks (letter world, 100 head-on throws at "
+        "3 m/s: 2 % contact and 7 % inside R_sum against 1 % and 4 %; 5 m/s and side "
+        "45 deg alike)", unit="m", ge=0, le=10.0, length=3)
     velocity_resolution_mps: float = param(0.295, "delta-v of the radar profile (paper eq. 3)",
                                            unit="m/s", gt=0)
     min_full_velocity_span_rad: float = param(
         0.35, "least angular spread of a cluster's lines of sight for a least-squares "
         "full-velocity estimate", unit="rad", gt=0)
     cross_range_velocity_std_mps: float = param(
-        10.0, "std given to the unobserved velocity components of a radial-only candidate",
+        5.0, "std given to the unobserved velocity components of a radial-only candidate: "
+        "the prior of a new track's cross-range velocity (the tracker then measures it "
+        "from the positions). 5 m/s: the letter's fastest throw, 8.4 m/s, in a random "
+        "direction, 8.4 / sqrt(3) per axis. Looser, the first wrong position of a young "
+        "track (the letter's radar errs by 0.5 m) turns its velocity by metres per second",
         unit="m/s", gt=0)
     max_independent_points: int = param(
         1, "most points of a cluster counted as independent measurements when its "

@@ -89,7 +89,7 @@ manoeuvre in progress. A threat's normal is latched when it becomes a threat:
 the horizontal perpendicular of its line of sight (for a collision course the
 relative velocity lies along the line of sight, which the radar measures from
 the first frame, while a young track's cross-range velocity is still a prior of
-~10 m/s std and would turn the normal by tens of degrees, towards the ball as
+~5 m/s std and would turn the normal by tens of degrees, towards the ball as
 often as not), turned back away from the obstacle by the retreat angle phi
 (``max_retreat_deg`` at most) that maximises the miss 1/2 a_lat cos(phi) T(phi)^2,
 T(phi) the time the obstacle needs to arrive while the vehicle also retreats at
@@ -101,21 +101,26 @@ reversal lets the old commands still in the actuation pipe act first, the new
 side then looks worse and a reversal back follows, an oscillation through the
 vehicle's own delay; in the reference-EKF campaign it turned 0 of 500 unsafe
 throws into 11.) One exception: a threat whose miss lies beyond R_sum on the
-far side of its normal, by more than the miss's standard deviation along it,
-gets no row for as long as that holds. That is a 2 m pass-by first seen on the
+far side of its normal, by more than kappa_C standard deviations of the miss
+along it (the confidence each row holds its clearance to), gets no row for as
+long as that holds, and stays a threat. That is a 2 m pass-by first seen on the
 wrong side: its row would have the vehicle race the ball across its own path to
 clear it. Without the row the nominal hold takes the vehicle back, away from
 where the ball will pass (turning the row round instead made two threats'
 rows contradict each other). A ball aimed at the vehicle never meets the
-condition (its miss is within R_sum), a noisy one only at one standard deviation
-beyond R_sum. In lateral-only mode (the letter's space constraint) the correction is
+condition (its miss is within R_sum); a young track whose cross-range velocity
+the letter's radar has turned by metres per second meets it only once its
+covariance says so (at one standard deviation, as first written, such a track
+dropped its row, the manoeuvre ended and the ball's next fire chose a side
+afresh, across the ball's path). In lateral-only mode (the letter's space constraint) the correction is
 horizontal, n is the horizontal perpendicular of the approach and the vertical
 keeps the nominal altitude hold. In full 3-D mode n is the miss direction,
 latched to its side.
 
 Other obstacles (not threats) are constrained while their DR-CVaR loss is
 positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; it ends when no
-threat is left and no obstacle is constrained, and at t_max at the latest.
+threat is left and no obstacle is constrained (a threat without a row, passing
+behind, still holds it and its side), and at t_max at the latest.
 
 Rows are written in the coordinates u of the admissible subspace: (Delta a_N,
 Delta a_E) in lateral mode, Delta a in full 3-D mode. So the QP of the
@@ -314,7 +319,7 @@ def _line_of_sight_normal(row: np.ndarray, escape: np.ndarray, q: np.ndarray,
     it (constant bearing), and the radar measures it directly, to its angle std,
     from the first frame; the perpendicular of the estimated velocity would turn
     with a young track's cross-range velocity, which only the bearing's drift over
-    many frames observes (std ~10 m/s at first sight).
+    many frames observes (std ~5 m/s at first sight).
     """
     t_ca = row[C_TCA]
     rx = row[C_MISS] - row[C_VEL] * t_ca
@@ -553,16 +558,18 @@ def _near_threat(mem: np.ndarray, mem_cov: np.ndarray, k: int, t_s: float,
 
 
 @numba.njit(cache=True)
-def _passes_behind(row: np.ndarray, mc: np.ndarray, n: np.ndarray, r_sum: float) -> bool:
-    """The miss lies beyond R_sum on the far side of n, by more than its std along n:
-    escaping along n would cross the obstacle's path (module docstring, "Which side")."""
+def _passes_behind(row: np.ndarray, mc: np.ndarray, n: np.ndarray, r_sum: float,
+                   kappa_c: float) -> bool:
+    """The miss lies beyond R_sum on the far side of n, by more than kappa_C of its
+    stds along n: escaping along n would cross the obstacle's path (module docstring,
+    "Which side")."""
     c = 0.0
     s2 = 0.0
     for a in range(3):
         c += n[a] * row[C_MISS + a]
         for b in range(3):
             s2 += n[a] * mc[a, b] * n[b]
-    return c < -(r_sum + math.sqrt(s2 if s2 > 0.0 else 0.0))
+    return c < -(r_sum + kappa_c * math.sqrt(s2 if s2 > 0.0 else 0.0))
 
 
 @numba.njit(cache=True)
@@ -827,7 +834,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             _obstacle_normal(row, d, v_evasive, escape, latched, work3)
             for j in range(3):
                 latched[j] = work3[j]
-        if _passes_behind(row, mem_mc[k], work3, q[Q_R_SUM]):
+        if _passes_behind(row, mem_mc[k], work3, q[Q_R_SUM], kappa_c):
             # it passes beyond R_sum on the far side of our escape: chasing it across
             # its path is the one thing not to do; no row this frame
             counters[BK_PASSING_BEHIND] += 1
@@ -858,7 +865,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             out[O_WIDEN] = widen
         m += 1
     out[O_OBSTACLE_ROWS] = m
-    if m == 0 and t_s - state[S_T_START] >= q[Q_HOLD_MIN]:
+    if m == 0 and out[O_THREATS] == 0.0 and t_s - state[S_T_START] >= q[Q_HOLD_MIN]:
         counters[BK_ENDED] += 1
         _end_manoeuvre(state, mem)
         return 0

@@ -38,7 +38,9 @@ Measurement and covariance of a cluster of n points:
   J diag(sigma_r^2, sigma_a^2, sigma_a^2) J^T; the second-order terms matter at
   sigma_a = 0.26 rad. (With n_eff > 1, P_R is the single measurement's
   covariance given the measurement divided by n_eff; along the range that is
-  larger than the averaged error, so it errs on the safe side.)
+  larger than the averaged error, so it errs on the safe side.) To it comes the
+  centroid's wander about a small target, which does not shrink with range or
+  with the points (``cluster_std_m`` s_c, radar frame): P += R diag(s_c^2) R^T.
 * Radial velocity: a point's ego-compensated v_r + u_meas . v_ego errs by the
   Doppler's sigma_vr = delta_v / sqrt(12) and by the compensation through its
   direction error, (u_meas - u) . v_ego, of std sigma_a |v_ego across u| (the
@@ -399,6 +401,7 @@ def _cluster_candidate(win: np.ndarray, order: np.ndarray, first: int, last: int
                        rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
                        sigma_r_m: float,
                        sigma_a_rad: float, sigma_vr_mps: float, sigma_cr_mps: float,
+                       cluster_var_m2: np.ndarray,
                        span_var: float, max_independent_points: int, j: int,
                        meas: np.ndarray, cov: np.ndarray, centroid: np.ndarray,
                        n_points: np.ndarray, snr_db: np.ndarray,
@@ -463,8 +466,11 @@ def _cluster_candidate(win: np.ndarray, order: np.ndarray, first: int, last: int
             a_inv[k, q] = rot[k, 0] * a_c[0, q] + rot[k, 1] * a_c[1, q] + rot[k, 2] * a_c[2, q]
     for k in range(3):
         for q in range(3):
-            cj[k, q] = (a_inv[k, 0] * rot[q, 0] + a_inv[k, 1] * rot[q, 1]
-                        + a_inv[k, 2] * rot[q, 2]) / n_eff
+            cj[k, q] = ((a_inv[k, 0] * rot[q, 0] + a_inv[k, 1] * rot[q, 1]
+                         + a_inv[k, 2] * rot[q, 2]) / n_eff
+                        + rot[k, 0] * cluster_var_m2[0] * rot[q, 0]
+                        + rot[k, 1] * cluster_var_m2[1] * rot[q, 1]
+                        + rot[k, 2] * cluster_var_m2[2] * rot[q, 2])
     # the line-of-sight basis (u, e_az, e_el) in NED
     sa = math.sin(az)
     ca = math.cos(az)
@@ -551,6 +557,7 @@ def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters
                      rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
                      sigma_r_m: float,
                      sigma_a_rad: float, sigma_vr_mps: float, sigma_cr_mps: float,
+                     cluster_var_m2: np.ndarray,
                      span_var: float, max_independent_points: int,
                      cluster_start: np.ndarray, order: np.ndarray, selected: np.ndarray,
                      selected_range: np.ndarray, meas: np.ndarray, cov: np.ndarray,
@@ -611,7 +618,7 @@ def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters
         c = selected[j]
         if _cluster_candidate(win, order, cluster_start[c], cluster_start[c + 1], rot,
                               origin, vel_ned, sigma_r_m, sigma_a_rad, sigma_vr_mps, sigma_cr_mps,
-                              span_var, max_independent_points, j, meas, cov, centroid,
+                              cluster_var_m2, span_var, max_independent_points, j, meas, cov, centroid,
                               n_points, snr_db, full_velocity, radial_velocity,
                               radial_velocity_var, los, scratch[0], scratch[1],
                               scratch[2], scratch[3]):
@@ -757,6 +764,7 @@ class Detector:
         self._axis_mask = np.array(_AXES[det_cfg.cluster_axes])
         self._sigma_r = det_cfg.range_resolution_m / SQRT12
         self._sigma_vr = det_cfg.velocity_resolution_mps / SQRT12
+        self._cluster_var = np.square(np.asarray(det_cfg.cluster_std_m, dtype=float))
         # the least spread of the lines of sight for a least-squares velocity: the
         # configured span, and never below the directions' own noise (module doc)
         self._span_var = max((det_cfg.min_full_velocity_span_rad / SQRT12) ** 2,
@@ -896,7 +904,7 @@ class Detector:
                 self.rot_ned_from_radar, self.origin_ned_m, self.radar_velocity_ned_mps,
                 self._sigma_r,
                 c.angle_std_rad, self._sigma_vr, c.cross_range_velocity_std_mps,
-                self._span_var, c.max_independent_points, self._cluster_start,
+                self._cluster_var, self._span_var, c.max_independent_points, self._cluster_start,
                 self._order, self._selected, self._selected_range, cands.meas, cands.cov,
                 cands.centroid, cands.n_points, cands.snr_db, cands.full_velocity,
                 cands.radial_velocity_mps, cands.radial_velocity_var_mps2,

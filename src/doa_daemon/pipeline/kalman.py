@@ -335,7 +335,7 @@ def radial_second_order(x: np.ndarray, P: np.ndarray, origin: np.ndarray, Hxx: n
 
     Why it matters: h is bilinear in the cross-range position and velocity errors.
     A new track knows its cross-range velocity to ``cross_range_velocity_std_mps``
-    (10 m/s) and its cross-range position to an angle std times the range, so the
+    (5 m/s) and its cross-range position to an angle std times the range, so the
     first-order EKF alone would trust the Doppler to its 0.1 m/s while the
     linearisation is wrong by metres per second (tr(Pi P_vv Pi P_pp) / rho^2). The
     term fades as the track converges. P's leading 6 x 6 (position, velocity)
