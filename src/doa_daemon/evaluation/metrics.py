@@ -57,8 +57,8 @@ from doa_daemon.evaluation.flight import Flight
 from doa_daemon.evaluation.truth import Truth
 from doa_daemon.pipeline.frames import mounting_arrays, radar_pose_ned
 
-__all__ = ["EvalOptions", "Evaluation", "evaluate_flight", "keep_inliers", "modified_z",
-           "nearest_join", "size_label"]
+__all__ = ["EvalOptions", "Evaluation", "axis_stats", "distance_bins", "evaluate_flight",
+           "keep_inliers", "modified_z", "nearest_join", "size_label"]
 
 LETTER_BINS_M = (0.0, 1.0, 2.0, 3.0, 5.0)
 JOIN_WINDOW_S = 0.020
@@ -129,7 +129,8 @@ def size_label(radius_m: float) -> str:
     return f"<={math.ceil(round(2 * radius_m, 6) * 10) / 10:.1f}"
 
 
-def _axis_stats(e: np.ndarray) -> dict[str, list[float]]:
+def axis_stats(e: np.ndarray) -> dict[str, list[float]]:
+    """Per axis of the (n, 3) errors: mean, MAD, std (ddof 1) and mean absolute error."""
     if len(e) == 0:
         return {"mean": [math.nan] * 3, "mad": [math.nan] * 3, "std": [math.nan] * 3,
                 "mean_abs": [math.nan] * 3}
@@ -277,7 +278,8 @@ def evaluate_flight(flight: Flight, truth: Truth | None = None,
     return ev
 
 
-def _bin_index(d: np.ndarray, bins: Sequence[float]) -> np.ndarray:
+def distance_bins(d: np.ndarray, bins: Sequence[float]) -> np.ndarray:
+    """The bin of each distance (edges ``bins``), -1 outside them."""
     idx = np.searchsorted(np.asarray(bins), d, side="right") - 1
     idx[(d < bins[0]) | (d >= bins[-1])] = -1
     return idx
@@ -285,12 +287,12 @@ def _bin_index(d: np.ndarray, bins: Sequence[float]) -> np.ndarray:
 
 def _table2(ev: Evaluation, err: np.ndarray, dist: np.ndarray) -> None:
     bins = ev.bins_m
-    b = _bin_index(dist, bins)
+    b = distance_bins(dist, bins)
     for k in range(len(bins) - 1):
         sel = b == k
         ev.table2.append({"bin": f"{bins[k]:g}-{bins[k + 1]:g}", "n": int(sel.sum()),
-                          **_axis_stats(err[sel])})
-    ev.table2.append({"bin": "all", "n": int(len(err)), **_axis_stats(err)})
+                          **axis_stats(err[sel])})
+    ev.table2.append({"bin": "all", "n": int(len(err)), **axis_stats(err)})
 
 
 def _with_truth(flight: Flight, truth: Truth, opts: EvalOptions, ev: Evaluation) -> None:
@@ -355,7 +357,7 @@ def _with_truth(flight: Flight, truth: Truth, opts: EvalOptions, ev: Evaluation)
     size_of_throw = {th.throw: size_label(th.radius_m) for th in throws}
     ev.sizes = sorted(set(size_of_throw.values()))
     ev.throws = {s: sum(1 for v in size_of_throw.values() if v == s) for s in ev.sizes}
-    b = _bin_index(dist[keep], ev.bins_m)
+    b = distance_bins(dist[keep], ev.bins_m)
     kept_throw = throw_of[keep]
     for s in ev.sizes:
         members = [k for k, v in size_of_throw.items() if v == s]
@@ -430,7 +432,7 @@ def _without_truth(flight: Flight, opts: EvalOptions, ev: Evaluation) -> None:
     ev.throws = {label: len(ids)}
     dist = (np.linalg.norm(flight.track_pos - origin[flight.track_step], axis=1)
             if len(flight.track_step) else np.zeros(0))
-    b = _bin_index(dist, ev.bins_m)
+    b = distance_bins(dist, ev.bins_m)
     rates = []
     for k in range(len(ev.bins_m) - 1):
         seen = {int(t) for t in flight.track_id[b == k]}

@@ -3,7 +3,8 @@
 Not a waveform simulator: it produces the *detected points* the radar's on-chip
 CFAR and angle estimation would send, with the errors that matter downstream.
 
-Per object (a sphere of radius r_o and radar cross-section sigma) at range r:
+Per object (a sphere of radius r_o and radar cross-section sigma) at range r, the
+``clean`` profile (:data:`CLEAN_RADAR`, the defaults):
 
 - SNR from the radar equation, SNR_dB = SNR_ref + 10 log10(sigma / sigma_ref)
   - 40 log10(r / 1 m) (the reference: a tennis ball, 0.001 m^2, is seen to about
@@ -16,10 +17,23 @@ Per object (a sphere of radius r_o and radar cross-section sigma) at range r:
   elevation errors of std range_std_m, angle_std_rad, and a radial velocity
   u . (v_obj - v_radar) with std velocity_std_mps.
 
+The ``letter`` profile (:data:`LETTER_RADAR`) is the letter's measured radar instead
+(Tables II and III, light condition; calibrated by ``python -m
+benchmarks.radar_profile``): a ball is detected in a frame only with the
+probability ``detection_probability`` of its size class and range bin (about 2-10 %
+of the frames, which makes 42-98 % of the throws seen in a bin), then with 2 to 4
+points, and all of a frame's points of it share one error, drawn per radar axis
+(x across, y along the boresight, z up) with the std ``cluster_error_std_m`` of its
+range bin (across 0.23-0.48 m, along 0.08-0.24 m, up 0.32-0.55 m: the angles err,
+the range much less; :mod:`doa_daemon.evaluation.letter`); the points scatter about
+it by the range and angle noise.
+Frames are lost with ``frame_loss_probability``.
+
 Clutter: fixed static scatterers (walls and floor) observed with the radar's own
 motion, v_r = -u . v_radar, and rare ghost points (multipath) with random
 velocities. Coordinates follow ``pipeline.frames`` (radar frame: x right, y
-boresight, z up; v_r positive away).
+boresight, z up; v_r positive away). Everything is drawn from one seeded generator:
+the same seed gives the same frames.
 """
 
 from __future__ import annotations
@@ -36,7 +50,8 @@ from doa_daemon.pipeline.frames import (
     radar_pose_ned,
 )
 
-__all__ = ["RadarModel", "RadarModelParams", "SimObject"]
+__all__ = ["CLEAN_RADAR", "LETTER_RADAR", "RADAR_PROFILES", "RadarModel", "RadarModelParams",
+           "SimObject"]
 
 #: Reference target of the SNR model: a tennis ball.
 _RCS_REF_M2 = 0.001
@@ -60,6 +75,35 @@ class RadarModelParams:
     clutter_detect_prob: float = 0.6
     ghost_points_per_frame: float = 0.1
     noise_floor_db: float = 8.0
+    frame_loss_probability: float = 0.0   # a frame that never reaches the UART
+    # the letter's measured radar (module docstring; None: the radar equation above)
+    range_bins_m: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0)   # upper edges of the bins
+    #: per ball size class (radius <= 0.05, <= 0.1, <= 0.15 m), per range bin: the
+    #: probability a frame detects the ball
+    detection_probability: tuple[tuple[float, ...], ...] | None = None
+    #: per range bin: the std of a frame's shared error of a ball's points along the
+    #: radar frame's x (across), y (boresight) and z (up) [m]
+    cluster_error_std_m: tuple[tuple[float, float, float], ...] | None = None
+    points_when_detected: tuple[int, int] = (2, 4)
+
+
+#: the radar model of the project's first simulations: every frame sees a ball in range
+CLEAN_RADAR = RadarModelParams()
+#: the letter's measured radar (module docstring): calibrated by ``python -m
+#: benchmarks.radar_profile`` so that ``evaluate`` on a simulated copy of the letter's
+#: stationary experiment gives its Tables II and III (light) within 30 % and 10 points
+LETTER_RADAR = RadarModelParams(
+    range_std_m=0.23 / math.sqrt(12.0), angle_std_rad=0.02,
+    clutter_scatterers=60, ghost_points_per_frame=0.2, frame_loss_probability=0.01,
+    detection_probability=((0.036, 0.048, 0.056, 0.080),
+                           (0.043, 0.075, 0.115, 0.080),
+                           (0.037, 0.052, 0.097, 0.080)),
+    cluster_error_std_m=((0.56, 0.24, 0.38), (0.21, 0.20, 0.53), (0.23, 0.19, 0.65),
+                         (0.42, 0.07, 0.69)))
+#: the profiles by the names ``doa-daemon sim --radar`` takes
+RADAR_PROFILES: dict[str, RadarModelParams] = {"letter": LETTER_RADAR, "clean": CLEAN_RADAR}
+#: the upper radius of the letter's ball size classes (<= 0.1, <= 0.2, <= 0.3 m across)
+_SIZE_CLASS_RADII_M = (0.05, 0.10, 0.15)
 
 
 @dataclass
@@ -117,86 +161,130 @@ class RadarModel:
         p, rng = self.params, self.rng
         self._pose(ego_pos_ned_m, q_ned_from_body)
         v_radar = np.asarray(ego_vel_ned_mps, float)
-        rows: list[tuple[float, float, float, float, float]] = []
+        parts = []
         self.last_object_points = []
         for obj in objects:
-            obj_rows = self._object_points(obj, v_radar)
-            self.last_object_points.append(len(obj_rows))
-            rows += obj_rows
-        rows += self._clutter_points(v_radar)
-        for _ in range(rng.poisson(p.ghost_points_per_frame)):
-            r = rng.uniform(1.0, p.max_range_m)
-            az = rng.uniform(-p.fov_azimuth_rad, p.fov_azimuth_rad)
-            el = rng.uniform(-p.fov_elevation_rad, p.fov_elevation_rad)
-            rows.append((r, az, el, rng.uniform(-8.0, 8.0), p.cfar_threshold_db + 1.0))
-        points = np.zeros((len(rows), 4), dtype=np.float32)
-        snr = np.zeros(len(rows), dtype=np.float32)
-        for i, (r, az, el, vr, s) in enumerate(rows):
-            points[i] = (r * math.cos(el) * math.sin(az), r * math.cos(el) * math.cos(az),
-                         r * math.sin(el), vr)
-            snr[i] = s
+            rows = self._object_points(obj, v_radar)
+            self.last_object_points.append(len(rows))
+            parts.append(rows)
+        parts.append(self._clutter_points(v_radar))
+        n_ghosts = rng.poisson(p.ghost_points_per_frame)
+        if n_ghosts:
+            g = np.empty((n_ghosts, 5))
+            g[:, 0] = rng.uniform(1.0, p.max_range_m, n_ghosts)
+            g[:, 1] = rng.uniform(-p.fov_azimuth_rad, p.fov_azimuth_rad, n_ghosts)
+            g[:, 2] = rng.uniform(-p.fov_elevation_rad, p.fov_elevation_rad, n_ghosts)
+            g[:, 3] = rng.uniform(-8.0, 8.0, n_ghosts)
+            g[:, 4] = p.cfar_threshold_db + 1.0
+            parts.append(g)
+        rows = np.concatenate(parts) if parts else np.zeros((0, 5))
+        r, az, el = rows[:, 0], rows[:, 1], rows[:, 2]
+        points = np.empty((len(rows), 4), dtype=np.float32)
+        points[:, 0] = r * np.cos(el) * np.sin(az)
+        points[:, 1] = r * np.cos(el) * np.cos(az)
+        points[:, 2] = r * np.sin(el)
+        points[:, 3] = rows[:, 3]
+        snr = rows[:, 4].astype(np.float32)
         noise = np.full(len(rows), p.noise_floor_db, dtype=np.float32)
         return points, snr, noise
+
+    def frame_lost(self) -> bool:
+        """Whether the frame just observed is lost (``frame_loss_probability``)."""
+        p = self.params.frame_loss_probability
+        return p > 0.0 and bool(self.rng.random() < p)
 
     def _spherical(self, ned_points: np.ndarray) -> np.ndarray:
         radar = np.zeros_like(ned_points)
         inverse_transform_points(self._rot, self._origin, ned_points, len(ned_points), radar)
         return radar
 
-    def _visible(self, r: float, az: float, el: float) -> bool:
+    def _visible(self, r, az, el):
         p = self.params
-        return (0.0 < r <= p.max_range_m and abs(az) <= p.fov_azimuth_rad
-                and abs(el) <= p.fov_elevation_rad)
+        return ((0.0 < r) & (r <= p.max_range_m) & (np.abs(az) <= p.fov_azimuth_rad)
+                & (np.abs(el) <= p.fov_elevation_rad))
 
-    def _object_points(self, obj: SimObject, v_radar: np.ndarray) -> list[tuple]:
+    def _range_bin(self, r: float) -> int:
+        for k, edge in enumerate(self.params.range_bins_m):
+            if r < edge:
+                return k
+        return len(self.params.range_bins_m) - 1
+
+    def _object_points(self, obj: SimObject, v_radar: np.ndarray) -> np.ndarray:
+        """The object's points as rows (r, az, el, v_r, snr_db); none when not seen."""
         p, rng = self.params, self.rng
         centre = self._spherical(np.asarray(obj.pos_ned_m, float).reshape(1, 3))[0]
         rc = float(np.linalg.norm(centre))
         if rc <= obj.radius_m:
-            return []
+            return _NO_ROWS
         r_surface = rc - obj.radius_m
         az = math.atan2(centre[0], centre[1])
         el = math.asin(centre[2] / rc)
         if not self._visible(r_surface, az, el):
-            return []
+            return _NO_ROWS
         snr_db = (p.snr_ref_db + 10.0 * math.log10(obj.rcs_m2 / _RCS_REF_M2)
                   - 40.0 * math.log10(max(r_surface, 0.1)))
-        margin = snr_db - p.cfar_threshold_db
-        if margin <= 0.0:
-            return []
-        n = min(1 + rng.poisson(p.points_per_db * margin), p.max_points_per_object)
+        shared = np.zeros(3)
+        if p.detection_probability is None:
+            margin = snr_db - p.cfar_threshold_db
+            if margin <= 0.0:
+                return _NO_ROWS
+            n = min(1 + rng.poisson(p.points_per_db * margin), p.max_points_per_object)
+        else:
+            k = self._range_bin(r_surface)
+            size = min(int(np.searchsorted(_SIZE_CLASS_RADII_M, obj.radius_m - 1e-9)),
+                       len(p.detection_probability) - 1)
+            if not rng.random() < p.detection_probability[size][k]:
+                return _NO_ROWS
+            n = int(rng.integers(p.points_when_detected[0], p.points_when_detected[1] + 1))
+            if p.cluster_error_std_m is not None:
+                shared = rng.normal(0.0, 1.0, 3) * np.asarray(p.cluster_error_std_m[k])
+            snr_db = max(snr_db, p.cfar_threshold_db + 1.0)
         u_ned = (np.asarray(obj.pos_ned_m, float) - self._origin) / rc
         vr_true = float(u_ned @ (np.asarray(obj.vel_ned_mps, float) - v_radar))
         half_angle = math.asin(min(1.0, obj.radius_m / rc))
-        rows = []
-        for _ in range(n):
-            # A point of the visible cap (within the ball's angular radius), on its surface.
-            d_az, d_el = rng.uniform(-half_angle, half_angle, 2) * 0.7
-            r = r_surface + rng.uniform(0.0, 0.3) * obj.radius_m
-            rows.append((r + rng.normal(0.0, p.range_std_m),
-                         az + d_az + rng.normal(0.0, p.angle_std_rad),
-                         el + d_el + rng.normal(0.0, p.angle_std_rad),
-                         vr_true + rng.normal(0.0, p.velocity_std_mps),
-                         snr_db + rng.normal(0.0, 1.0)))
+        # points of the visible cap (within the ball's angular radius), on its surface
+        d = rng.uniform(-half_angle, half_angle, (n, 2)) * 0.7
+        r = r_surface + rng.uniform(0.0, 0.3, n) * obj.radius_m
+        rows = np.empty((n, 5))
+        rows[:, 0] = r + rng.normal(0.0, p.range_std_m, n)
+        rows[:, 1] = az + d[:, 0] + rng.normal(0.0, p.angle_std_rad, n)
+        rows[:, 2] = el + d[:, 1] + rng.normal(0.0, p.angle_std_rad, n)
+        rows[:, 3] = vr_true + rng.normal(0.0, p.velocity_std_mps, n)
+        rows[:, 4] = snr_db + rng.normal(0.0, 1.0, n)
+        if shared.any():
+            rows[:, :3] = _shifted(rows[:, :3], shared)
         return rows
 
-    def _clutter_points(self, v_radar: np.ndarray) -> list[tuple]:
+    def _clutter_points(self, v_radar: np.ndarray) -> np.ndarray:
         p, rng = self.params, self.rng
-        if not len(self.clutter_ned_m):
-            return []
+        n = len(self.clutter_ned_m)
+        if not n:
+            return _NO_ROWS
         radar = self._spherical(self.clutter_ned_m)
-        rows = []
-        for i in range(len(radar)):
-            if rng.random() > p.clutter_detect_prob:
-                continue
-            x, y, z = radar[i]
-            r = math.sqrt(x * x + y * y + z * z)
-            az, el = math.atan2(x, y), math.asin(z / r)
-            if not self._visible(r, az, el):
-                continue
-            u_ned = (self.clutter_ned_m[i] - self._origin) / r
-            rows.append((r + rng.normal(0.0, p.range_std_m), az + rng.normal(0.0, p.angle_std_rad),
-                         el + rng.normal(0.0, p.angle_std_rad),
-                         float(-u_ned @ v_radar) + rng.normal(0.0, p.velocity_std_mps),
-                         p.cfar_threshold_db + rng.uniform(1.0, 15.0)))
+        seen = rng.random(n) <= p.clutter_detect_prob
+        r = np.linalg.norm(radar, axis=1)
+        az = np.arctan2(radar[:, 0], radar[:, 1])
+        el = np.arcsin(radar[:, 2] / np.maximum(r, 1e-12))
+        keep = seen & self._visible(r, az, el)
+        m = int(keep.sum())
+        u_ned = (self.clutter_ned_m[keep] - self._origin) / r[keep, None]
+        rows = np.empty((m, 5))
+        rows[:, 0] = r[keep] + rng.normal(0.0, p.range_std_m, m)
+        rows[:, 1] = az[keep] + rng.normal(0.0, p.angle_std_rad, m)
+        rows[:, 2] = el[keep] + rng.normal(0.0, p.angle_std_rad, m)
+        rows[:, 3] = -(u_ned @ v_radar) + rng.normal(0.0, p.velocity_std_mps, m)
+        rows[:, 4] = p.cfar_threshold_db + rng.uniform(1.0, 15.0, m)
         return rows
+
+
+_NO_ROWS = np.zeros((0, 5))
+
+
+def _shifted(spherical: np.ndarray, shift_radar_m: np.ndarray) -> np.ndarray:
+    """(r, az, el) rows moved by ``shift_radar_m`` in the radar frame (x, y, z)."""
+    r, az, el = spherical[:, 0], spherical[:, 1], spherical[:, 2]
+    xyz = np.stack([r * np.cos(el) * np.sin(az), r * np.cos(el) * np.cos(az),
+                    r * np.sin(el)], axis=1) + shift_radar_m
+    rr = np.linalg.norm(xyz, axis=1)
+    return np.stack([rr, np.arctan2(xyz[:, 0], xyz[:, 1]),
+                     np.arcsin(xyz[:, 2] / np.maximum(rr, 1e-12))], axis=1)
