@@ -25,6 +25,7 @@ from doa_daemon.evaluation.metrics import (
     size_label,
 )
 from doa_daemon.evaluation.truth import TruthRow, TruthWriter, read_truth, write_truth
+from doa_daemon.sim.ego_path import PERFECT_EGO_PATH
 from doa_daemon.sim.radar import RadarModelParams
 
 
@@ -120,7 +121,10 @@ DEAD_TIME_S = 0.06
 
 
 def _campaign(tmp_path, name: str, errors: InjectedErrors) -> tuple:
-    spec = CampaignSpec(throws=THROWS, seed=11, radar=RADAR, errors=errors)
+    # the truth as the ego state, at once: the errors evaluate reports are the injected
+    # ones (PX4's own streams add their noise and delay, tested in test_sim_engine.py)
+    spec = CampaignSpec(throws=THROWS, seed=11, radar=RADAR, errors=errors,
+                        ego=PERFECT_EGO_PATH)
     result = simulate_campaign(tmp_path / f"{name}.rec", tmp_path / f"{name}.csv", spec, CFG)
     flight = replay_flight(result.recording)
     return result, flight, read_truth(result.truth)
@@ -131,9 +135,11 @@ def campaigns(tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("campaigns")
     return {"base": _campaign(d, "base", InjectedErrors()),
             "offset": _campaign(d, "offset", InjectedErrors(radar_offset_m=OFFSET)),
-            "noise": _campaign(d, "noise", InjectedErrors(
-                radar_noise_m=NOISE_M, processing_delay_s=DELAY_S,
-                vehicle_dead_time_s=DEAD_TIME_S))}
+            # the noise alone: a delay or another dead time changes how the vehicle
+            # dodges, and with it which bins the errors are sampled in
+            "noise": _campaign(d, "noise", InjectedErrors(radar_noise_m=NOISE_M)),
+            "timing": _campaign(d, "timing", InjectedErrors(
+                processing_delay_s=DELAY_S, vehicle_dead_time_s=DEAD_TIME_S))}
 
 
 def test_the_campaign_is_scored_like_the_letter(campaigns) -> None:
@@ -154,6 +160,7 @@ def test_evaluate_reports_the_injected_errors_within_5_percent(campaigns) -> Non
     base = evaluate_flight(*campaigns["base"][1:])
     offset = evaluate_flight(*campaigns["offset"][1:])
     noise = evaluate_flight(*campaigns["noise"][1:])
+    timing = evaluate_flight(*campaigns["timing"][1:])
     bias = np.array(offset.table2[-1]["mean"]) - np.array(base.table2[-1]["mean"])
     for axis in range(3):
         assert bias[axis] == pytest.approx(OFFSET[axis], rel=0.05), (axis, bias)
@@ -161,15 +168,15 @@ def test_evaluate_reports_the_injected_errors_within_5_percent(campaigns) -> Non
     var_n = np.array(noise.table2[-1]["std"]) ** 2
     sigma = math.sqrt(float((var_n - var_b).mean()))      # pooled over the three axes
     assert sigma == pytest.approx(NOISE_M, rel=0.05)
-    assert noise.table6["t_cm_s"]["mean"] == pytest.approx(DELAY_S, rel=0.05)
-    assert noise.table6["t_r_s"]["mean"] == pytest.approx(DEAD_TIME_S, rel=0.05)
+    assert timing.table6["t_cm_s"]["mean"] == pytest.approx(DELAY_S, rel=0.05)
+    assert timing.table6["t_r_s"]["mean"] == pytest.approx(DEAD_TIME_S, rel=0.05)
     # and the letter's rigid-offset compensation takes the offset back out
     fixed = evaluate_flight(*campaigns["offset"][1:], EvalOptions(offset_radar_m=OFFSET))
     np.testing.assert_allclose(fixed.table2[-1]["mean"], base.table2[-1]["mean"], atol=0.02)
 
 
 def test_without_truth_it_reports_what_needs_none(campaigns) -> None:
-    _, flight, _ = campaigns["noise"]
+    _, flight, _ = campaigns["timing"]
     ev = evaluate_flight(flight, None)
     assert ev.truth_source is None and ev.table2 == [] and ev.sizes == ["tracks"]
     assert ev.avoidance_rate["tracks"] > 0 and ev.throws["tracks"] >= 1

@@ -18,6 +18,7 @@ from doa_daemon.identify import (
 )
 from doa_daemon.recording import Recorder
 from doa_daemon.sim.campaign import SCENARIOS, run_throw
+from doa_daemon.sim.ego_path import PX4_EGO_PATH
 from doa_daemon.sim.vehicle import PX4_SITL, Vehicle
 
 TRUE = {"dead_time_s": PX4_SITL.dead_time_s,
@@ -39,13 +40,22 @@ def px4_recording(tmp_path_factory):
 
 def test_a_simulated_recording_gives_back_the_px4_model_within_15_percent(px4_recording,
                                                                           capsys) -> None:
+    """The recording holds what the daemon got: PX4's ego samples, sampled, stamped,
+    noisy and late (the one world's PX4 ego path); identify fits from their stamps."""
     windows = manoeuvre_windows(px4_recording)
     assert len(windows) == 1
     fit = fit_response(windows)
+    # PX4's velocity arrives 88 times a second: a delay is told to within one sample
+    # period, the rest to within 15 %
+    sample_period_s = 1.0 / PX4_EGO_PATH.position_rate_hz
     for name, true in TRUE.items():
-        assert getattr(fit, name) == pytest.approx(true, rel=0.15), name
+        if name == "dead_time_s":
+            assert abs(fit.dead_time_s - true) <= sample_period_s, name
+        else:
+            assert getattr(fit, name) == pytest.approx(true, rel=0.15), name
     truth_keys = avoidance_keys(PX4_SITL)
-    for name in ("actuation_delay_s", "actuation_lag_s", "lateral_accel_mps2"):
+    assert abs(fit.keys.actuation_delay_s - truth_keys.actuation_delay_s) <= sample_period_s
+    for name in ("actuation_lag_s", "lateral_accel_mps2"):
         assert getattr(fit.keys, name) == pytest.approx(getattr(truth_keys, name),
                                                         rel=0.15), name
     # and the CLI prints the keys to set

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import io
+import math
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -43,7 +45,17 @@ def test_record_then_replay_gives_the_same_commands(tmp_path) -> None:
     assert second.decisions == first.decisions
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a b of two (w, x, y, z) quaternions."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
 def test_a_tampered_recording_is_caught(tmp_path) -> None:
+    """An attitude 10 deg off (a translation of the whole scene changes nothing: the
+    obstacles are measured from the vehicle) makes other commands: the replay says so."""
     replay(Config(), SAMPLE_PATH, record_dir=str(tmp_path), out=io.StringIO(), quiet=True)
     (rec,) = tmp_path.glob("*.rec")
     records = list(read_recording(rec))
@@ -51,9 +63,11 @@ def test_a_tampered_recording_is_caught(tmp_path) -> None:
     tampered = tmp_path / "tampered.rec"
     with open(tampered, "wb") as f:
         f.write(msgpack.packb(header, use_bin_type=True))
+        half = math.radians(10.0) / 2.0             # the vehicle "was" yawed 10 deg more
+        yaw = np.array([math.cos(half), 0.0, 0.0, math.sin(half)])
         for r in records:
             if r[0] == "ego":
-                r[2][1] += 0.5  # the vehicle "was" half a metre further east
+                r[4] = [float(v) for v in _quat_mul(yaw, np.asarray(r[4]))]
             f.write(msgpack.packb(r, use_bin_type=True))
     result = replay(Config(), tampered, out=io.StringIO())
     assert result.mismatches > 0

@@ -1,4 +1,4 @@
-"""The closed-loop PX4 stand-in and the live radar (sim/sitl.py)."""
+"""The PX4 stand-in's cascade (sim/px4.py) and the real-time driver (sim/sitl.py)."""
 
 from __future__ import annotations
 
@@ -14,17 +14,16 @@ from conftest import hover_truth
 from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec, mavlink
 from doa_daemon.radar_tlv import StreamParser
+from doa_daemon.sim.ego_path import EgoPathParams
 from doa_daemon.sim.hil import free_udp_port
-from doa_daemon.sim.sitl import (
+from doa_daemon.sim.px4 import (
     MODE_HOLD,
     MODE_OFFBOARD,
     MODE_POSCTL,
-    LiveRadar,
     PositionControlParams,
     PositionController,
-    SimPx4,
-    closest_approach,
 )
+from doa_daemon.sim.sitl import LiveRadar, SimPx4, closest_approach
 from doa_daemon.sim.throw import throw_at
 from doa_daemon.sim.vehicle import DOUBLE_INTEGRATOR, GRAVITY_MPS2, PX4_SITL, Vehicle
 
@@ -134,9 +133,13 @@ def _hold(pos=(0.0, 0.0, -1.5)):
     return lambda: messages.position_setpoint(0, 1, 1, pos, 0.0)
 
 
+#: PX4's ego streams without their noise: the values reported are the truth's
+EXACT_EGO = EgoPathParams(position_noise_m=0.0, velocity_noise_mps=0.0, attitude_noise_rad=0.0)
+
+
 def test_it_reports_like_px4_and_honours_the_requested_rates(link) -> None:
     d, start = link
-    px4 = start()
+    px4 = start(ego=EXACT_EGO)
     d.pump(1.2)
     hb = d.of("HEARTBEAT")
     assert hb and hb[-1].custom_mode == MODE_OFFBOARD

@@ -64,6 +64,7 @@ class Core:
                                       cfg.px4.ego_max_extrapolation_s)
         self.frame_ego = EgoState()      # the pose the last frame was placed with
         self._measurement_latency_ns = int(round(cfg.radar.measurement_latency_s * 1e9))
+        self._response_sample_ns = 0     # the last velocity sample the monitor took
         self.nominal = NominalController(cfg.px4)
         self.response = ResponseMonitor.from_config(cfg)
         self.stats = LatencyStats()
@@ -111,7 +112,9 @@ class Core:
         complete state, so recording a position before the first attitude made
         replay process steps the service had skipped (``steps_without_ego``)."""
         ego = self.ego
-        self.response.ego(t_ns * 1e-9, ego.vel_ned_mps)
+        if ego.pos_valid_ns > self._response_sample_ns:   # a new velocity sample
+            self._response_sample_ns = ego.pos_valid_ns
+            self.response.ego(ego.pos_valid_ns * 1e-9, ego.vel_ned_mps)
         self.ego_history.push(ego)
         if self.recorder is not None and ego.known:
             self.recorder.ego(t_ns, ego.pos_ned_m, ego.vel_ned_mps, ego.q_ned_from_body,
@@ -169,6 +172,22 @@ class Core:
             n += 1
         return n
 
+    def coast_if_due(self, now_ns: int, frame_period_ns: int, radar_silent: bool) -> bool:
+        """Coast when a frame is overdue; True when it did.
+
+        A silent radar (no frame for ``daemon.radar_silence_s``) coasts every frame
+        period. Mid-manoeuvre a frame overdue by half a period is not waited for: the
+        tracker coasts and the avoidance decides on its prediction, so the command in
+        force always comes from a decision at most 1.5 frame periods old, and the
+        manoeuvre ends as the tracks expire rather than radar_silence_s after the last
+        frame."""
+        since = now_ns - self.last_step_ns
+        if (radar_silent and since >= frame_period_ns) or (
+                self.evasive_active and self.ego.known and since >= frame_period_ns * 3 // 2):
+            self.coast(now_ns)
+            return True
+        return False
+
     def coast(self, t_ns: int) -> None:
         """A frame period passed without a frame (radar silent): tracks coast."""
         if self.recorder is not None:
@@ -208,7 +227,9 @@ class Core:
         self._last_chain_ns = t_meas_ns
         if cmd.triggered:
             self.triggers += 1
-        self.response.command(t_s, cmd.accel_ned_mps2, cmd.active, a_nom)
+        # the command acts from when it is sent (the frame's arrival), not from when
+        # the frame measured
+        self.response.command(t_ns * 1e-9, cmd.accel_ned_mps2, cmd.active, a_nom)
         was_active = self.evasive_active
         self.evasive_active = bool(cmd.active)
         sent = False

@@ -48,14 +48,14 @@ from doa_daemon.logs import AvoidanceLog, configure_logging
 from doa_daemon.px4 import messages
 from doa_daemon.px4.guard import SetpointGuard
 from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
-from doa_daemon.px4.nominal import yaw_from_quaternion
-from doa_daemon.px4.offboard import EVASIVE, NOTHING, REANCHOR, TRACK, OffboardPolicy
+from doa_daemon.px4.offboard import REANCHOR, OffboardPolicy
 from doa_daemon.px4.signing import SigningClock, load_signing_key
 from doa_daemon.px4.vehicle import VehicleMonitor
 from doa_daemon.radar_tlv import point_tlv_warning
 from doa_daemon.recording import Recorder
 from doa_daemon.sdnotify import Notifier
 from doa_daemon.serial_port import LoopSerial
+from doa_daemon.stream import SetpointStream
 from doa_daemon.telemetry import QUANTITIES
 
 __all__ = ["Daemon", "GcWatch", "RadarPort", "configure_logging", "run_service"]
@@ -192,6 +192,31 @@ class GcWatch:
             gc.callbacks.remove(self._callback)
 
 
+
+class _EndpointOutput:
+    """The setpoint stream's output (doa_daemon.stream.SetpointOutput): MAVLink through
+    the daemon's endpoint, stamped in ms since the daemon started; not ready without
+    an endpoint."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        self._daemon = daemon
+
+    @property
+    def ready(self) -> bool:
+        return self._daemon.endpoint is not None
+
+    def acceleration(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
+        d, px4 = self._daemon, self._daemon.cfg.px4
+        return d.endpoint.send(messages.acceleration_setpoint(
+            d._boot_ms(stamp_ns), px4.target_system, px4.target_component, accel_ned_mps2))
+
+    def position(self, pos_ned_m: np.ndarray, yaw_rad: float, stamp_ns: int) -> bool:
+        d, px4 = self._daemon, self._daemon.cfg.px4
+        return d.endpoint.send(messages.position_setpoint(
+            d._boot_ms(stamp_ns), px4.target_system, px4.target_component, pos_ned_m,
+            yaw_rad))
+
+
 class Daemon:
     """Wires the radar port, the core, the PX4 link and the 200 Hz publisher."""
 
@@ -213,6 +238,8 @@ class Daemon:
         self._bytes_after_frame_ns = 0  # when the first byte after the last frame came
         self.vehicle = VehicleMonitor(cfg.px4, self.core.ego)
         self.policy = OffboardPolicy(cfg.px4)
+        self.stream = SetpointStream(cfg.px4, self.core, self.vehicle, self.policy,
+                                     _EndpointOutput(self))
         self.setpoint_guard = SetpointGuard(cfg.avoidance.a_max_mps2, cfg.px4.position_limit_m,
                                             self._on_guard_violation)
         self.codec = self._make_codec(cfg)
@@ -236,13 +263,22 @@ class Daemon:
         self._ego_fresh = False
         self._mavlink_retry: asyncio.TimerHandle | None = None
         self._busy_task: asyncio.Task | None = None
-        self.setpoints_sent = 0
-        self.evasive_suppressed = 0
         self._response_warned = False
-        self.evasive_stale = 0
         self.guard = _Guard(self.log)
         self.gc_watch = GcWatch()
         self.stop_reason = ""
+
+    @property
+    def setpoints_sent(self) -> int:
+        return self.stream.setpoints_sent
+
+    @property
+    def evasive_suppressed(self) -> int:
+        return self.stream.evasive_suppressed
+
+    @property
+    def evasive_stale(self) -> int:
+        return self.stream.evasive_stale
 
     # -- safety wiring (issue 10) -------------------------------------------------------
     def _open_recorder(self, record_dir: str) -> Recorder | None:
@@ -303,72 +339,31 @@ class Daemon:
         self.log.info("offboard_requests_rearmed", enabled=enabled,
                       allow_mode_switch=self.cfg.px4.allow_mode_switch)
 
-    def _send_track_hold(self, now_ns: int) -> None:
-        """A position hold at the vehicle's current position and heading."""
-        if self.endpoint is None or not self.core.ego.known:
-            return
-        px4, ego = self.cfg.px4, self.core.ego
-        self.setpoints_sent += self.endpoint.send(messages.position_setpoint(
-            self._boot_ms(now_ns), px4.target_system, px4.target_component,
-            ego.pos_ned_m, yaw_from_quaternion(ego.q_ned_from_body)))
-
     def _send_stream(self, now_ns: int, deadline_ns: int) -> None:
-        """This tick's setpoint, as the offboard policy decides."""
+        """This tick's setpoint, as the offboard policy decides (doa_daemon.stream)."""
         core = self.core
-        choice = self.policy.select(now_ns, ego_known=core.ego.known,
-                                    ego_fresh=self.vehicle.ego_fresh(now_ns),
-                                    evasive_active=core.evasive_active,
-                                    evasive_stamp_ns=core.evasive_stamp_ns)
-        if choice == NOTHING:
-            return
-        if choice == TRACK:
-            self._send_track_hold(deadline_ns)
-            return
-        if choice == EVASIVE:
-            self._send_acceleration(core.evasive_accel, core.evasive_stamp_ns)
-            return
-        if choice == REANCHOR:
-            self.evasive_stale += 1
-            core.anchor(now_ns)
+        stamp_ns = core.evasive_stamp_ns
+        if self.stream.tick(now_ns, deadline_ns) == REANCHOR:
             self.log.warning("evasive_command_stale",
-                             age_s=round((now_ns - core.evasive_stamp_ns) / 1e9, 3),
+                             age_s=round((now_ns - stamp_ns) / 1e9, 3),
                              ego_fresh=self.vehicle.ego_fresh(now_ns),
                              action="position hold where the vehicle is")
-        self._send_nominal(deadline_ns)
 
     def _send_final_hold(self) -> None:
         """The last setpoint of an orderly exit: a hold where the vehicle is."""
-        if self.endpoint is None:
-            return
-        now = time.monotonic_ns()
-        self.core.evasive_active = False
-        if self.core.ego.known:
-            self._send_track_hold(now)
-        else:
-            self._send_nominal(now)
+        if self.endpoint is not None:
+            self.stream.final_hold(time.monotonic_ns())
 
     # -- the command sink (called from the frame path) ------------------------------
     def _output_allowed(self, now_ns: int) -> bool:
-        return (self.endpoint is not None and self.vehicle.status.link_up
-                and self.policy.evasive_allowed(ego_fresh=self.vehicle.ego_fresh(now_ns)))
+        return self.stream.evasive_allowed(now_ns)
 
     def _boot_ms(self, t_ns: int) -> int:
         return (t_ns - self.boot_ns) // 1_000_000
 
     def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
         """Acceleration-only setpoint, stamped with its frame's arrival (ms since boot)."""
-        if not self._output_allowed(time.monotonic_ns()):
-            self.evasive_suppressed += 1
-            return False
-        return self._send_acceleration(accel_ned_mps2, stamp_ns)
-
-    def _send_acceleration(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
-        px4 = self.cfg.px4
-        sent = self.endpoint.send(messages.acceleration_setpoint(
-            self._boot_ms(stamp_ns), px4.target_system, px4.target_component,
-            accel_ned_mps2))
-        self.setpoints_sent += sent
-        return sent
+        return self.stream.evasive(accel_ned_mps2, stamp_ns, time.monotonic_ns())
 
     def manoeuvre_ended(self) -> None:
         response = self.core.response
@@ -389,19 +384,6 @@ class Daemon:
             output = ("suppressed: no PX4 link" if not self.vehicle.status.link_up
                       else "suppressed: ego state stale")
         self.avoidance_log.step(core.chain.tracks, cmd, core.ego, t_ns, output)
-
-    def _send_nominal(self, now_ns: int) -> None:
-        if self.endpoint is None:
-            return
-        core, px4 = self.core, self.cfg.px4
-        if not core.nominal.anchored:
-            if not self.vehicle.ego_fresh(now_ns):
-                return  # nowhere to hold yet
-            core.anchor(now_ns)
-        core.nominal.setpoint_at(now_ns * 1e-9)
-        self.setpoints_sent += self.endpoint.send(messages.position_setpoint(
-            self._boot_ms(now_ns), px4.target_system, px4.target_component,
-            core.nominal.pos_sp_ned_m, core.nominal.yaw_sp_rad))
 
     # -- inputs -------------------------------------------------------------------------
     def _on_radar_bytes(self, data: bytes, t_ns: int) -> None:
@@ -540,16 +522,7 @@ class Daemon:
         elif self._radar_silent:
             self._radar_silent, self._silence_hint = False, ""
             self.log.info("radar_frames_resumed", frames=core.frames)
-        if self._radar_silent and now - core.last_step_ns >= self.frame_period_ns:
-            core.coast(now)
-        elif (core.evasive_active and core.ego.known
-              and now - core.last_step_ns >= self.frame_period_ns * 3 // 2):
-            # Mid-manoeuvre, a frame overdue by half a period is not waited for
-            # (radar_silence_s): the tracker coasts and the avoidance decides on its
-            # prediction, so the command in force always comes from a decision at
-            # most 1.5 frame periods old, and the manoeuvre ends as the tracks
-            # expire rather than radar_silence_s after the last frame.
-            core.coast(now)
+        core.coast_if_due(now, self.frame_period_ns, self._radar_silent)
 
     def _radar_silence_hint(self, bytes_since_frame: int) -> str:
         r = self.cfg.radar

@@ -125,7 +125,10 @@ def manoeuvre_windows(path: str | Path, *, tail_s: float = 0.05,
         if kind == "decision":
             commands.append((record[1] * 1e-9, record[3], bool(record[4])))
         elif kind == "ego":
-            ego.append((record[1] * 1e-9, record[3]))
+            # the sample's own validity time where recorded: a velocity measured 10 ms
+            # before it arrived tells the response 10 ms earlier, not the link's delay
+            t_ns = record[5][0] if len(record) > 5 else record[1]
+            ego.append((t_ns * 1e-9, record[3]))
     if not ego:
         return []
     ego_t = np.array([t for t, _ in ego])

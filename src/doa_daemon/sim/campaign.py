@@ -1,17 +1,21 @@
 """Closed-loop throw campaigns with the real chain: what ``doa-daemon sim`` runs.
 
-One throw is flown end to end, in simulated time on a 1 ms grid:
+One throw is flown end to end by the one closed-loop engine
+(:class:`~doa_daemon.sim.engine.ClosedLoop`), in simulated time on a 1 ms grid:
 
-    ball(s) + vehicle truth -> radar point model (sim/radar.py) -> TLV bytes
-      -> core.Core (the daemon's frame path: parser, detection, SAFE-IMM, DR-ACBF)
-      -> setpoints as the service sends them (an evasive acceleration at once, the
-         nominal position setpoint or the evasive one again on the 200 Hz tick)
-      -> the PX4 stand-in (sim/autopilot.py) -> the vehicle model (sim/vehicle.py)
+    ball(s) + vehicle truth -> radar model (sim/radar.py) -> TLV bytes, after the
+      radar's processing and their wire time
+      -> core.Core (the daemon's frame path: parser, detection, ego check, SAFE-IMM,
+         DR-ACBF) and the service's setpoint stream (doa_daemon.stream)
+      -> the PX4 stand-in (sim/px4.py) -> the vehicle model (sim/vehicle.py)
+    vehicle truth -> PX4's ego streams (sim/ego_path.py) -> the daemon
 
 The radar sees the vehicle's true pose, attitude included (a hard manoeuvre tilts
-the radar and can lose the ball). A frame measured at t_k reaches the pipeline
-``frame_latency_s`` later (on-chip processing and the UART). The ego state is the
-vehicle's truth, sampled every ``ego_period_s``.
+the radar and can lose the ball); the daemon sees PX4's estimate as PX4 delivers it
+(``settings.loop.ego``: by default PX4 SITL's rates, noise, link delay and jitter).
+The radar is the letter's measured one by default (``settings.radar``,
+:data:`~doa_daemon.sim.radar.RADAR_PROFILES`); the ``clean`` profile is the first
+simulations' radar, which sees a ball in range in every frame.
 
 Vehicle models: ``ideal`` (a double integrator with a 60-100 ms dead time) and
 ``px4`` (fitted to PX4 SITL's response to the daemon's setpoints: ~90 ms to the
@@ -62,14 +66,20 @@ from pathlib import Path
 
 import numpy as np
 
-from doa_daemon.argtypes import factor_at_least_one, positive_int
+from doa_daemon.argtypes import factor_at_least_one, non_negative_float, positive_int
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
-from doa_daemon.radar_tlv import encode_frame
-from doa_daemon.sim.autopilot import Autopilot
-from doa_daemon.sim.radar import RadarModel, RadarModelParams, SimObject
-from doa_daemon.sim.scene import AWR2944_PLATFORM, MCUPLUS_SDK_VERSION
+from doa_daemon.pipeline.trigger import C_FIRE
+from doa_daemon.sim.ego_path import PERFECT_EGO_PATH, PX4_EGO_PATH, EgoPathParams
+from doa_daemon.sim.engine import ClosedLoop, LoopSettings
+from doa_daemon.sim.radar import (
+    LETTER_RADAR,
+    RADAR_PROFILES,
+    RadarModel,
+    RadarModelParams,
+    SimObject,
+)
 from doa_daemon.sim.throw import Throw, throw_at
 from doa_daemon.sim.vehicle import (
     DOUBLE_INTEGRATOR,
@@ -176,19 +186,34 @@ def slower(params: VehicleParams, factor: float) -> VehicleParams:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """The closed loop's own constants (module docstring)."""
+    """The campaign's own constants; the loop's (frame period, radar latency, PX4's ego
+    streams) are in ``loop`` (:class:`~doa_daemon.sim.engine.LoopSettings`)."""
 
     hover_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.5)
-    frame_period_s: float = 0.010
-    frame_latency_s: float = 0.010
-    ego_period_s: float = 0.010
-    tick_period_s: float = 0.005
-    step_s: float = 0.001
     release_s: float = 0.3           # the vehicle settles in its hold before the throw
     tail_s: float = 0.6              # flown past the last ball's nominal closest approach
     oracle_directions: int = 16
     truth_period_s: float = 0.005    # ground-truth samples of a recorded throw
-    radar: RadarModelParams = field(default_factory=RadarModelParams)
+    radar: RadarModelParams = field(default_factory=lambda: LETTER_RADAR)
+    loop: LoopSettings = field(default_factory=LoopSettings)
+
+    @property
+    def step_s(self) -> float:
+        return self.loop.step_s
+
+
+#: the ego paths by the names ``doa-daemon sim --ego`` takes
+EGO_PATHS: dict[str, EgoPathParams] = {"px4": PX4_EGO_PATH, "perfect": PERFECT_EGO_PATH}
+
+
+def sim_settings(radar: str = "letter", ego: str = "px4", ego_lag_s: float = 0.0
+                 ) -> SimSettings:
+    """The settings ``doa-daemon sim`` flies: a radar profile (RADAR_PROFILES), an ego
+    path (EGO_PATHS), lagging the truth by ``ego_lag_s`` for the whole throw."""
+    path = EGO_PATHS[ego]
+    if ego_lag_s > 0.0:
+        path = path.lagging(ego_lag_s)
+    return SimSettings(radar=RADAR_PROFILES[radar], loop=LoopSettings(ego=path))
 
 
 @dataclass
@@ -223,6 +248,12 @@ class ThrowOutcome:
     # the vehicle's largest horizontal distance from its nominal path (the hold point, or
     # where forward flight would have taken it), until tail_s after the pass [m]
     excursion_m: float = 0.0
+    # the letter's safety criterion beside contact: d_s below R_sum (r_ego + r_obstacle)
+    inside_r_sum: bool = False
+    # confirmed tracks that were never a ball's (static scatterers, ghosts)
+    other_tracks: int = 0
+    # a trigger on which no firing track was a ball's: a manoeuvre the ball did not cause
+    spurious_trigger: bool = False
 
 
 # ----------------------------------------------------------------------- throws
@@ -298,9 +329,7 @@ def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
         veh.command((a_cmd_mps2 * math.cos(ang), a_cmd_mps2 * math.sin(ang), 0.0))
         traj = np.empty((n, 3))
         traj[0] = veh.pos
-        for i in range(1, n):
-            veh.advance(step)
-            traj[i] = veh.pos
+        veh.advance(step * (n - 1), traj[1:])
         margin = min(float(np.min(np.linalg.norm(b - traj, axis=1))) - c
                      for b, c in zip(balls, collision_m, strict=True))
         best = max(best, margin)
@@ -310,33 +339,6 @@ def _oracle(throws: list[Throw], params: VehicleParams, settings: SimSettings,
 
 
 # ---------------------------------------------------------------------- the loop
-class _Sink:
-    """The service's command sink, wired to the PX4 stand-in."""
-
-    def __init__(self, autopilot: Autopilot, core_ref: list, evade: bool = True) -> None:
-        self.autopilot = autopilot
-        self.core_ref = core_ref
-        self.evade = evade
-        self.first_command_s = math.nan
-        self.escape_ned: np.ndarray | None = None   # the first manoeuvre's side
-        self.t_s = 0.0
-
-    def evasive(self, accel_ned_mps2: np.ndarray, stamp_ns: int) -> bool:
-        if not self.evade:
-            return False
-        self.autopilot.acceleration_setpoint(accel_ned_mps2)
-        if math.isnan(self.first_command_s):
-            self.first_command_s = self.t_s
-            e = self.core_ref[0].chain.avoider.command.escape_ned
-            self.escape_ned = np.array([e[0], e[1], 0.0])
-        return True
-
-    def manoeuvre_ended(self) -> None:
-        nominal = self.core_ref[0].nominal
-        nominal.setpoint_at(self.t_s)
-        self.autopilot.position_setpoint(nominal.pos_sp_ned_m, nominal.vel_sp_ned_mps)
-
-
 def run_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int,
               index: int, ball: Ball = BALLS["tennis"],
               settings: SimSettings | None = None,
@@ -381,100 +383,44 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     collision = [cfg.avoidance.r_ego_m + ball.radius_m] * len(throws)
     t_pass = max(th.closest_approach(pos0 + vel0 * th.t0_s)[0] for th in throws)
     t_end = t_pass + settings.tail_s
-
-    vehicle = Vehicle(params, pos0, vel0)
-    autopilot = Autopilot(vehicle)
-    core_ref: list = []
-    sink = _Sink(autopilot, core_ref, evade)
-    core = Core(cfg, sink=sink, recorder=recorder, live_clock=False)
-    core_ref.append(core)
     radar = RadarModel(cfg.mounting, settings.radar, seed=int(rng.integers(1 << 31)))
-    radar.place_clutter(pos0, vehicle.q_ned_from_body(), floor_down_m=0.0)
+    radar.place_clutter(pos0, _LEVEL, floor_down_m=0.0)
 
-    step = settings.step_s
-    n_steps = int(round(t_end / step)) + 1
-    frame_every = int(round(settings.frame_period_s / step))
-    tick_every = int(round(settings.tick_period_s / step))
-    ego_every = int(round(settings.ego_period_s / step))
-    latency_steps = int(round(settings.frame_latency_s / step))
-    truth_every = int(round(settings.truth_period_s / step))
-    frame_phase = int(rng.integers(frame_every))
-    t0_ns = 1_000_000_000               # virtual clock (0 means "never" for ego ages)
-    traj = np.empty((n_steps, 3))
-    pending: list[tuple[int, bytes]] = []
-    frame_no = 0
-    t_detect = math.nan
+    def objects(t_s: float) -> list[SimObject]:
+        return [SimObject(th.position(t_s), th.velocity(t_s), ball.radius_m, ball.rcs_m2)
+                for th in throws if t_s >= th.t0_s]
+
     out = ThrowOutcome(scenario.name, index, throws[0].speed_mps, params.dead_time_s,
                        scenario.threat, False, math.inf, False, math.nan, False, False)
-    ball_ids: set[int] = set()
-    side_ref: np.ndarray | None = None
-    side_sign = 0
-    last_active = False
-    manoeuvre_end_s = math.nan
-    cycles = int(300e6 * settings.frame_period_s)
+    book = _Bookkeeping(out, throws, t_pass, pos0, vel0, evade, settings.radar)
+    loop = ClosedLoop(cfg, params, radar, pos0_ned_m=pos0, vel0_ned_mps=vel0,
+                      settings=settings.loop, seed=int(rng.integers(1 << 31)), evade=evade,
+                      objects=objects, recorder=recorder, on_frame=book.frame)
+    step = settings.step_s
+    n_steps = int(round(t_end / step)) + 1
+    truth_every = int(round(settings.truth_period_s / step))
+    traj = np.empty((n_steps, 3))
+    t_detect = math.nan
+    first_command_s = math.nan
+    escape_ned: np.ndarray | None = None
+    px4 = loop.px4
     for k in range(n_steps):
-        t_s = k * step
-        t_ns = t0_ns + int(round(t_s * 1e9))
-        sink.t_s = t_s
-        if k % ego_every == 0:
-            core.set_ego(t_ns, vehicle.pos, vehicle.vel, vehicle.q_ned_from_body())
-            if not core.nominal.anchored:
-                core.anchor(t_ns)
-        if k % frame_every == frame_phase:
-            objects = [SimObject(th.position(t_s), th.velocity(t_s), ball.radius_m, ball.rcs_m2)
-                       for th in throws if t_s >= th.t0_s]
-            points, snr, noise = radar.observe(objects, vehicle.pos, vehicle.vel,
-                                               vehicle.q_ned_from_body())
-            if math.isnan(t_detect) and any(radar.last_object_points):
-                t_detect = t_s
-            data = encode_frame("sdk3", frame_no, points, snr_db=snr, noise_db=noise,
-                                platform=AWR2944_PLATFORM, version=MCUPLUS_SDK_VERSION,
-                                time_cpu_cycles=(frame_no * cycles) & 0xFFFFFFFF)
-            frame_no += 1
-            pending.append((k + latency_steps, data))
-        while pending and pending[0][0] <= k:
-            core.feed(pending.pop(0)[1], t_ns)
-            cmd = core.chain.avoider.command
-            if cmd.triggered and evade:
-                out.triggers += 1
-                if not out.triggered:
-                    out.triggered = True
-                    out.d_t_m, out.d_crit_m = cmd.d_t_m, cmd.d_crit_m
-                    out.trigger_lead_s = t_pass - t_s if len(throws) > 1 else (
-                        throws[0].closest_approach(pos0 + vel0 * t_s)[0] - t_s)
-            if core.evasive_active and evade:
-                corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
-                corr[2] = 0.0
-                if side_ref is None and np.linalg.norm(corr) > 1.0:
-                    side_ref = corr / np.linalg.norm(corr)
-                    side_sign = 1
-                elif side_ref is not None and np.linalg.norm(corr) > 1.0:
-                    sign = 1 if corr @ side_ref > 0 else -1
-                    if sign != side_sign:
-                        out.side_flips += 1
-                        side_sign = sign
-            elif last_active:
-                manoeuvre_end_s = t_s
-            last_active = core.evasive_active
-            tr = core.chain.tracks
-            for i in np.flatnonzero(tr.status == STATUS_CONFIRMED):
-                for th in throws:
-                    if np.linalg.norm(tr.pos[i] - th.position(t_s)) < 1.0:
-                        ball_ids.add(int(tr.track_id[i]))
-        if k % tick_every == 0:
-            if core.evasive_active and evade:
-                autopilot.acceleration_setpoint(core.evasive_accel)
-            elif core.nominal.anchored:
-                core.nominal.setpoint_at(t_s)
-                autopilot.position_setpoint(core.nominal.pos_sp_ned_m,
-                                            core.nominal.vel_sp_ned_mps)
-        traj[k] = vehicle.pos
+        t_s = loop.t_s
+        traj[k] = loop.vehicle.pos
         if truth is not None and k % truth_every == 0:
-            truth.vehicle(t_ns * 1e-9, vehicle.pos, vehicle.q_ned_from_body())
+            truth.vehicle(loop.t_ns * 1e-9, loop.vehicle.pos, px4.q_ned_from_body())
             for b, th in enumerate(throws):
                 if t_s >= th.t0_s:
-                    truth.ball(t_ns * 1e-9, b, th.position(t_s), ball.radius_m)
-        autopilot.advance(t_s, step)
+                    truth.ball(loop.t_ns * 1e-9, b, th.position(t_s), ball.radius_m)
+        made = loop.frames_made
+        loop.step()
+        if math.isnan(t_detect) and loop.frames_made > made and any(loop.last_object_points):
+            t_detect = loop.last_measured_s
+        if (math.isnan(first_command_s) and px4.setpoint.acceleration_only
+                and math.isfinite(px4.setpoint.t_s)):
+            first_command_s = px4.setpoint.t_s
+            e = loop.core.chain.avoider.command.escape_ned
+            escape_ned = np.array([e[0], e[1], 0.0])
 
     t_grid = step * np.arange(n_steps)
     margin = math.inf
@@ -483,35 +429,123 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
         d = np.linalg.norm(_ball_positions(th, t_grid) - traj, axis=1)
         d_s = min(d_s, float(d.min()))
         margin = min(margin, float(d.min()) - c)
+    core = loop.core
     out.d_s_m = d_s
     out.collided = margin < 0.0
+    out.inside_r_sum = d_s < cfg.avoidance.r_sum_m
+    out.other_tracks = len(book.track_ids - book.ball_ids)
+    out.spurious_trigger = book.spurious
     nominal = pos0 + np.outer(t_grid, vel0)
     out.excursion_m = float(np.max(np.linalg.norm((traj - nominal)[:, :2], axis=1)))
     out.frames = core.frames
     out.model_optimistic = evade and core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
-    out.ball_track_ids = len(ball_ids)
+    out.ball_track_ids = len(book.ball_ids)
     out.detected = not math.isnan(t_detect)
     if out.detected:
         out.detect_lead_s = t_pass - t_detect
         oracle_margin, side_margin = _oracle(throws, params, settings, t_detect, t_end,
                                              vel0, cfg.avoidance.a_max_mps2, collision,
-                                             sink.escape_ned)
+                                             escape_ned)
         out.oracle_d_s_m = oracle_margin + collision[0]
         out.saveable = oracle_margin >= 0.0
         out.side_saveable = side_margin >= 0.0
-    if not math.isnan(sink.first_command_s):
-        t_cmd = sink.first_command_s
-        i0 = int(round(t_cmd / step))
+    if not math.isnan(first_command_s):
+        i0 = int(round(first_command_s / step))
         # first motion: the lateral acceleration of the vehicle reaches 0.5 m/s^2
         vel = np.diff(traj[i0:], axis=0) / step
         acc = np.linalg.norm(np.diff(vel[:, :2], axis=0), axis=1) / step
         moving = np.flatnonzero(acc > 0.5)
         if moving.size:
             out.t_r_s = float(moving[0] * step)
-    out.ended_before_pass = (out.triggered and not math.isnan(manoeuvre_end_s)
-                             and manoeuvre_end_s < t_pass)
+    out.ended_before_pass = (out.triggered and not math.isnan(book.manoeuvre_end_s)
+                             and book.manoeuvre_end_s < t_pass)
     return out
+
+
+#: a level vehicle facing north
+_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+#: a confirmed track this near a ball (and moving alike) is that ball's [m]
+_BALL_TRACK_M = 1.0
+
+
+class _Bookkeeping:
+    """What a throw's frames show: triggers, side flips, the ball's track ids, the end."""
+
+    def __init__(self, out: ThrowOutcome, throws: list[Throw], t_pass: float,
+                 pos0: np.ndarray, vel0: np.ndarray, evade: bool,
+                 radar: RadarModelParams) -> None:
+        self.out, self.throws, self.t_pass = out, throws, t_pass
+        self.pos0, self.vel0, self.evade = pos0, vel0, evade
+        # a ball's track: within 1 m of it, or three of the radar's cluster errors
+        worst = max((max(e) for e in radar.cluster_error_std_m or ()), default=0.0)
+        self.near_m = _BALL_TRACK_M + 3.0 * worst
+        self.ball_ids: set[int] = set()
+        self.track_ids: set[int] = set()
+        self.spurious = False
+        self.side_ref: np.ndarray | None = None
+        self.side_sign = 0
+        self.last_active = False
+        self.manoeuvre_end_s = math.nan
+
+    def frame(self, loop: ClosedLoop) -> None:
+        out, core, t_s = self.out, loop.core, loop.t_s
+        cmd = core.chain.avoider.command
+        tr = core.chain.tracks
+        if cmd.triggered and self.evade:
+            out.triggers += 1
+            self.spurious |= not self._fired_by_a_ball(core, tr, t_s)
+            if not out.triggered:
+                out.triggered = True
+                out.d_t_m, out.d_crit_m = cmd.d_t_m, cmd.d_crit_m
+                out.trigger_lead_s = self.t_pass - t_s if len(self.throws) > 1 else (
+                    self.throws[0].closest_approach(self.pos0 + self.vel0 * t_s)[0] - t_s)
+        if core.evasive_active and self.evade:
+            corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
+            corr[2] = 0.0
+            norm = np.linalg.norm(corr)
+            if self.side_ref is None and norm > 1.0:
+                self.side_ref = corr / norm
+                self.side_sign = 1
+            elif self.side_ref is not None and norm > 1.0:
+                sign = 1 if corr @ self.side_ref > 0 else -1
+                if sign != self.side_sign:
+                    out.side_flips += 1
+                    self.side_sign = sign
+        elif self.last_active:
+            self.manoeuvre_end_s = t_s
+        self.last_active = core.evasive_active
+        for i in np.flatnonzero(tr.status == STATUS_CONFIRMED):
+            self.track_ids.add(int(tr.track_id[i]))
+            if self._near_a_ball(tr.pos[i], tr.vel[i], t_s):
+                self.ball_ids.add(int(tr.track_id[i]))
+
+    def _near_a_ball(self, pos: np.ndarray, vel: np.ndarray, t_s: float) -> bool:
+        """A track at ``pos`` moving at ``vel`` is a ball's: within 1 m of one whatever
+        its velocity (a young track's velocity errs by metres per second with the
+        letter's radar), or within ``near_m`` moving alike (within the larger of
+        2 m/s and half its speed)."""
+        for th in self.throws:
+            if t_s < th.t0_s:
+                continue
+            miss = float(np.linalg.norm(pos - th.position(t_s)))
+            if miss <= _BALL_TRACK_M:
+                return True
+            if miss > self.near_m:
+                continue
+            v = th.velocity(t_s)
+            if np.linalg.norm(vel - v) <= max(2.0, 0.5 * float(np.linalg.norm(v))):
+                return True
+        return False
+
+    def _fired_by_a_ball(self, core: Core, tr, t_s: float) -> bool:
+        """Whether a track that fired in this frame is a ball's."""
+        obs = core.chain.avoider.obstacles
+        for i in np.flatnonzero(obs[:, C_FIRE] > 0.5):
+            if (int(tr.track_id[i]) in self.ball_ids
+                    or self._near_a_ball(tr.pos[i], tr.vel[i], t_s)):
+                return True
+        return False
 
 
 def _stable_hash(text: str) -> int:
@@ -543,10 +577,21 @@ class CampaignRow:
     side_saveable: int = 0     # saveable throws not lost to the side taken (or untriggered)
     excursion_median_m: float = math.nan   # the vehicle's largest distance from its path
     excursion_max_m: float = math.nan
+    inside_r_sum: int = 0          # throws with d_s < R_sum (the letter's criterion)
+    other_tracks_per_throw: float = math.nan   # tracks that were never a ball's
+    spurious_triggers: int = 0     # throws with a manoeuvre the ball did not cause
 
     @property
     def collision_rate(self) -> float:
         return self.collisions / self.n if self.n else math.nan
+
+    @property
+    def inside_r_sum_rate(self) -> float:
+        return self.inside_r_sum / self.n if self.n else math.nan
+
+    @property
+    def spurious_trigger_rate(self) -> float:
+        return self.spurious_triggers / self.n if self.n else math.nan
 
     @property
     def trigger_rate(self) -> float:
@@ -559,7 +604,9 @@ class CampaignRow:
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.update(collision_rate=self.collision_rate, trigger_rate=self.trigger_rate,
-                 saveable_avoided_rate=self.saveable_avoided_rate)
+                 saveable_avoided_rate=self.saveable_avoided_rate,
+                 inside_r_sum_rate=self.inside_r_sum_rate,
+                 spurious_trigger_rate=self.spurious_trigger_rate)
         return d
 
 
@@ -587,7 +634,11 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
         side_saveable=sum(o.saveable and (o.side_saveable or not o.triggered)
                           for o in outcomes),
         excursion_median_m=median(o.excursion_m for o in outcomes),
-        excursion_max_m=max((o.excursion_m for o in outcomes), default=math.nan))
+        excursion_max_m=max((o.excursion_m for o in outcomes), default=math.nan),
+        inside_r_sum=sum(o.inside_r_sum for o in outcomes),
+        other_tracks_per_throw=(float(np.mean([o.other_tracks for o in outcomes]))
+                                if outcomes else math.nan),
+        spurious_triggers=sum(o.spurious_trigger for o in outcomes))
 
 
 _WORKER: dict = {}
@@ -646,11 +697,12 @@ def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
 
 def format_rows(rows: Sequence[CampaignRow]) -> str:
     """A Markdown table of the campaign (one row per scenario)."""
-    head = ("| scenario | vehicle | throws | saveable | collisions | saveable avoided | "
-            "saveable on the side taken | "
+    head = ("| scenario | vehicle | throws | saveable | contact | inside R_sum | "
+            "saveable avoided | saveable on the side taken | "
             "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
             "excursion median / max (m) | "
-            "side flips | tracks/ball | ended early | slower-vehicle warnings |")
+            "side flips | tracks/ball | other tracks/throw | triggers not by a ball | "
+            "ended early | slower-vehicle warnings |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
     def pct(k: int, n: int) -> str:
@@ -662,12 +714,14 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
     for r in rows:
         lines.append(
             f"| {r.scenario} | {r.vehicle} | {r.n} | {pct(r.saveable, r.n)} | "
-            f"{pct(r.collisions, r.n)} | {pct(r.saveable_avoided, r.saveable)} | "
+            f"{pct(r.collisions, r.n)} | {pct(r.inside_r_sum, r.n)} | "
+            f"{pct(r.saveable_avoided, r.saveable)} | "
             f"{pct(r.side_saveable, r.saveable)} | "
             f"{pct(r.triggers, r.n)} | {num(r.d_t_median_m)} | "
             f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | "
             f"{num(r.excursion_median_m, 1)} / {num(r.excursion_max_m, 1)} | {r.side_flips} | "
-            f"{num(r.tracks_per_ball, 1)} | {r.ended_before_pass} | {r.model_warnings} |")
+            f"{num(r.tracks_per_ball, 1)} | {num(r.other_tracks_per_throw, 2)} | "
+            f"{pct(r.spurious_triggers, r.n)} | {r.ended_before_pass} | {r.model_warnings} |")
     return "\n".join(lines)
 
 
@@ -701,12 +755,21 @@ def add_parser(sub) -> object:
                    help="ball size (default tennis, 0.1 m)")
     p.add_argument("--slower", type=factor_at_least_one, default=1.0, metavar="F",
                    help="fly a vehicle F times slower than the model (lags x F, limits / F)")
+    p.add_argument("--radar", choices=list(RADAR_PROFILES), default="letter",
+                   help="radar profile: the letter's measured radar (default), or the clean "
+                        "one that sees a ball in range in every frame")
+    p.add_argument("--ego", choices=list(EGO_PATHS), default="px4",
+                   help="the ego state as PX4 delivers it (default: sampled, stamped, noisy, "
+                        "late), or the truth at once (perfect)")
+    p.add_argument("--ego-lag", type=non_negative_float, default=0.0, metavar="S",
+                   help="the ego state lags the truth by S seconds for the whole throw (a "
+                        "lagging estimator or relay: the static world seems to move)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
     p.add_argument("--acceptance", action="store_true",
-                   help="fly the rows of issue 9's acceptance (px4, ideal, px4 30 %% slower) "
-                        "and judge each criterion; exit 1 when one fails")
+                   help="fly the rows of the avoidance's acceptance (px4, ideal, px4 30 %% "
+                        "slower) and judge each criterion; exit 1 when one fails")
     p.add_argument("--no-evasion", action="store_true",
                    help="fly the same throws without evasion (the chain runs, PX4 gets "
                         "only the nominal setpoints): what the vehicle would suffer")
@@ -730,28 +793,32 @@ def _cmd_sim(args) -> int:
     vehicles = args.vehicle or ["px4", "ideal"]
     scenarios = [SCENARIOS[n] for n in (args.scenario or list(SCENARIOS))]
     progress = stderr_progress if sys.stderr.isatty() and not args.json else None
+    settings = sim_settings(args.radar, args.ego, args.ego_lag)
     all_rows, all_outcomes = [], []
     for vehicle in vehicles:
         rows, outcomes = run_campaign(cfg, scenarios, vehicle, args.throws, args.seed,
                                       slower_factor=args.slower, ball=BALLS[args.ball],
-                                      jobs=args.jobs, record_dir=args.record,
-                                      evade=not args.no_evasion, progress=progress)
+                                      settings=settings, jobs=args.jobs,
+                                      record_dir=args.record, evade=not args.no_evasion,
+                                      progress=progress)
         all_rows += rows
         all_outcomes += [(vehicle, o) for o in outcomes]
     if args.json:
         json.dump({"seed": args.seed, "throws": args.throws, "ball": args.ball,
-                   "slower": args.slower,
+                   "slower": args.slower, "radar": args.radar, "ego": args.ego,
+                   "ego_lag_s": args.ego_lag,
                    "rows": [r.as_dict() for r in all_rows],
                    "throws_detail": [dict(vehicle=v, **dataclasses.asdict(o))
                                      for v, o in all_outcomes]},
                   sys.stdout, indent=1, default=float)
         sys.stdout.write("\n")
     else:
+        slower = (f", vehicle {args.slower:g}x slower than its model"
+                  if args.slower != 1.0 else "")
+        lag = f", lagging {args.ego_lag:g} s" if args.ego_lag > 0 else ""
         print(f"doa-daemon sim: {args.throws} throws per row, seed {args.seed}, "
-              f"{args.ball} ball, vehicle {args.slower:g}x slower than its model"
-              if args.slower != 1.0 else
-              f"doa-daemon sim: {args.throws} throws per row, seed {args.seed}, "
-              f"{args.ball} ball")
+              f"{args.ball} ball{slower}; radar profile {args.radar}, ego state "
+              f"{'as PX4 delivers it' if args.ego == 'px4' else 'the truth at once'}{lag}")
         print(format_rows(all_rows))
     return 0
 

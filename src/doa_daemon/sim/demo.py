@@ -94,7 +94,8 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
              plot_path: str | None = None) -> list[ThrowOutcome]:
     """Run the service against the simulators; print the account to ``out``."""
     from doa_daemon.sim.hil import DaemonProcess
-    from doa_daemon.sim.sitl import MODE_OFFBOARD, MODE_POSCTL, LiveRadar, SimPx4
+    from doa_daemon.sim.px4 import MODE_OFFBOARD, MODE_POSCTL
+    from doa_daemon.sim.sitl import LiveRadar, SimPx4
 
     out = out or sys.stdout
     say = _Printer(out)

@@ -1,29 +1,25 @@
-"""A closed-loop PX4 stand-in and a live radar, for running the real daemon without hardware.
+"""The real-time driver: the simulated PX4 on UDP and a live radar on a pty.
 
-:class:`SimPx4` plays PX4 on UDP loopback, as PX4 SITL's offboard link would: it
-flies a :class:`~doa_daemon.sim.vehicle.Vehicle` in real time (integrated by the
-wall clock, 1 ms steps), takes the daemon's SET_POSITION_TARGET_LOCAL_NED, and
-reports what the vehicle does:
+The real daemon runs without hardware against the one simulated world
+(:mod:`doa_daemon.sim.px4`, :mod:`.ego_path`, :mod:`.radar`), driven by the wall
+clock instead of the virtual one of :mod:`.engine`:
 
-- **setpoints** (MAV_FRAME_LOCAL_NED): each of position, velocity and
-  acceleration is used when its type_mask bits are clear, as PX4 does. Acceleration
-  only (type_mask 3135, the evasive command) goes to the vehicle as it is; position
-  (2552, the nominal hold) goes through :class:`PositionController`, PX4's cascade
-  p -> v_sp (P, saturated) -> a_sp (PID, tilt- and thrust-limited), with PX4's
-  multicopter defaults (:class:`PositionControlParams`). The vehicle model adds the
-  dead time and the tilt-rate-limited response (``sim.vehicle``). A setpoint with
-  the force bit, another frame, or another target system is ignored and counted;
-- **modes**: setpoints act only while ``armed`` and in OFFBOARD; in any other
-  mode the vehicle holds where it was (a pilot in position mode, sticks centred).
-  ``armed`` and ``custom_mode`` are attributes a test sets to play the pilot;
-  MAV_CMD_DO_SET_MODE to OFFBOARD is accepted only while setpoints stream (newer
-  than 0.5 s, PX4 wants > 2 Hz). In OFFBOARD, no setpoint for ``offboard_loss_s``
-  (PX4's COM_OF_LOSS_T, 1 s) is the offboard-loss failsafe: the mode becomes HOLD
-  (AUTO_LOITER) and the vehicle holds (PX4 without RC would return home);
-- **telemetry**: HEARTBEAT at 1 Hz (quadrotor, PX4, armed flag, custom mode),
-  LOCAL_POSITION_NED and ATTITUDE_QUATERNION (the tilt included, from
-  ``Vehicle.q_ned_from_body``) at PX4's onboard-link rates until
-  MAV_CMD_SET_MESSAGE_INTERVAL asks for others; COMMAND_ACK for each command.
+:class:`SimPx4` plays PX4 on UDP loopback, as PX4 SITL's offboard link would: a thin
+MAVLink bridge to :class:`~doa_daemon.sim.px4.Px4`, flown in real time (integrated by
+the wall clock, 1 ms steps):
+
+- **setpoints** (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED): each of
+  position, velocity and acceleration is used when its type_mask bits are clear, as
+  PX4 does, and goes to the model. A setpoint with the force bit, another frame, or
+  another target system is ignored and counted;
+- **modes**: ``armed`` and ``custom_mode`` are the model's (a test sets them to play
+  the pilot); MAV_CMD_DO_SET_MODE to OFFBOARD goes to the model, which accepts it only
+  while setpoints stream; the offboard-loss failsafe is the model's;
+- **telemetry**: HEARTBEAT at 1 Hz (quadrotor, PX4, armed flag, custom mode), and
+  LOCAL_POSITION_NED and ATTITUDE_QUATERNION as PX4 delivers them
+  (:class:`~doa_daemon.sim.ego_path.EgoPath`: stamped, noisy, late by the link's delay
+  and jitter) at PX4's onboard-link rates until MAV_CMD_SET_MESSAGE_INTERVAL asks for
+  others; COMMAND_ACK for each command.
 
 :class:`LiveRadar` is the radar's data UART: every frame period it places the
 scripted throws (``sim.throw``) and a static room, as seen from the vehicle's
@@ -47,7 +43,7 @@ import math
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,150 +51,34 @@ from doa_daemon.config import MountingConfig
 from doa_daemon.px4.link import MavlinkCodec, mavlink
 from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
 from doa_daemon.radar_tlv import encode_frame
+from doa_daemon.sim.ego_path import PX4_EGO_PATH, EgoPath, EgoPathParams
 from doa_daemon.sim.hil import RadarPty, UdpPeer
+from doa_daemon.sim.px4 import MODE_OFFBOARD, PositionControlParams, Px4
 from doa_daemon.sim.radar import RadarModel, RadarModelParams, SimObject
 from doa_daemon.sim.scene import AWR2944_PLATFORM, MCUPLUS_SDK_VERSION
 from doa_daemon.sim.throw import Throw, throw_at
 from doa_daemon.sim.vehicle import GRAVITY_MPS2, PX4_SITL, Vehicle, VehicleParams
 
-__all__ = ["MODE_HOLD", "MODE_OFFBOARD", "MODE_POSCTL", "Approach", "LiveRadar",
-           "PositionControlParams", "PositionController", "SimPx4", "closest_approach"]
-
-#: PX4 custom_mode values as HEARTBEAT carries them (main mode << 16 | sub mode << 24).
-MODE_POSCTL = 3 << 16
-MODE_OFFBOARD = 6 << 16
-MODE_HOLD = (4 << 16) | (3 << 24)      # AUTO_LOITER
+__all__ = ["Approach", "LiveRadar", "SimPx4", "closest_approach"]
 
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED
 _IGNORE_POS = 1 | 2 | 4
 _IGNORE_VEL = 8 | 16 | 32
 _IGNORE_ACC = 64 | 128 | 256
 _FORCE = 512
+_IGNORE_YAW = 1024
+_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_AQ = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 # PX4's default stream rates on an onboard link [Hz] (until SET_MESSAGE_INTERVAL)
-_DEFAULT_RATES_HZ = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
-                     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0}
-
-
-@dataclass(frozen=True)
-class PositionControlParams:
-    """PX4's multicopter position control gains and limits (``MPC_*`` defaults)."""
-
-    xy_p: float = 0.95             # MPC_XY_P [1/s]
-    z_p: float = 1.0               # MPC_Z_P [1/s]
-    xy_vel_p: float = 1.8          # MPC_XY_VEL_P_ACC [1/s]
-    xy_vel_i: float = 0.4          # MPC_XY_VEL_I_ACC [1/s^2]
-    xy_vel_d: float = 0.2          # MPC_XY_VEL_D_ACC [-]
-    z_vel_p: float = 4.0           # MPC_Z_VEL_P_ACC [1/s]
-    z_vel_i: float = 2.0           # MPC_Z_VEL_I_ACC [1/s^2]
-    z_vel_d: float = 0.0           # MPC_Z_VEL_D_ACC [-]
-    xy_vel_max_mps: float = 12.0   # MPC_XY_VEL_MAX
-    z_vel_max_up_mps: float = 3.0  # MPC_Z_VEL_MAX_UP
-    z_vel_max_down_mps: float = 1.5  # MPC_Z_VEL_MAX_DN
-    tilt_max_rad: float = math.radians(45.0)   # MPC_TILTMAX_AIR
-    thrust_hover: float = 0.5      # MPC_THR_HOVER
-    thrust_min: float = 0.12       # MPC_THR_MIN
-    thrust_max: float = 1.0        # MPC_THR_MAX
-
-    @property
-    def accel_up_max_mps2(self) -> float:
-        """Upward acceleration at full thrust: (T_max / T_hover - 1) g."""
-        return (self.thrust_max / self.thrust_hover - 1.0) * GRAVITY_MPS2
-
-    @property
-    def accel_down_max_mps2(self) -> float:
-        """Downward acceleration at minimum thrust: (1 - T_min / T_hover) g."""
-        return (1.0 - self.thrust_min / self.thrust_hover) * GRAVITY_MPS2
-
-
-class PositionController:
-    """PX4's cascade, per axis, for a setpoint whose unused parts are NaN.
-
-        v_sp = K_p (p_sp - p) + v_ff               (position given; v_ff if given)
-        v_sp <- |v_sp,xy| <= v_xy,max, -v_up,max <= v_sp,z <= v_down,max
-        a_sp = K_v (v_sp - v) + I - K_d a + a_ff   (velocity known; a_ff if given)
-        a_sp <- |a_sp,xy| <= g tan(tilt_max), -a_up,max <= a_sp,z <= a_down,max
-        I   += K_i e dt,  e = (v_sp - v) - 2 / K_v (a_sp - sat(a_sp))   (horizontal)
-
-    An axis with neither position nor velocity takes the acceleration as given.
-    ``a`` is the vehicle's present acceleration (PX4's D term acts on the
-    velocity's derivative). Reference: PX4 ``PositionControl.cpp``.
-    """
-
-    def __init__(self, params: PositionControlParams | None = None) -> None:
-        self.params = params or PositionControlParams()
-        self.integral = np.zeros(3)
-
-    def reset(self) -> None:
-        self.integral[:] = 0.0
-
-    def update(self, pos_sp, vel_sp, acc_sp, pos, vel, acc, dt_s: float) -> np.ndarray:
-        p = self.params
-        kp = (p.xy_p, p.xy_p, p.z_p)
-        kv = (p.xy_vel_p, p.xy_vel_p, p.z_vel_p)
-        ki = (p.xy_vel_i, p.xy_vel_i, p.z_vel_i)
-        kd = (p.xy_vel_d, p.xy_vel_d, p.z_vel_d)
-        v_sp = np.full(3, np.nan)
-        for i in range(3):
-            if math.isfinite(pos_sp[i]):
-                v_sp[i] = kp[i] * (pos_sp[i] - pos[i])
-                if math.isfinite(vel_sp[i]):
-                    v_sp[i] += vel_sp[i]
-            elif math.isfinite(vel_sp[i]):
-                v_sp[i] = vel_sp[i]
-        vh = math.hypot(v_sp[0], v_sp[1])
-        if math.isfinite(vh) and vh > p.xy_vel_max_mps:
-            v_sp[:2] *= p.xy_vel_max_mps / vh
-        if math.isfinite(v_sp[2]):
-            v_sp[2] = min(max(v_sp[2], -p.z_vel_max_up_mps), p.z_vel_max_down_mps)
-        a = np.zeros(3)
-        err = np.zeros(3)
-        for i in range(3):
-            ff = acc_sp[i] if math.isfinite(acc_sp[i]) else 0.0
-            if math.isfinite(v_sp[i]):
-                err[i] = v_sp[i] - vel[i]
-                a[i] = kv[i] * err[i] + self.integral[i] - kd[i] * acc[i] + ff
-            else:
-                a[i] = ff
-                self.integral[i] = 0.0
-        limited = self._limit(a)
-        # anti-windup as PX4's: horizontally the tracking form (Rundqwist), the error
-        # less 2 / K_v times the saturation; vertically no integration that would
-        # push a saturated thrust further, and |I_z| <= g
-        for i in range(2):
-            err[i] -= 2.0 / kv[i] * (a[i] - limited[i])
-        if limited[2] != a[2] and err[2] * a[2] > 0.0:
-            err[2] = 0.0
-        for i in range(3):
-            if math.isfinite(v_sp[i]):
-                self.integral[i] += ki[i] * err[i] * dt_s
-        self.integral[2] = min(max(self.integral[2], -GRAVITY_MPS2), GRAVITY_MPS2)
-        return limited
-
-    def _limit(self, a: np.ndarray) -> np.ndarray:
-        p = self.params
-        out = a.copy()
-        out[2] = min(max(out[2], -p.accel_up_max_mps2), p.accel_down_max_mps2)
-        h_max = GRAVITY_MPS2 * math.tan(p.tilt_max_rad)
-        h = math.hypot(out[0], out[1])
-        if h > h_max:
-            out[:2] *= h_max / h
-        return out
-
-
-@dataclass
-class _Setpoint:
-    pos: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    vel: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    acc: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    yaw_rad: float = math.nan
-    t_s: float = -math.inf       # sim time it arrived
+_DEFAULT_RATES_HZ = {_LPN: 30.0, _AQ: 50.0}
 
 
 class SimPx4(UdpPeer):
-    """PX4 on UDP loopback flying a simulated vehicle in real time (module docstring).
+    """PX4 on UDP loopback flying the simulated vehicle in real time (module docstring).
 
     ``daemon_port``: where the daemon listens (``px4.connection = udpin:127.0.0.1:PORT``).
-    Sim time :meth:`now_s` is ``time.monotonic()`` minus the start.
+    ``ego``: what PX4's ego streams are like (noise, delay, faults; their rates are the
+    requested ones). Sim time :meth:`now_s` is ``time.monotonic()`` minus the start.
     """
 
     def __init__(self, daemon_port: int, *, params: VehicleParams = PX4_SITL,
@@ -206,14 +86,12 @@ class SimPx4(UdpPeer):
                  custom_mode: int = MODE_OFFBOARD,
                  control: PositionControlParams | None = None,
                  offboard_loss_s: float = 1.0, physics_hz: float = 500.0,
+                 ego: EgoPathParams = PX4_EGO_PATH, seed: int = 0,
                  system_id: int = 1, component_id: int = 1) -> None:
         self.daemon_addr = ("127.0.0.1", daemon_port)
-        self.vehicle = Vehicle(params, pos_ned_m)
-        self.yaw_rad = yaw_rad
-        self.armed = armed
-        self.custom_mode = custom_mode
-        self.controller = PositionController(control)
-        self.offboard_loss_s = offboard_loss_s
+        self.model = Px4(Vehicle(params, pos_ned_m), control=control, armed=armed,
+                         custom_mode=custom_mode, offboard_loss_s=offboard_loss_s,
+                         yaw_rad=yaw_rad)
         self.physics_period_s = 1.0 / physics_hz
         self.system_id = system_id
         self.codec = MavlinkCodec(system_id, component_id)
@@ -221,22 +99,52 @@ class SimPx4(UdpPeer):
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
         self.rates_hz = dict(_DEFAULT_RATES_HZ)
+        self._ego_params = ego
+        self._seed = seed
+        self._ego = self._ego_path()
         self.heartbeat_enabled = True
         self.setpoints = {TYPE_MASK_ACCELERATION: 0, TYPE_MASK_POSITION: 0, "other": 0}
         self.ignored = 0              # setpoints not for us, or not usable
-        self.failsafes = 0
         self.mode_requests: list[tuple[float, bool]] = []   # (t_s, accepted)
         self.received: list[tuple[float, mavlink.MAVLink_message]] = []
-        self._sp = _Setpoint()
-        self._hold = np.array(pos_ned_m, dtype=float)
         self._lock = threading.Lock()
         self._truth: list[tuple[float, ...]] = []
-        self._snapshot = (0.0, self.vehicle.pos.copy(), self.vehicle.vel.copy(),
-                          self.vehicle.q_ned_from_body(yaw_rad))
+        v = self.model.vehicle
+        self._snapshot = (0.0, v.pos.copy(), v.vel.copy(), self.model.q_ned_from_body())
         self._stop = threading.Event()
         self._t0 = time.monotonic()
         self._threads = [threading.Thread(target=self._physics_loop, daemon=True),
                          threading.Thread(target=self._recv_loop, daemon=True)]
+
+    # ------------------------------------------------------------------ the model's
+    vehicle = property(lambda self: self.model.vehicle)
+    failsafes = property(lambda self: self.model.failsafes)
+
+    @property
+    def armed(self) -> bool:
+        return self.model.armed
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        with self._lock:
+            self.model.armed = value
+
+    @property
+    def custom_mode(self) -> int:
+        return self.model.custom_mode
+
+    @custom_mode.setter
+    def custom_mode(self, value: int) -> None:
+        with self._lock:
+            self.model.custom_mode = value
+
+    @property
+    def yaw_rad(self) -> float:
+        return self.model.yaw_rad
+
+    @property
+    def offboard(self) -> bool:
+        return self.model.offboard
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> SimPx4:
@@ -247,10 +155,6 @@ class SimPx4(UdpPeer):
 
     def now_s(self) -> float:
         return time.monotonic() - self._t0
-
-    @property
-    def offboard(self) -> bool:
-        return (self.custom_mode >> 16) & 0xFF == 6
 
     # ------------------------------------------------------------------ what it knows
     def snapshot(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -269,62 +173,38 @@ class SimPx4(UdpPeer):
         return [r for r in items if kind is None or r[1].get_type() == kind]
 
     # ------------------------------------------------------------------ physics
+    def _ego_path(self) -> EgoPath:
+        """PX4's ego streams at the rates in force (a new path when they change)."""
+        params = replace(self._ego_params, position_rate_hz=self.rates_hz[_LPN],
+                         attitude_rate_hz=self.rates_hz[_AQ])
+        self._seed += 1
+        return EgoPath(params, seed=self._seed)
+
     def _physics_loop(self) -> None:
-        v = self.vehicle
+        model, v = self.model, self.model.vehicle
         step = v.params.step_s
         steps_done = 0
         next_hb = 0.0
-        next_msg = dict.fromkeys(self.rates_hz, 0.0)
         while not self._stop.is_set():
             now = self.now_s()
             target = int(now / step)
             if target > steps_done:
-                dt = (target - steps_done) * step
-                self._command(now, dt)
-                v.advance(dt)
-                steps_done = target
-                snap = (v.t_s, v.pos.copy(), v.vel.copy(), v.q_ned_from_body(self.yaw_rad))
                 with self._lock:
+                    model.advance(steps_done * step, (target - steps_done) * step)
+                    snap = (v.t_s, v.pos.copy(), v.vel.copy(), model.q_ned_from_body())
                     self._snapshot = snap
                     self._truth.append((v.t_s, *snap[1], *snap[2], *v.acc))
+                    ego = self._ego
+                steps_done = target
+                if ego.params.position_rate_hz > 0 and ego.params.attitude_rate_hz > 0:
+                    ego.record(snap[0], snap[1], snap[2], snap[3])
+                    for sample in ego.due(now):
+                        self._send_sample(sample)
             if now >= next_hb:
                 next_hb = now + 1.0
                 if self.heartbeat_enabled:
                     self._send_heartbeat()
-            for msg_id, rate in list(self.rates_hz.items()):
-                if rate > 0 and now >= next_msg.get(msg_id, 0.0):
-                    next_msg[msg_id] = now + 1.0 / rate
-                    self._send_state(msg_id, now)
             time.sleep(max(0.0, self.physics_period_s - (self.now_s() - now)))
-
-    def _command(self, now: float, dt: float) -> None:
-        """Choose this step's acceleration command from the mode and the setpoint."""
-        v = self.vehicle
-        with self._lock:
-            sp = self._sp
-            streamed = math.isfinite(sp.t_s)       # before any setpoint: hold, no failsafe
-            if self.offboard and streamed and now - sp.t_s > self.offboard_loss_s:
-                # offboard loss failsafe (COM_OF_LOSS_T): hold where it is
-                self.custom_mode = MODE_HOLD
-                self.failsafes += 1
-                self._hold = v.pos.copy()
-            flying = self.armed and self.offboard and streamed
-            if flying:
-                pos_sp, vel_sp, acc_sp = sp.pos.copy(), sp.vel.copy(), sp.acc.copy()
-                if math.isfinite(sp.yaw_rad):
-                    self.yaw_rad = sp.yaw_rad
-                self._hold = v.pos.copy()
-        if not self.armed:
-            v.command((0.0, 0.0, 0.0))
-            self.controller.reset()
-            return
-        if not flying:
-            pos_sp, vel_sp, acc_sp = self._hold, np.full(3, np.nan), np.full(3, np.nan)
-        if np.isnan(pos_sp).all() and np.isnan(vel_sp).all():
-            self.controller.reset()
-            v.command(np.nan_to_num(acc_sp))       # acceleration only: as it is
-            return
-        v.command(self.controller.update(pos_sp, vel_sp, acc_sp, v.pos, v.vel, v.acc, dt))
 
     # ------------------------------------------------------------------ MAVLink
     def _send_heartbeat(self) -> None:
@@ -335,15 +215,14 @@ class SimPx4(UdpPeer):
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.custom_mode,
             mavlink.MAV_STATE_ACTIVE, 3))
 
-    def _send_state(self, msg_id: int, now: float) -> None:
-        _, pos, vel, q = self.snapshot()
-        ms = int(now * 1000) & 0xFFFFFFFF
-        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            self._send(mavlink.MAVLink_local_position_ned_message(ms, *map(float, pos),
-                                                                  *map(float, vel)))
-        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            self._send(mavlink.MAVLink_attitude_quaternion_message(ms, *map(float, q),
-                                                                   0.0, 0.0, 0.0))
+    def _send_sample(self, sample) -> None:
+        ms = int(round(sample.t_stamp_s * 1000)) & 0xFFFFFFFF
+        if sample.kind == "position":
+            self._send(mavlink.MAVLink_local_position_ned_message(
+                ms, *map(float, sample.pos), *map(float, sample.vel)))
+        else:
+            self._send(mavlink.MAVLink_attitude_quaternion_message(
+                ms, *map(float, sample.q), 0.0, 0.0, 0.0))
 
     def _recv_loop(self) -> None:
         while not self._stop.is_set():
@@ -369,21 +248,16 @@ class SimPx4(UdpPeer):
                 or mask & _FORCE):
             self.ignored += 1
             return
-        sp = _Setpoint(t_s=now)
-        if not mask & _IGNORE_POS:
-            sp.pos[:] = (msg.x, msg.y, msg.z)
-        if not mask & _IGNORE_VEL:
-            sp.vel[:] = (msg.vx, msg.vy, msg.vz)
-        if not mask & _IGNORE_ACC:
-            sp.acc[:] = (msg.afx, msg.afy, msg.afz)
-        if not mask & 1024:
-            sp.yaw_rad = msg.yaw
-        values = np.concatenate([sp.pos, sp.vel, sp.acc])
-        if np.isinf(values).any() or np.isnan(values).all():
+        pos = (msg.x, msg.y, msg.z) if not mask & _IGNORE_POS else None
+        vel = (msg.vx, msg.vy, msg.vz) if not mask & _IGNORE_VEL else None
+        acc = (msg.afx, msg.afy, msg.afz) if not mask & _IGNORE_ACC else None
+        values = np.array([x for part in (pos, vel, acc) if part for x in part], float)
+        if not values.size or np.isinf(values).any() or np.isnan(values).all():
             self.ignored += 1
             return
         with self._lock:
-            self._sp = sp
+            self.model.set_setpoint(now, pos, vel, acc,
+                                    math.nan if mask & _IGNORE_YAW else msg.yaw)
             key = mask if mask in self.setpoints else "other"
             self.setpoints[key] += 1
 
@@ -398,14 +272,12 @@ class SimPx4(UdpPeer):
                     self.rates_hz[msg_id] = (_DEFAULT_RATES_HZ[msg_id] if interval_us == 0
                                              else 0.0 if interval_us < 0
                                              else 1e6 / interval_us)
+                    self._ego = self._ego_path()
                 result = mavlink.MAV_RESULT_ACCEPTED
         elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
             wants_offboard = int(msg.param1) & 1 and int(msg.param2) == 6
             with self._lock:
-                streaming = now - self._sp.t_s < 0.5
-                accepted = bool(wants_offboard and streaming)
-                if accepted:
-                    self.custom_mode = MODE_OFFBOARD
+                accepted = bool(wants_offboard and self.model.request_offboard(now))
                 self.mode_requests.append((now, accepted))
             result = (mavlink.MAV_RESULT_ACCEPTED if accepted
                       else mavlink.MAV_RESULT_TEMPORARILY_REJECTED)

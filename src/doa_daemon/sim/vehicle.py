@@ -91,14 +91,16 @@ PX4_SITL = VehicleParams(a_max_mps2=8.5, dead_time_s=0.060, tilt_time_constant_s
 @numba.njit(cache=True)
 def _advance(state: np.ndarray, delay: np.ndarray, head: np.ndarray, a_cmd: np.ndarray,
              n_steps: int, dt: float, a_max: float, t_tilt: float, w_max: float,
-             t_z: float, drag: float, g: float) -> None:
+             t_z: float, drag: float, g: float, track: np.ndarray) -> None:
     """Integrate n_steps of dt. state: pos(3) vel(3) acc(3) theta(2) a_z_lag(1).
 
     delay (L, 3): ring buffer of issued setpoints; head[0]: next write index. The
-    setpoint applied at a step is the one issued L - 1 steps earlier.
+    setpoint applied at a step is the one issued L - 1 steps earlier. ``track``
+    (n_steps, 3), or (0, 3): the position after each step is written into it.
     """
     n_buf = delay.shape[0]
-    for _ in range(n_steps):
+    keep = track.shape[0] >= n_steps
+    for step in range(n_steps):
         k = head[0]
         delay[k, 0] = a_cmd[0]
         delay[k, 1] = a_cmd[1]
@@ -163,6 +165,11 @@ def _advance(state: np.ndarray, delay: np.ndarray, head: np.ndarray, a_cmd: np.n
             a = state[6 + i]
             state[i] += state[3 + i] * dt + 0.5 * a * dt * dt
             state[3 + i] += a * dt
+            if keep:
+                track[step, i] = state[i]
+
+
+_NO_TRACK = np.zeros((0, 3))
 
 
 class Vehicle:
@@ -219,15 +226,17 @@ class Vehicle:
         """Issue a setpoint; it acts from ``dead_time_s`` later and is held."""
         self._cmd[:] = a_ned_mps2
 
-    def advance(self, duration_s: float) -> None:
-        """Integrate ``duration_s`` (rounded to whole steps)."""
+    def advance(self, duration_s: float, track: np.ndarray | None = None) -> None:
+        """Integrate ``duration_s`` (rounded to whole steps); ``track`` (n, 3), if given,
+        gets the position after each of the n steps."""
         p = self.params
         n = int(round(duration_s / p.step_s))
         if n <= 0:
             return
         _advance(self._state, self._delay, self._head, self._cmd, n, p.step_s,
                  p.a_max_mps2, p.tilt_time_constant_s, p.tilt_rate_max_rps,
-                 p.vertical_time_constant_s, p.drag_per_s, GRAVITY_MPS2)
+                 p.vertical_time_constant_s, p.drag_per_s, GRAVITY_MPS2,
+                 _NO_TRACK if track is None else track)
         self.t_s += n * p.step_s
 
 
