@@ -1,8 +1,8 @@
 """Closed loop with the real chain: the campaign's pieces, and avoidance judged on it.
 
 The default suite runs a bounded version of the acceptance (20 throws on the rows
-that decide it); ``make test-campaign`` runs the issue's acceptance at 100 throws a
-row (``-m campaign``), the figures of the README's table
+that decide it); ``make test-campaign`` runs the acceptance at 100 throws a row
+(``-m campaign``), the figures of the README's table
 (``benchmarks/results/sim_acceptance.md``).
 """
 
@@ -26,11 +26,14 @@ from doa_daemon.sim.campaign import (
     _make_throws,
     run_campaign,
     run_throw,
+    sim_settings,
     slower,
 )
 from doa_daemon.sim.vehicle import PX4_SITL
 
 CFG = Config()
+#: the clean radar (a ball in range seen in every frame) with PX4's ego streams
+CLEAN = sim_settings("clean")
 
 
 # -------------------------------------------------------------------- the pieces
@@ -84,11 +87,12 @@ def test_without_evasion_every_threat_hits_and_the_oracle_saves_the_slow_ones() 
     oracle) saves a 3 m/s throw by far and an 8.4 m/s one barely or not."""
     for name in ("head-on-3", "head-on-5", "side-45"):
         for i in range(3):
-            out = run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i, evade=False)
+            out = run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i, evade=False, settings=CLEAN)
             assert out.collided and out.saveable and not out.triggered
-            assert run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i).d_s_m > out.d_s_m + 0.5
-    slow = run_throw(CFG, SCENARIOS["head-on-3"], PX4_SITL, 5, 0)
-    fast = run_throw(CFG, SCENARIOS["head-on-8.4"], PX4_SITL, 5, 0)
+            assert run_throw(CFG, SCENARIOS[name], PX4_SITL, 5, i,
+                             settings=CLEAN).d_s_m > out.d_s_m + 0.5
+    slow = run_throw(CFG, SCENARIOS["head-on-3"], PX4_SITL, 5, 0, settings=CLEAN)
+    fast = run_throw(CFG, SCENARIOS["head-on-8.4"], PX4_SITL, 5, 0, settings=CLEAN)
     assert slow.oracle_d_s_m > 2.0 > fast.oracle_d_s_m
 
 
@@ -120,14 +124,31 @@ def test_sim_cli_prints_the_table_and_json(capsys) -> None:
 
 
 # ------------------------------------------------- avoidance judged in closed loop
-def _rows(vehicle: str, names: list[str], throws: int, **kw) -> dict[str, object]:
-    rows, _ = run_campaign(CFG, [SCENARIOS[n] for n in names], vehicle, throws, 2026, **kw)
+def _rows(vehicle: str, names: list[str], throws: int, settings: SimSettings = CLEAN,
+          **kw) -> dict[str, object]:
+    rows, _ = run_campaign(CFG, [SCENARIOS[n] for n in names], vehicle, throws, 2026,
+                           settings=settings, **kw)
     return {r.scenario: r for r in rows}
 
 
+def test_bounded_acceptance_letter() -> None:
+    """20 throws a row with the letter's radar and PX4's ego streams, the ego state also
+    lagging 100 ms: at least 90 % of the throws a perfect controller could still save
+    from the first detection are saved, none is touched at 3 m/s, and the static world
+    makes at most one manoeuvre a row and, lagging, half a track a throw."""
+    rows = _rows("px4", ["head-on-3", "head-on-5", "side-45"], 20, sim_settings())
+    for r in rows.values():
+        assert r.saveable_avoided_rate >= 0.9, r
+        assert r.spurious_triggers <= 1, r
+    assert rows["head-on-3"].collisions == 0
+    lag = _rows("px4", ["head-on-5"], 20, sim_settings(ego_lag_s=0.1))["head-on-5"]
+    assert lag.other_tracks_per_throw <= 0.5 and lag.spurious_triggers <= 1, lag
+
+
 def test_bounded_acceptance_px4() -> None:
-    """20 throws a row against the PX4-like vehicle (the issue's rows; 100 throws in the
-    campaign tier). Deterministic: seeded throws on a virtual clock."""
+    """20 throws a row against the PX4-like vehicle with the clean radar (the rows of
+    the clean world; 100 throws in the campaign tier). Deterministic: seeded throws on a
+    virtual clock."""
     rows = _rows("px4", ["head-on-5", "head-on-6.5", "side-45", "forward-1", "two-balls"], 20)
     assert rows["head-on-5"].collisions == 0
     for name in ("side-45", "forward-1", "two-balls"):
@@ -197,9 +218,11 @@ def test_pass_bys_are_reported_by_speed_band() -> None:
         return ThrowOutcome("pass-by-3", 0, speed, 0.06, threat, False, 3.0, True, 3.0,
                             True, triggered)
 
-    outcomes = [("px4", out(3.0, False)), ("px4", out(4.9, True)), ("px4", out(5.0, True)),
-                ("px4", out(8.4, True)), ("px4", out(6.0, True, threat=True))]
+    setup = "px4 letter"
+    outcomes = [(setup, out(3.0, False)), (setup, out(4.9, True)), (setup, out(5.0, True)),
+                (setup, out(8.4, True)), (setup, out(6.0, True, threat=True))]
     table = format_speed_bands(outcomes).splitlines()
-    assert table[0] == "| vehicle | row | 3-5 m/s | 5-6.5 m/s | 6.5-8.4 m/s |"
+    assert table[0] == "| setup | row | 3-5 m/s | 5-6.5 m/s | 6.5-8.4 m/s |"
     # threats are not pass-bys; 5.0 opens the second band, 8.4 closes the last
-    assert table[2:] == ["| px4 | pass-by-3 | 1/2 triggers | 1/1 triggers | 1/1 triggers |"]
+    assert table[2:] == ["| px4 letter | pass-by-3 | 1/2 triggers | 1/1 triggers "
+                         "| 1/1 triggers |"]
