@@ -22,11 +22,12 @@ def test_a_capture_without_valid_frames_is_named(captures, tmp_path, capsys) -> 
     corrupt = captures / "other-dialects" / "iwr6843ods-overhead-52B-header-corrupt-tlv.bin"
     assert main(["bench", "--capture", str(corrupt), "--repeats", "1"]) == 2
     err = capsys.readouterr().err
-    assert f"{corrupt}: no valid frame to measure (tlv_overrun 1)" in err
+    assert f"{corrupt}: not one radar frame: 1 magic word(s) but no valid frame (dropped: " \
+           "tlv_overrun 1)" in err
     noise = tmp_path / "noise.bin"
     noise.write_bytes(bytes(range(3, 256)) * 20)
     assert main(["bench", "--capture", str(noise), "--repeats", "1"]) == 2
-    assert "no valid frame to measure (no magic word)" in capsys.readouterr().err
+    assert "not one radar frame: no magic word" in capsys.readouterr().err
 
 
 def test_a_capture_whose_frames_carry_no_points_is_refused(tmp_path, capsys) -> None:

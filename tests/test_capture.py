@@ -217,3 +217,20 @@ def test_points_beyond_the_limits_get_a_hint(tmp_path, capsys) -> None:
     s = json.loads(inspect(capsys, str(path), "--json"))
     assert s["frames"] == 3 and s["dropped"] == {"point_out_of_limits": 1}
     assert "radar.max_point_range_m = 50 m" in s["hint"]
+
+
+def test_inspect_says_when_a_profile_cannot_serve_the_avoidance(captures, capsys) -> None:
+    """Issue 21 item 7: from the stream alone, the frame period; with the .cfg, its
+    maximum radial velocity and range too."""
+    from doa_daemon.cli import main
+
+    session = captures / "iwr1843-sdk3.5-oob" / "session-a.bin"
+    assert main(["inspect", str(session)]) == 0
+    text = capsys.readouterr().out
+    assert "cannot serve the avoidance: its frame period 100 ms" in text
+    assert "not in the stream: --radar-profile FILE.cfg" in text
+    cfg18 = captures / "iwr1843-sdk3.5-oob" / "xwr18xx_profile.cfg"
+    assert main(["inspect", str(session), "--radar-profile", str(cfg18), "--json"]) == 0
+    av = json.loads(capsys.readouterr().out)["avoidance"]
+    assert av["served_speed_mps"] == pytest.approx(1.0, abs=0.01)
+    assert any("+-1.0 m/s cannot measure" in p for p in av["problems"])

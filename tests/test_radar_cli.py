@@ -12,6 +12,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -95,10 +96,69 @@ def test_radar_profile_options_and_json(capsys) -> None:
 def test_radar_profile_defaults_come_from_the_config(capsys) -> None:
     cfg = Config()
     cfg = dataclasses.replace(cfg, radar=dataclasses.replace(cfg.radar, max_points=10,
-                                                             data_baud=921600))
+                                                             data_baud=852272))
     assert _run(["radar-profile", str(PAPER_CFG), "--json"], cfg) == 0
-    uart = json.loads(capsys.readouterr().out)["uart"]
-    assert (uart["points"], uart["baud"]) == (10, 921600)
+    out = json.loads(capsys.readouterr().out)
+    assert (out["uart"]["points"], out["uart"]["baud"]) == (10, 852272)
+    assert out["baud_note"] is None      # a rate the AWR294x demos send at
+
+
+def test_radar_profile_prices_the_frame_at_the_rate_the_platform_sends(captures, capsys
+                                                                        ) -> None:
+    """Issue 21 item 7: an SDK 3.x (xWR18xx) profile is priced at 921,600 baud, not at
+    the AWR2944's 3.125 Mbaud of the default configuration; an asked rate is kept
+    and noted."""
+    cfg18 = captures / "iwr1843-sdk3.5-oob" / "xwr18xx_profile.cfg"
+    assert _run(["radar-profile", str(cfg18), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["uart"]["baud"] == 921600
+    assert "radar.data_baud = 3,125,000 is not a rate" in out["baud_note"]
+    assert _run(["radar-profile", str(cfg18), "--baud", "3125000"]) == 0
+    text = capsys.readouterr().out
+    assert "at 3125000 baud" in text and "--baud 3,125,000: the data port of an mmWave " \
+        "SDK 1.x-3.x radar (xWR14xx/16xx/18xx/68xx) runs at 921,600 baud" in text
+
+
+def test_radar_profile_says_when_a_profile_cannot_serve_the_avoidance(captures, capsys
+                                                                       ) -> None:
+    """Issue 21 item 7: the xWR18xx profile's +-1.0 m/s and 100 ms frames cannot serve
+    a thrown ball; the letter's AWR2944 profile can (up to 14.7 m/s here)."""
+    cfg18 = captures / "iwr1843-sdk3.5-oob" / "xwr18xx_profile.cfg"
+    assert _run(["radar-profile", str(cfg18)]) == 0
+    text = capsys.readouterr().out
+    assert "serves obstacles closing at up to 1.0 m/s" in text
+    assert ("CANNOT SERVE THE AVOIDANCE: its maximum radial velocity +-1.0 m/s cannot "
+            "measure an obstacle closing at 8.4 m/s") in text
+    assert "CANNOT SERVE THE AVOIDANCE: its frame period 100 ms" in text
+    assert _run(["radar-profile", str(PAPER_CFG), "--json"]) == 0
+    limits = json.loads(capsys.readouterr().out)["avoidance"]
+    assert limits["problems"] == [] and limits["served_speed_mps"] == pytest.approx(
+        14.7, abs=0.1)             # its real-sampled ADC resolves 14.6 m
+
+
+def test_avoidance_limits_follow_their_rules() -> None:
+    """d_need = v (T_f + t_end + k_t (t_d + t_lag + sqrt(2 R_sum / a_lat))), within
+    min(R, detection.max_range_m); v <= v_rad; T_f + t_end <= decision latency."""
+    from doa_daemon.radar_cli import avoidance_limits
+
+    cfg = Config()
+    av = cfg.avoidance
+    per_mps = 0.010 + cfg.bounds.t_end_s + av.timing_margin * (
+        av.actuation_delay_s + av.actuation_lag_s
+        + math.sqrt(2 * av.r_sum_m / av.lateral_accel_mps2))
+    ok = avoidance_limits(cfg, 0.010, 16.2, 29.3)
+    assert ok.problems == () and ok.seen_to_m == cfg.detection.max_range_m
+    assert ok.track_from_m == pytest.approx(8.4 * per_mps)
+    assert ok.served_speed_mps == pytest.approx(cfg.detection.max_range_m / per_mps)
+    short = avoidance_limits(cfg, 0.010, 16.2, 8.4 * per_mps - 0.01)
+    assert len(short.problems) == 1 and "beyond its maximum range" in short.problems[0]
+    assert avoidance_limits(cfg, 0.010, 16.2, 8.4 * per_mps + 0.01).problems == ()
+    slow = avoidance_limits(cfg, 0.010, 8.3, 29.3)
+    assert len(slow.problems) == 1 and "+-8.3 m/s" in slow.problems[0]
+    assert slow.served_speed_mps == 8.3
+    late = avoidance_limits(cfg, 0.030, None, None)     # 45 ms > 25 ms (+5 %)
+    assert len(late.problems) == 1 and "frame period 30 ms" in late.problems[0]
+    assert late.served_speed_mps is None
 
 
 def test_radar_profile_bad_options_are_argparse_errors() -> None:

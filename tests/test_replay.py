@@ -114,8 +114,9 @@ def test_a_100_ms_capture_replays_at_100_ms(captures, tmp_path) -> None:
     result = replay(Config(), captures / "iwr1843-sdk3.5-oob" / "clean-15-frames.bin",
                     record_dir=str(tmp_path), out=out, quiet=True)
     assert result.frames == 15 and result.frame_period_s == pytest.approx(0.1, rel=1e-3)
-    assert "frame period 100.0 ms (100.0 ms from timeCpuCycles" in out.getvalue()
-    assert "radar.frame_period_s is 10 ms" in out.getvalue()
+    assert "frame period 100.0 ms (from timeCpuCycles: 14 frame pairs" in out.getvalue()
+    assert "replayed with this capture's frame period: radar.frame_period_s = 0.1" \
+        in out.getvalue()
     (rec,) = tmp_path.glob("*.rec")
     times = [r[1] for r in read_recording(rec) if r[0] == "raw"]
     gaps = [b - a for a, b in zip(times, times[1:])]
@@ -311,3 +312,88 @@ def test_a_paced_replay_shows_each_line_as_it_happens() -> None:
     events = [i + 1 for i, line in enumerate(lines) if " s  frame " in line]
     assert out.flushed_at[0] == 1                           # the header, before frame 1
     assert events and set(events) <= set(out.flushed_at)
+
+
+# ---------------------------------------------------------------- issue 21
+def test_a_command_repeated_frame_after_frame_is_folded() -> None:
+    """Item 6: the sample's manoeuvre is one command for 69 frames: printed at its first
+    frame and, with its count, at its last; the lines between still come in order."""
+    out = io.StringIO()
+    result = replay(Config(), SAMPLE_PATH, out=out)
+    lines = out.getvalue().splitlines()
+    evade = [ln for ln in lines if "evade a =" in ln]
+    assert len(evade) < 10 and result.triggers == 1
+    folded = [ln for ln in evade if ln.split("m/s^2")[-1].strip().startswith("x ")]
+    assert folded, evade
+    counted = sum(int(ln.rsplit("x ", 1)[1]) for ln in folded)
+    unfolded = len(evade) - 2 * len(folded)
+    active = sum(1 for d in result.decisions if d[1])
+    assert counted + unfolded == active    # every manoeuvre frame is accounted for
+    for a, b in zip(lines, lines[1:]):     # no two identical event texts in a row
+        if " pts  " in a and " pts  " in b:
+            assert a.split("pts", 1)[1] != b.split("pts", 1)[1], (a, b)
+
+
+@pytest.mark.parametrize("content", [b"", b"# a README\n" * 500, bytes(range(256)) * 40])
+def test_input_without_one_radar_frame_is_an_error_with_a_hint(tmp_path, capsys,
+                                                               content) -> None:
+    """Item 6: `--replay README.md` was 0 frames and exit 0; now exit 2 and a hint."""
+    path = tmp_path / "not-a-capture.bin"
+    path.write_bytes(content)
+    assert main(["--replay", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: not one radar frame: " in err and "Traceback" not in err
+    assert ("the file is empty" in err) if not content else ("no magic word" in err)
+
+
+def test_a_dialect_mismatch_is_an_error_naming_the_key(captures, tmp_path, capsys) -> None:
+    """Item 6: with radar.dialect = "sdk1" the SDK 3.x capture was "dropped: checksum",
+    exit 0; now exit 2, the drops, and what to set."""
+    config = tmp_path / "sdk1.toml"
+    config.write_text('[radar]\ndialect = "sdk1"\n')
+    capture = captures / "iwr1843-sdk3.5-oob" / "clean-15-frames.bin"
+    assert main(["--config", str(config), "--replay", str(capture)]) == 2
+    err = capsys.readouterr().err
+    assert "no valid frame (dropped: " in err
+    assert 'radar.dialect is sdk1: set radar.dialect = "auto"' in err
+
+
+def test_record_says_where_it_writes(tmp_path) -> None:
+    out = io.StringIO()
+    replay(Config(), SAMPLE_PATH, record_dir=str(tmp_path), out=out, quiet=True)
+    (rec,) = tmp_path.glob("*.rec")
+    assert f"recording to {rec}\n" in out.getvalue()
+    assert f"recording written: {rec}\n" in out.getvalue()
+
+
+def test_another_radars_capture_is_replayed_with_its_profile_and_warned(captures) -> None:
+    """Item 7: the IWR1843 session says that its profile cannot serve the avoidance;
+    with its .cfg, replay applies its limits and names each."""
+    session = captures / "iwr1843-sdk3.5-oob" / "session-a.bin"
+    out = io.StringIO()
+    plain = replay(Config(), session, out=out, quiet=True)
+    text = out.getvalue()
+    assert any("frame period 100 ms" in w for w in plain.warnings)
+    assert "note: a capture of an xWR18xx" in text and "--radar-profile" in text
+    out = io.StringIO()
+    cfg18 = captures / "iwr1843-sdk3.5-oob" / "xwr18xx_profile.cfg"
+    result = replay(Config(), session, out=out, quiet=True, radar_profile=str(cfg18))
+    text = out.getvalue()
+    assert any("maximum radial velocity +-1.0 m/s cannot measure" in w
+               for w in result.warnings)
+    for applied in ("radar.frame_period_s = 0.1", "detection.velocity_resolution_mps = 0.1251",
+                    "detection.range_resolution_m = 0.04357",
+                    "radar.max_point_speed_mps = 1.051", "detection.max_range_m = 11.15"):
+        assert applied in text, applied
+    assert result.frames == 178            # its points are within its own limits
+    quiet = io.StringIO()
+    replay(Config(), SAMPLE_PATH, out=quiet, quiet=True)   # the AWR2944 sample: no word
+    assert "warning" not in quiet.getvalue() and "note:" not in quiet.getvalue()
+
+
+def test_a_recording_refuses_a_radar_profile(tmp_path, captures) -> None:
+    replay(Config(), SAMPLE_PATH, record_dir=str(tmp_path), out=io.StringIO(), quiet=True)
+    (rec,) = tmp_path.glob("*.rec")
+    cfg18 = captures / "iwr1843-sdk3.5-oob" / "xwr18xx_profile.cfg"
+    with pytest.raises(InputError, match="only for a raw capture"):
+        replay(Config(), rec, out=io.StringIO(), radar_profile=str(cfg18))

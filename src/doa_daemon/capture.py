@@ -69,6 +69,9 @@ ALL_DROPPED_HINT = (
     "{m:,} magic word(s) but no valid frame (dropped: {reasons}): a TI stream in another "
     "dialect, or damaged on the wire (baud rate, UART wiring, a reset while sending).")
 CONFIGURED_DIALECT_HINT = " The dialect was configured as {d}: try --dialect auto."
+#: The same for a command whose dialect comes from the configuration only.
+CONFIG_DIALECT_HINT = (" radar.dialect is {d}: set radar.dialect = \"auto\" to detect the "
+                       "dialect from the stream.")
 LIMITS_HINT = (
     "{n:,} frame(s) dropped for points beyond radar.max_point_range_m = {r:g} m or "
     "radar.max_point_speed_mps = {v:g} m/s: damage on the wire, or a radar profile that "
@@ -141,10 +144,9 @@ class FramePeriod:
     spread_s: float       # median absolute deviation of those pairs' periods
 
     def describe(self) -> str:
-        return (f"{self.period_s * 1e3:.1f} ms from timeCpuCycles ({self.pairs} frame pairs, "
-                f"{self.clock} at {self.clock_hz / 1e6:g} MHz"
-                + ("" if self.checked else ", clock not yet checked on a real capture")
-                + ")")
+        """Where the period comes from (the clock's check is :attr:`checked`)."""
+        return (f"from timeCpuCycles: {self.pairs} frame pairs, {self.clock} at "
+                f"{self.clock_hz / 1e6:g} MHz")
 
 
 def cpu_clock(platform: int, version: int) -> tuple[float, str, bool] | None:
@@ -198,12 +200,27 @@ def iter_capture_bytes(path: str | Path, chunk: int = READ_CHUNK_BYTES
             yield block, None
 
 
-def capture_frame_period(path: str | Path, radar: RadarConfig | None = None,
-                         max_frames: int = _PERIOD_PROBE_FRAMES) -> FramePeriod | None:
-    """Derive the frame period from the first ``max_frames`` frames of a raw capture."""
+@dataclass(frozen=True)
+class CaptureProbe:
+    """The first frames of a capture: enough to replay it right, or to say why not."""
+
+    frames: int                   # complete frames read (at most the probe's)
+    period: FramePeriod | None    # from their timeCpuCycles
+    platform: int | None          # the first frame's header
+    version: int | None
+    hint: str | None              # why nothing parses, when no frame did
+
+
+def probe_capture(path: str | Path, radar: RadarConfig | None = None,
+                  max_frames: int = _PERIOD_PROBE_FRAMES,
+                  auto_hint: str = CONFIGURED_DIALECT_HINT) -> CaptureProbe:
+    """Parse the first ``max_frames`` frames of a raw capture (the whole file when it has
+    fewer): its frame period and platform, and the hint :func:`unparsed_hint` gives
+    when not one frame parses."""
     from doa_daemon.radar_tlv import StreamParser
 
-    parser = (StreamParser.from_config(radar) if radar is not None else StreamParser())
+    radar = radar or RadarConfig()
+    parser = StreamParser.from_config(radar)
     rows: list[tuple[int, int, int, int]] = []
     for block, _ in iter_capture_bytes(path):
         for frame in parser.feed(block, arrival_ns=0):
@@ -211,7 +228,36 @@ def capture_frame_period(path: str | Path, radar: RadarConfig | None = None,
                          frame.version))
         if len(rows) >= max_frames:
             break
-    return frame_period_from_cycles(rows)
+    else:
+        rows += [(f.frame_number, f.time_cpu_cycles, f.platform, f.version)
+                 for f in parser.flush()]
+    hint = None if rows else unparsed_hint(parser.counters, radar.dialect, auto_hint)
+    return CaptureProbe(len(rows), frame_period_from_cycles(rows),
+                        rows[0][2] if rows else None, rows[0][3] if rows else None, hint)
+
+
+def capture_frame_period(path: str | Path, radar: RadarConfig | None = None,
+                         max_frames: int = _PERIOD_PROBE_FRAMES) -> FramePeriod | None:
+    """Derive the frame period from the first ``max_frames`` frames of a raw capture."""
+    return probe_capture(path, radar, max_frames).period
+
+
+def unparsed_hint(c: Any, dialect: str, auto_hint: str = CONFIGURED_DIALECT_HINT
+                  ) -> str | None:
+    """Why a stream yielded no frame (parser counters ``c``, the ``dialect`` it was
+    parsed as), in words that say what to check; None when it yielded frames.
+    ``auto_hint`` says how to ask for dialect detection (``{d}``: the dialect)."""
+    from doa_daemon.radar_tlv import MAGIC
+
+    if c.frames:
+        return None
+    if c.bytes_in == 0:
+        return "the file is empty"
+    if c.magic_words == 0:
+        return NO_MAGIC_HINT.format(magic=MAGIC.hex(" "), n=c.bytes_in)
+    reasons = ", ".join(f"{k} {v}" for k, v in c.dropped.items()) or "none"
+    return ALL_DROPPED_HINT.format(m=c.magic_words, reasons=reasons) + (
+        auto_hint.format(d=dialect) if dialect != "auto" else "")
 
 
 class _Spread:
@@ -236,18 +282,24 @@ class _Spread:
 
 def summarise(path: str | Path, dialect: str | None = None, *,
               chunk: int = READ_CHUNK_BYTES, config: str | Path | None = None,
-              frames_table: bool = False) -> dict[str, Any]:
+              frames_table: bool = False, radar_profile: str | None = None) -> dict[str, Any]:
     """Parse the capture (or recording) at ``path`` and describe it (a JSON-ready dict).
 
     ``dialect`` overrides the configuration's ``radar.dialect`` (``auto`` detects it).
-    ``frames_table`` adds ``frames_table``, one row per frame. Raises
-    :class:`InputError` naming the file when it cannot be read.
+    ``frames_table`` adds ``frames_table``, one row per frame. ``radar_profile`` (the
+    radar's ``.cfg``) adds its maximum radial velocity and range to the frame period
+    in ``avoidance``, the check of whether the profile serves the avoidance
+    (:func:`doa_daemon.radar_cli.avoidance_limits`). Raises :class:`InputError`
+    naming the file when it cannot be read.
     """
-    from doa_daemon.radar_tlv import (HEADER_BYTES, MAGIC, StreamParser, decode_stats_tlv,
+    from doa_daemon.radar_cli import avoidance_limits, load_profile
+    from doa_daemon.radar_tlv import (HEADER_BYTES, StreamParser, decode_stats_tlv,
                                       point_tlv_warning, tlv_payloads)
     from doa_daemon.recording import is_recording
 
-    radar = load_config(config).radar
+    cfg = load_config(config)
+    radar = cfg.radar
+    profile = load_profile(radar_profile) if radar_profile is not None else None
     path = Path(path)
     if path.is_dir():
         raise InputError(str(path), "is a directory, expected a capture file")
@@ -360,19 +412,19 @@ def summarise(path: str | Path, dialect: str | None = None, *,
         "warning": point_tlv_warning(c),
         "hint": None,
     }
+    if period is not None or profile is not None:
+        limits = avoidance_limits(
+            cfg, period.period_s if period is not None else profile.frame_period_s,
+            profile.max_radial_velocity_mps if profile else None,
+            profile.if_max_range_m if profile else None)
+        summary["avoidance"] = {"radar_profile": radar_profile,
+                                **dataclasses.asdict(limits)}
     if frames_table:
         summary["frames_table"] = table
     if c.dialect is None and c.dialect_hint:
         summary["dialect_hint"] = c.dialect_hint
-    if c.bytes_in == 0:
-        summary["hint"] = "the file is empty"
-    elif c.magic_words == 0:
-        summary["hint"] = NO_MAGIC_HINT.format(magic=MAGIC.hex(" "), n=c.bytes_in)
-    elif c.frames == 0:
-        reasons = ", ".join(f"{k} {v}" for k, v in c.dropped.items())
-        summary["hint"] = ALL_DROPPED_HINT.format(m=c.magic_words, reasons=reasons) + (
-            CONFIGURED_DIALECT_HINT.format(d=effective) if effective != "auto" else "")
-    elif c.points_out_of_limits:
+    summary["hint"] = unparsed_hint(c, effective)
+    if summary["hint"] is None and c.points_out_of_limits:
         summary["hint"] = LIMITS_HINT.format(
             n=c.dropped.get("point_out_of_limits", 0), r=radar.max_point_range_m,
             v=radar.max_point_speed_mps)
@@ -458,6 +510,16 @@ def format_summary(s: dict[str, Any]) -> str:
     if s.get("points_out_of_limits"):
         lines.append(f"points out of limits: {s['points_out_of_limits']:,} (their frames "
                      "dropped)")
+    av = s.get("avoidance")
+    if av:
+        lines += [f"warning: this capture's profile cannot serve the avoidance: {p}"
+                  for p in av["problems"]]
+        if av["served_speed_mps"] is not None:
+            lines.append(f"avoidance: {av['radar_profile']} serves obstacles closing at up "
+                         f"to {av['served_speed_mps']:.1f} m/s")
+        else:
+            lines.append("avoidance: the maximum radial velocity and range are not in the "
+                         "stream: --radar-profile FILE.cfg (the radar's .cfg) checks them")
     if s.get("warning"):
         lines.append(f"warning: {s['warning']}")
     if s["hint"]:
@@ -480,7 +542,7 @@ def format_summary(s: dict[str, Any]) -> str:
 def run_inspect(args: argparse.Namespace) -> int:
     """The ``inspect`` command: print the summary (``--json``: as JSON)."""
     summary = summarise(args.file, args.dialect, config=args.config,
-                        frames_table=args.frames)
+                        frames_table=args.frames, radar_profile=args.radar_profile)
     if args.json:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
     else:
@@ -507,5 +569,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="header dialect (default: radar.dialect of the configuration)")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML configuration (default: the paper's values)")
+    p.add_argument("--radar-profile", metavar="FILE.cfg", default=None,
+                   help="the .cfg of the radar that made the capture: check its maximum "
+                        "radial velocity and range against the avoidance too")
     p.set_defaults(func=run_inspect)
     return p

@@ -32,8 +32,9 @@ Handler = Callable[[argparse.Namespace], int]
 _SERVICE_OPTIONS = (("replay", "--replay", None), ("record", "--record", None),
                     ("speed", "--speed", None), ("frame_period", "--frame-period", None),
                     ("mavlink", "--mavlink", None), ("quiet", "--quiet", False),
+                    ("radar_profile", "--radar-profile", None),
                     ("log_format", "--log-format", None))
-_REPLAY_ONLY = ("speed", "frame_period", "mavlink", "quiet")
+_REPLAY_ONLY = ("speed", "frame_period", "mavlink", "quiet", "radar_profile")
 #: Commands that run Numba kernels (a cache problem is worth a warning there).
 _KERNEL_COMMANDS = (None, "compile", "demo", "bench", "inspect")
 
@@ -72,7 +73,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     configure_logging("warning", fmt=args.log_format or "console", stream=sys.stderr)
     result = replay(cfg, args.replay, speed=args.speed or 0.0,
                     frame_period_s=args.frame_period, record_dir=record, quiet=args.quiet,
-                    use_recorded_config=args.config is None, mavlink=args.mavlink)
+                    use_recorded_config=args.config is None, mavlink=args.mavlink,
+                    radar_profile=args.radar_profile)
     return 1 if result.mismatches else 0
 
 
@@ -125,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "udpout:127.0.0.1:14580 for PX4 SITL)")
     parser.add_argument("--quiet", action="store_true",
                         help="replay: print only the summary and the latency table")
+    parser.add_argument("--radar-profile", metavar="FILE.cfg", default=None,
+                        help="replay of a raw capture: the .cfg of the radar that made it; "
+                             "its resolutions and limits are used, and checked against the "
+                             "avoidance")
     parser.add_argument("--log-format", choices=("auto", "console", "json"), default=None,
                         help="the service's log lines: JSON, readable text, or auto "
                              "(text on a terminal; default: daemon.log_format)")

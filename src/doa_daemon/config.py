@@ -407,6 +407,10 @@ class BoundsConfig:
     t_end_s: float = param(0.015, "end-to-end latency t_end = t_det + t_avoid "
                            "(100 Hz sensing + 200 Hz control)", unit="s", ge=0)
     r_sum_m: float = param(0.8, "aggregated radius R_sum", unit="m", gt=0)
+    obstacle_speed_mps: float = param(
+        8.4, "closing speed of the fastest obstacle the avoidance is for (the letter's "
+        "fastest throw, section V: 8.4 m/s); `radar-profile`, `inspect` and `--replay` "
+        "say when a radar profile cannot measure or see it in time", unit="m/s", gt=0)
 
 
 # ----------------------------------------------------------------------------- px4

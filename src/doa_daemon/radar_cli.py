@@ -58,13 +58,16 @@ __all__ = [
     "RadarProfile",
     "UartBudget",
     "add_parser",
+    "avoidance_limits",
     "configure_radar",
     "configure_radar_command",
+    "data_baud_note",
     "derive_profile",
     "frame_bytes",
     "load_profile",
     "parse_cfg",
     "parse_cfg_text",
+    "profile_overrides",
     "radar_profile_command",
     "uart_budget",
 ]
@@ -111,6 +114,12 @@ INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
 # TI MCU+ SDK MmwDemo_getNumEmptySubBands: empty Doppler sub-bands of the DDM chain.
 DDM_EMPTY_SUBBANDS = {2: 1, 3: 1, 4: 2}
 """Empty Doppler sub-bands the DDM chain adds to N_tx active ones, by N_tx."""
+
+# The data-port rates of TI's demos, by CLI dialect (the config's radar.data_baud doc):
+# the SDK 1.x-3.x demos (xWR14xx/16xx/18xx/68xx) send at 921,600 baud; the MCU+ SDK
+# AWR294x demo at 3,125,000 from MCU+ SDK 04.04, 852,272 before.
+DATA_BAUDS = {"sdk3": (921_600,), "mcuplus": (3_125_000, 852_272)}
+"""Data UART baud rates the demos of each CLI dialect run, the usual one first [bit/s]."""
 
 # The CLI's prompt and answers (TI utils/cli: "Done", "Error ...", "... is not recognized").
 CLI_PROMPT = "mmwDemo:/>"
@@ -909,6 +918,8 @@ def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
     return [prof, conf]
 
 
+_PLATFORM_NAMES = {"sdk3": "an mmWave SDK 1.x-3.x radar (xWR14xx/16xx/18xx/68xx)",
+                   "mcuplus": "an MCU+ SDK radar (AWR294x/AWR2x44P)"}
 _DIALECT_NAMES = {"sdk3": "TI mmWave SDK 1.x-3.x demo CLI",
                   "mcuplus": "TI MCU+ SDK demo CLI (AWR294x / AWR2x44P)"}
 
@@ -968,17 +979,130 @@ def _profile_text(p: RadarProfile, b: UartBudget) -> str:
     return "\n".join(out) + "\n"
 
 
+def data_baud_note(profile: RadarProfile, baud: int, given: bool) -> tuple[int, str | None]:
+    """(the baud to price the frame at, a note) for ``baud`` against the rates the
+    radar's demo sends at (:data:`DATA_BAUDS`). ``given``: the user asked for ``baud``
+    (it is priced as asked); otherwise (radar.data_baud) a rate the platform does not
+    run is replaced by the platform's usual one."""
+    rates = DATA_BAUDS.get(profile.cli_dialect)
+    if not rates or baud in rates:
+        return baud, None
+    name = _PLATFORM_NAMES.get(profile.cli_dialect, profile.cli_dialect)
+    runs = " or ".join(f"{r:,}" for r in rates)
+    if given:
+        return baud, (f"--baud {baud:,}: the data port of {name} runs at {runs} baud, "
+                      "not this")
+    return rates[0], (f"radar.data_baud = {baud:,} is not a rate the data port of {name} "
+                      f"runs ({runs}): priced at {rates[0]:,} (set radar.data_baud to the "
+                      "radar's)")
+
+
+@dataclass(frozen=True)
+class AvoidanceLimits:
+    """What a radar profile lets the avoidance do (:func:`avoidance_limits`)."""
+
+    obstacle_speed_mps: float
+    """v: bounds.obstacle_speed_mps, the closing speed the profile is checked for."""
+    track_from_m: float
+    """d_need(v): the range from which an obstacle at v must be tracked."""
+    seen_to_m: float
+    """The range the pipeline sees: min(the profile's R, detection.max_range_m)."""
+    served_speed_mps: float | None
+    """The fastest closing speed both measured and seen in time; None where the
+    maximum radial velocity is not known (a capture without its .cfg)."""
+    problems: tuple[str, ...]
+
+
+def avoidance_limits(cfg: Config, frame_period_s: float,
+                     max_radial_velocity_mps: float | None = None,
+                     max_range_m: float | None = None) -> AvoidanceLimits:
+    """Whether a profile (T_f, v_rad, R; None: unknown) serves the avoidance of an
+    obstacle closing at v = ``bounds.obstacle_speed_mps``. Three rules:
+
+    - **Doppler**: radial velocities beyond +-v_rad alias (letter eq. 4), so v <= v_rad;
+    - **range**: the trigger fires once the obstacle could arrive within k_t t_move,
+      t_move = t_d + t_lag + sqrt(2 R_sum / a_lat) (``avoidance.timing_margin``,
+      ``actuation_delay_s``, ``actuation_lag_s``, ``lateral_accel_mps2``), and its
+      first track comes up to one frame and t_end after it enters the view, so it
+      must be seen from d_need = v (T_f + t_end + k_t t_move) (the letter's eq. 2
+      with the vehicle's measured response), within min(R, ``detection.max_range_m``);
+    - **frame period**: the barrier plans on its next decision acting within
+      ``avoidance.decision_latency_s`` (one frame plus t_end); T_f + t_end beyond
+      that leaves it without a decision for longer than it plans.
+    """
+    av, b = cfg.avoidance, cfg.bounds
+    v = b.obstacle_speed_mps
+    t_move = (av.actuation_delay_s + av.actuation_lag_s
+              + math.sqrt(2.0 * av.r_sum_m / av.lateral_accel_mps2))
+    per_mps = frame_period_s + b.t_end_s + av.timing_margin * t_move   # d_need / v
+    seen = cfg.detection.max_range_m if max_range_m is None else min(
+        max_range_m, cfg.detection.max_range_m)
+    problems = []
+    if max_radial_velocity_mps is not None and max_radial_velocity_mps < v:
+        problems.append(
+            f"its maximum radial velocity +-{max_radial_velocity_mps:.1f} m/s cannot "
+            f"measure an obstacle closing at {v:g} m/s (bounds.obstacle_speed_mps, a "
+            "thrown ball): faster radial velocities alias to wrong ones")
+    if v * per_mps > seen:
+        where = ("its maximum range" if max_range_m is not None
+                 and max_range_m <= cfg.detection.max_range_m else "detection.max_range_m")
+        problems.append(
+            f"an obstacle closing at {v:g} m/s must be tracked from {v * per_mps:.1f} m "
+            f"(a frame of {frame_period_s * 1e3:.3g} ms, t_end, and {av.timing_margin:g} x "
+            f"{t_move:.2f} s for the vehicle to move R_sum), beyond {where} "
+            f"({seen:.1f} m)")
+    if frame_period_s + b.t_end_s > av.decision_latency_s * (1.0 + PROFILE_TOLERANCE):
+        problems.append(
+            f"its frame period {frame_period_s * 1e3:.3g} ms: the barrier plans on the "
+            f"next decision acting within avoidance.decision_latency_s = "
+            f"{av.decision_latency_s * 1e3:.3g} ms (one frame plus t_end); it comes "
+            f"{(frame_period_s + b.t_end_s) * 1e3:.3g} ms later")
+    served = None
+    if max_radial_velocity_mps is not None:
+        served = min(max_radial_velocity_mps, seen / per_mps)
+    return AvoidanceLimits(v, v * per_mps, seen, served, tuple(problems))
+
+
+def profile_overrides(profile: RadarProfile) -> dict[str, dict[str, float]]:
+    """The configuration keys that describe a radar's profile, set to ``profile``'s
+    values (as TOML tables): its frame period and resolutions, and the point limits
+    beyond which a point is damage (the range its ADC resolves and its maximum radial
+    velocity, with :data:`PROFILE_TOLERANCE` for rounding)."""
+    slack = 1.0 + PROFILE_TOLERANCE
+    return {"radar": {"frame_period_s": profile.frame_period_s,
+                      "max_point_range_m": profile.if_max_range_m * slack,
+                      "max_point_speed_mps": profile.max_radial_velocity_mps * slack},
+            "detection": {"range_resolution_m": profile.range_resolution_m,
+                          "velocity_resolution_mps": profile.velocity_resolution_mps}}
+
+
+def _limits_text(limits: AvoidanceLimits) -> list[str]:
+    served = ("" if limits.served_speed_mps is None else
+              f"serves obstacles closing at up to {limits.served_speed_mps:.1f} m/s; ")
+    out = [f"avoidance: {served}one at {limits.obstacle_speed_mps:g} m/s must be tracked "
+           f"from {limits.track_from_m:.1f} m, the pipeline sees to {limits.seen_to_m:.1f} m"]
+    out += [f"  CANNOT SERVE THE AVOIDANCE: {text}" for text in limits.problems]
+    return out
+
+
 def radar_profile_command(args: argparse.Namespace, config: Config) -> int:
     """``doa-daemon radar-profile FILE [--points N] [--baud B] [--json]``."""
     profile = load_profile(args.file)
     points = args.points if args.points is not None else config.radar.max_points
-    baud = args.baud if args.baud is not None else config.radar.data_baud
+    baud, baud_note = data_baud_note(profile, args.baud if args.baud is not None
+                                     else config.radar.data_baud, args.baud is not None)
     budget = uart_budget(profile, points, baud)
+    limits = avoidance_limits(config, profile.frame_period_s,
+                              profile.max_radial_velocity_mps, profile.if_max_range_m)
     if args.json:
-        payload = {"profile": dataclasses.asdict(profile), "uart": dataclasses.asdict(budget)}
+        payload = {"profile": dataclasses.asdict(profile), "uart": dataclasses.asdict(budget),
+                   "baud_note": baud_note, "avoidance": dataclasses.asdict(limits)}
         sys.stdout.write(json.dumps(payload, indent=2) + "\n")
     else:
-        sys.stdout.write(_profile_text(profile, budget))
+        text = _profile_text(profile, budget)
+        if baud_note:
+            text += f"  note: {baud_note}\n"
+        sys.stdout.write(text + "\n".join(_limits_text(limits)) + "\n")
     return 1 if profile.problems else 0
 
 

@@ -131,6 +131,9 @@ class _Printer:
         self.known: set[int] = set()
         self.decisions: list[tuple] = []
         self.was_active = False
+        self._run_text = ""       # the event line repeated on consecutive frames
+        self._run_head = ""       # the head of its latest frame
+        self._run_count = 0
 
     def on_decision(self, core: Core, frame, cmd, t_ns: int) -> None:
         self.decisions.append(_decision_key(cmd.accel_ned_mps2, cmd.active, cmd.triggered))
@@ -163,8 +166,27 @@ class _Printer:
         elif self.was_active:
             events.append("manoeuvre ended: back to the nominal path")
         self.was_active = bool(cmd.active)
+        # the command line of a manoeuvre repeats frame after frame: it is folded
+        repeat = events[-1] if cmd.active else None
+        if repeat is None or repeat != self._run_text:
+            self.end_run()
+        elif events:
+            events.pop()
+            self._run_head = head
+            self._run_count += 1
         for e in events:
             print(f"{head}  {e}", file=self.out, flush=self.flush)
+        if repeat is not None and not self._run_count:
+            self._run_text, self._run_head, self._run_count = repeat, head, 1
+
+    def end_run(self) -> None:
+        """Close a run of one command line repeated on consecutive frames (other lines
+        may come between): it was printed at its first frame; its last frame gets it
+        again with the count (``x N``, frames in all)."""
+        if self._run_count > 1:
+            print(f"{self._run_head}  {self._run_text}  x {self._run_count}", file=self.out,
+                  flush=self.flush)
+        self._run_text, self._run_count = "", 0
 
 
 def _cut(blocks: Iterable[bytes]) -> Iterator[bytes]:
@@ -206,15 +228,28 @@ def iter_frame_chunks(path: str | Path, block: int = READ_BLOCK_BYTES) -> Iterat
 def capture_period(cfg: Config, path: str | Path, frame_period_s: float | None
                    ) -> tuple[float, str]:
     """(T_f, where it came from) for replaying a raw capture: ``--frame-period``, else
-    the timeCpuCycles of its frames, else ``radar.frame_period_s``."""
+    the timeCpuCycles of its frames, else ``radar.frame_period_s``. A file in which
+    not one frame parses is an :class:`InputError` saying what to check."""
+    return _period(cfg, probe_frames(cfg, path), frame_period_s)
+
+
+def _period(cfg: Config, found, frame_period_s: float | None) -> tuple[float, str]:
     if frame_period_s is not None:
         return frame_period_s, "--frame-period"
-    from doa_daemon.capture import capture_frame_period
-
-    derived = capture_frame_period(path, cfg.radar)
-    if derived is not None:
-        return derived.period_s, derived.describe()
+    if found.period is not None:
+        return found.period.period_s, found.period.describe()
     return cfg.radar.frame_period_s, "radar.frame_period_s (the frames carry no timeCpuCycles)"
+
+
+def probe_frames(cfg: Config, path: str | Path):
+    """The capture's first frames (:func:`doa_daemon.capture.probe_capture`), or an
+    :class:`InputError` with the reason when not one frame parses."""
+    from doa_daemon.capture import CONFIG_DIALECT_HINT, probe_capture
+
+    found = probe_capture(path, cfg.radar, auto_hint=CONFIG_DIALECT_HINT)
+    if found.hint is not None:
+        raise InputError(str(path), f"not one radar frame: {found.hint}")
+    return found
 
 
 #: At ``--speed 0`` the replay yields to the event loop once every this many frames:
@@ -352,11 +387,17 @@ def recorded_config(source: str, toml_text: str) -> Config:
 def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
            frame_period_s: float | None = None, record_dir: str | None = None,
            out: TextIO | None = None, quiet: bool = False,
-           use_recorded_config: bool = True, mavlink: str | None = None) -> ReplayResult:
+           use_recorded_config: bool = True, mavlink: str | None = None,
+           radar_profile: str | None = None) -> ReplayResult:
     """Run the frame path on ``path``; print events and the latency table to ``out``.
 
+    A capture is replayed with its own frame period and, given its ``.cfg``
+    (``radar_profile``), its resolutions and point limits
+    (:func:`capture_config`); where its profile cannot serve the avoidance
+    (:func:`~doa_daemon.radar_cli.avoidance_limits`) replay says so first.
     A bad file raises :class:`InputError` (a malformed recording names the byte offset
-    and the record), never another exception.
+    and the record; a file without one radar frame says what to check), never
+    another exception.
     """
     out = out or sys.stdout
     source = str(path)
@@ -366,7 +407,11 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     info = RecordingInfo()
     records: Iterator[list[Any]] = iter(())
     period = how = None
+    notes: list[str] = []
     if kind == "recording":
+        if radar_profile is not None:
+            raise InputError(f"--radar-profile {radar_profile}", "only for a raw capture: a "
+                             "recording is replayed under its recorded configuration")
         records = read_recording(path, info)
         first = next(records, None)   # reads (and checks) the header
         if first is not None:
@@ -374,7 +419,10 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         if use_recorded_config and info.config_toml:
             cfg = recorded_config(source, info.config_toml)
     else:
-        period, how = capture_period(cfg, path, frame_period_s)
+        found = probe_frames(cfg, path)
+        period, how = _period(cfg, found, frame_period_s)
+        cfg, notes = capture_config(cfg, found, period, frame_period_s is not None,
+                                    radar_profile)
     recorder = None
     if record_dir:
         stamp = time.strftime("%Y%m%dT%H%M%S")
@@ -385,16 +433,16 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     core = Core(cfg, recorder=recorder, observer=printer, live_clock=False)
     core.warm_up()
     result = ReplayResult(source, kind, frame_period_s=period, frame_period_source=how or "")
+    result.warnings += [n.removeprefix("warning: ") for n in notes if n.startswith("warning")]
     timing = (f"frame period {period * 1e3:.1f} ms ({how})" if period is not None
               else "recorded timing")
     print(f"replay {source}: {kind}, {timing}, "
           f"speed {'as fast as possible' if speed <= 0 else f'{speed:g}x'}"
           + (f", MAVLink to {mavlink}" if mavlink else ""), file=out, flush=True)
-    if period is not None and frame_period_s is None and not math.isclose(
-            period, cfg.radar.frame_period_s, rel_tol=0.05):
-        print(f"note: radar.frame_period_s is {cfg.radar.frame_period_s * 1e3:g} ms; this "
-              f"capture's frames say {period * 1e3:.1f} ms, which replay uses "
-              "(--frame-period overrides)", file=out)
+    for note in notes:
+        print(note, file=out)
+    if recorder is not None:
+        print(f"recording to {recorder.path}", file=out, flush=True)
     comparison = _Comparison(printer.decisions)
     t0 = time.perf_counter()
     try:
@@ -406,6 +454,7 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
             asyncio.run(_with_output(output, _replay_recording(
                 core, records, speed, printer, comparison)))
     finally:
+        printer.end_run()
         if recorder is not None:
             recorder.close()
 
@@ -420,6 +469,70 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         result.warnings.append(warning)
     _print_summary(core, result, out)
     return result
+
+
+#: Platforms whose profile the shipped configuration describes (the letter's AWR2944).
+_CONFIGURED_PLATFORMS = (0x2944, 0x2943)
+
+
+def capture_config(cfg: Config, found, period_s: float, period_given: bool,
+                   radar_profile: str | None) -> tuple[Config, list[str]]:
+    """The configuration to replay a raw capture with, and what to say about it.
+
+    ``radar.frame_period_s`` becomes the capture's period; with the capture's ``.cfg``
+    (``radar_profile``), the resolutions and point limits become its
+    (:func:`~doa_daemon.radar_cli.profile_overrides`) and ``detection.max_range_m``
+    no more than its range. The lines returned say what changed, and (``warning:``)
+    where the profile cannot serve the avoidance (``radar_cli.avoidance_limits``).
+    """
+    from doa_daemon.capture import PLATFORMS
+    from doa_daemon.radar_cli import avoidance_limits, load_profile, profile_overrides
+
+    notes = []
+    data = tomllib.loads(to_toml(cfg))
+    applied: dict[str, float] = {}
+    v_rad = max_range = None
+    if radar_profile is not None:
+        profile = load_profile(radar_profile)
+        if not period_given and not math.isclose(period_s, profile.frame_period_s,
+                                                 rel_tol=0.05):
+            notes.append(f"warning: {radar_profile} has a frame period of "
+                         f"{profile.frame_period_s * 1e3:g} ms, this capture's frames "
+                         f"{period_s * 1e3:.1f} ms: is it this capture's .cfg?")
+        v_rad, max_range = profile.max_radial_velocity_mps, profile.if_max_range_m
+        for table, values in profile_overrides(profile).items():
+            for key, value in values.items():
+                applied[f"{table}.{key}"] = value
+        applied["detection.max_range_m"] = min(cfg.detection.max_range_m, max_range)
+    applied["radar.frame_period_s"] = period_s
+    changed = []
+    for dotted, value in applied.items():
+        table, key = dotted.split(".")
+        if data[table][key] != value:
+            data[table][key] = value
+            changed.append(f"{dotted} = {value:.4g}")
+    cfg = config_from_mapping(data, radar_profile or "the capture's frame period")
+    if changed:
+        unchecked = (found.period is not None and not period_given
+                     and not found.period.checked)
+        notes.append("note: replayed with this capture's "
+                     + ("frame period" if radar_profile is None else f"profile ({radar_profile})")
+                     + ": " + ", ".join(changed)
+                     + (f" ({found.period.clock}'s clock is TI's documented one, not yet "
+                        "checked on a real capture: --frame-period overrides)"
+                        if unchecked else " (--frame-period overrides)"))
+    limits = avoidance_limits(cfg, period_s, v_rad, max_range)
+    notes += [f"warning: this capture's profile cannot serve the avoidance: {problem}"
+              for problem in limits.problems]
+    if radar_profile is None:
+        if found.platform is not None and found.platform not in _CONFIGURED_PLATFORMS:
+            name = PLATFORMS.get(found.platform, f"0x{found.platform:X}")
+            notes.append(f"note: a capture of an {name}; its maximum radial velocity and "
+                         "range are not in the stream, and the configuration's resolutions "
+                         "and point limits describe the letter's AWR2944 unless changed: "
+                         "--radar-profile FILE.cfg (the radar's .cfg) replays it with its "
+                         "own and checks them")
+    return cfg, notes
 
 
 def _prepend(first: list[Any], rest: Iterator[list[Any]]) -> Iterator[list[Any]]:
@@ -443,4 +556,6 @@ def _print_summary(core: Core, result: ReplayResult, out: TextIO) -> None:
                   "(the run was killed): replayed up to there", file=out)
     for warning in result.warnings:
         print(f"warning: {warning}", file=out)
+    if core.recorder is not None:
+        print(f"recording written: {core.recorder.path}", file=out)
     print("\n" + core.stats.table(), file=out)
