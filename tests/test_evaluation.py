@@ -196,3 +196,17 @@ def test_the_evaluate_command(campaigns, tmp_path, capsys) -> None:
     assert '"truth_source": null' in capsys.readouterr().out
     assert main(["evaluate", str(result.recording), "--truth", str(tmp_path / "no.csv")]) == 2
     assert "no.csv: cannot read" in capsys.readouterr().err
+
+
+def test_a_recording_without_t_cm_is_evaluated_without_a_numpy_warning(campaigns) -> None:
+    """Issue 21 item 5: `evaluate` printed numpy's "All-NaN" RuntimeWarning when no
+    t_cm was recorded (a replay's recording); it says so in words instead."""
+    import warnings
+
+    _, flight, truth = campaigns["base"]
+    without = dataclasses.replace(flight, t_cm_s=np.full_like(flight.t_cm_s, np.nan))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ev = evaluate_flight(without, truth)
+    assert any("t_cm is not in this recording" in n for n in ev.notes)
+    assert not any("t_cm is not" in n for n in evaluate_flight(flight, truth).notes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from doa_daemon.config import Config, MountingConfig
 from doa_daemon.radar_tlv import StreamParser
@@ -80,3 +81,18 @@ def test_scene_is_deterministic() -> None:
     a = [f for _, f in scene_frames(scene)]
     b = [f for _, f in scene_frames(scene)]
     assert a == b and len(a) == 50
+
+
+def test_the_sample_writer_has_a_help_and_writes_where_it_is_told(tmp_path, monkeypatch,
+                                                                  capsys) -> None:
+    """Issue 21 item 9: `python -m doa_daemon.sim.sample --help` wrote a file named
+    --help."""
+    from doa_daemon.sim.sample import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        main(["--help"])
+    assert stop.value.code == 0 and "PATH" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+    assert main([str(tmp_path / "s.tlv")]) == 0
+    assert (tmp_path / "s.tlv").read_bytes() == SAMPLE_PATH.read_bytes()

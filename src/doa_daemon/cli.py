@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from doa_daemon import __version__
-from doa_daemon.argtypes import non_negative_float, positive_float
+from doa_daemon.argtypes import non_negative_float, output_dir, positive_float
 from doa_daemon.errors import DoaError, InputError
 
 Handler = Callable[[argparse.Namespace], int]
@@ -164,7 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
         _config_option(p)
         p.set_defaults(func=_with_config)
     _main_options_reach_commands(parser, sub)
+    _record_dirs_checked(sub)
     return parser
+
+
+def _record_dirs_checked(sub: argparse._SubParsersAction) -> None:
+    """A command's ``--record DIR`` (``sim``'s) is checked when parsed, as every output
+    is (:func:`doa_daemon.argtypes.output_dir`): not after the throws are flown."""
+    for command in sub.choices.values():
+        for action in command._actions:
+            if action.dest == "record" and action.type is None:
+                action.type = output_dir
 
 
 def _main_options_reach_commands(parser: argparse.ArgumentParser,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from doa_daemon.argtypes import positive_float, positive_int
+from doa_daemon.argtypes import plot_file, positive_float, positive_int
 from doa_daemon.config import Config
 
 __all__ = ["add_parser", "run_demo_command"]
@@ -39,7 +39,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="seconds a throw is watched for after its release (default 3); "
                         "the next one waits until the vehicle is back at its hold point")
     p.add_argument("--seed", type=int, default=1, help="radar noise seed")
-    p.add_argument("--plot", metavar="FILE.png", default=None,
+    p.add_argument("--plot", metavar="FILE.png", default=None, type=plot_file,
                    help="also draw the dodges with matplotlib (extra 'plots')")
     p.add_argument("--json", action="store_true", help="print the outcomes as JSON at the end")
     p.set_defaults(handler=run_demo_command)

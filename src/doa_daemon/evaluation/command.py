@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from doa_daemon.argtypes import mcap_file, output_file, plot_dir
 from doa_daemon.errors import InputError
 
 __all__ = ["add_parser", "run_evaluate", "run_export"]
@@ -65,7 +66,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     else:
         text = markdown(ev)
         if args.out:
-            Path(args.out).write_text(text)
+            try:
+                Path(args.out).write_text(text)
+            except OSError as exc:
+                raise InputError(args.out, f"cannot write: {exc.strerror or exc}") from None
         sys.stdout.write(text)
     if args.plots:
         from doa_daemon.evaluation.plots import write_plots
@@ -100,8 +104,9 @@ def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
     p.add_argument("--truth", metavar="MOCAP.csv", default=None,
                    help="ground truth (format: doa_daemon.evaluation.truth)")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
-    p.add_argument("--out", metavar="FILE.md", default=None, help="also write the Markdown")
-    p.add_argument("--plots", metavar="DIR", default=None,
+    p.add_argument("--out", metavar="FILE.md", default=None, type=output_file,
+                   help="also write the Markdown")
+    p.add_argument("--plots", metavar="DIR", default=None, type=plot_dir,
                    help="write PNG plots there (needs the 'plots' extra: matplotlib)")
     p.add_argument("--join-window", type=float, default=0.020, metavar="S",
                    help="largest |t_detection - t_truth| of a pair (letter: 20 ms)")
@@ -130,7 +135,8 @@ def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
                     "commands and trigger events in Foxglove's schemas to an MCAP file "
                     "(needs the 'foxglove' extra: foxglove-sdk).")
     q.add_argument("recording", metavar="RECORDING", help="a --record recording")
-    q.add_argument("--mcap", metavar="OUT.mcap", required=True, help="the file to write")
+    q.add_argument("--mcap", metavar="OUT.mcap", required=True, type=mcap_file,
+                   help="the file to write")
     q.add_argument("--force", action="store_true", help="overwrite OUT.mcap")
     q.set_defaults(func=run_export)
     return [p, q]

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from doa_daemon.errors import DoaError, InputError
+from doa_daemon.errors import InputError
 
 __all__ = ["TOPICS", "export_mcap"]
 
@@ -53,13 +53,13 @@ _POINT_FIELDS = ("x", "y", "z", "v_comp_mps", "snr_db")
 
 
 def _sdk() -> tuple[Any, Any, Any]:
-    try:
-        import foxglove
-        from foxglove import channels
-        from foxglove import messages as msg
-    except ImportError:
-        raise DoaError("export needs the foxglove-sdk: pip install 'doa-daemon[foxglove]'"
-                       ) from None
+    from doa_daemon.extras import require
+
+    require("foxglove", "export")
+    import foxglove
+    from foxglove import channels
+    from foxglove import messages as msg
+
     return foxglove, channels, msg
 
 
@@ -88,7 +88,10 @@ class _Writer:
         foxglove, ch, msg = _sdk()
         self.msg = msg
         self.context = foxglove.Context()
-        self.mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self.context)
+        try:
+            self.mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self.context)
+        except OSError as exc:
+            raise InputError(str(path), f"cannot write: {exc.strerror or exc}") from None
         c = self.context
         self.ch = {
             "/radar/points/static": ch.PointCloudChannel("/radar/points/static", context=c),

@@ -413,7 +413,7 @@ def _with_truth(flight: Flight, truth: Truth, opts: EvalOptions, ev: Evaluation)
     trig_rows = [r for r in ev.per_throw if r["triggered"]]
     ev.table6 = {m: _mean_std([r[m] for r in trig_rows])
                  for m in ("t_r_s", "t_cm_s", "d_t_m", "d_s_m")}
-    if not math.isfinite(np.nanmax([r["t_cm_s"] for r in trig_rows] or [math.nan])):
+    if not any(math.isfinite(r["t_cm_s"]) for r in trig_rows):
         ev.notes.append("t_cm is not in this recording (it is measured only in a live "
                         "run, and recorded by --record)")
 

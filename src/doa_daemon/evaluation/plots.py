@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from doa_daemon.errors import DoaError
 from doa_daemon.evaluation.flight import Flight
 from doa_daemon.evaluation.metrics import Evaluation
 from doa_daemon.evaluation.truth import Truth
@@ -22,10 +21,11 @@ __all__ = ["write_plots"]
 
 
 def _pyplot():
-    try:
-        import matplotlib
-    except ImportError:
-        raise DoaError("plots need matplotlib: pip install 'doa-daemon[plots]'") from None
+    from doa_daemon.extras import require
+
+    require("plots", "plots")
+    import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -434,16 +434,14 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
 
 
 def _plot(path: str, throws, truth: np.ndarray, outcomes) -> None:
-    try:
-        import matplotlib
+    from doa_daemon.extras import require
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        from doa_daemon.errors import InputError
+    require("plots", "--plot")
+    import matplotlib
 
-        raise InputError(path, "--plot needs matplotlib: pip install 'doa-daemon[plots]'"
-                         ) from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, (top, dist) = plt.subplots(1, 2, figsize=(11, 4.2))
     t = truth[:, 0]
     for throw, o in zip(throws, outcomes, strict=False):

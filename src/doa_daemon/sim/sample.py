@@ -9,12 +9,13 @@ checks it is identical byte for byte.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
-__all__ = ["SAMPLE_PATH", "sample_bytes"]
+__all__ = ["SAMPLE_PATH", "main", "sample_bytes"]
 
 SAMPLE_PATH = Path(__file__).resolve().parents[1] / "data" / "sample-throw.tlv"
 
@@ -24,9 +25,17 @@ def sample_bytes() -> bytes:
 
 
 def main(argv: list[str]) -> int:
-    path = Path(argv[0]) if argv else SAMPLE_PATH
+    from doa_daemon.argtypes import output_file
+
+    parser = argparse.ArgumentParser(
+        prog="python -m doa_daemon.sim.sample",
+        description="Write the bundled sample capture (the default simulated throw, "
+                    "2 s of TLV frames) to PATH, bit for bit.")
+    parser.add_argument("path", metavar="PATH", nargs="?", type=output_file,
+                        default=str(SAMPLE_PATH), help=f"where to write (default: "
+                        f"{SAMPLE_PATH})")
+    path = Path(parser.parse_args(argv).path)
     data = sample_bytes()
-    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(data)
     print(f"{path}: {len(data)} bytes")
     return 0
