@@ -14,7 +14,9 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+# The Numba cache is the one every entry point uses ($NUMBA_CACHE_DIR, else
+# ~/.cache/doa-daemon/numba), keyed by the kernel sources and shared by every
+# install of them: `make` does not set it (src/doa_daemon/_numba_cache.py).
 
 .PHONY: run replay compile test test-timing test-campaign soak fuzz bench acceptance clean
 

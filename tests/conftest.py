@@ -8,6 +8,8 @@ beside the project root (the team's layout). Nothing else up the tree counts: a
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,3 +44,15 @@ def hover_truth(pos_ned_m, duration_s: float = 3.0, step_s: float = 0.002) -> np
     truth[:, 0] = t
     truth[:, 1:4] = pos_ned_m
     return truth
+
+
+@pytest.fixture(scope="session")
+def dist(tmp_path_factory) -> Path:
+    """The sdist, and the wheel built from that sdist (what pip does), of this checkout."""
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout (an unpacked sdist): nothing to compare with")
+    out = tmp_path_factory.mktemp("dist")
+    result = subprocess.run([sys.executable, "-m", "build", "--outdir", str(out), str(ROOT)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return out

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from doa_daemon import _numba_cache
 
 
@@ -86,3 +88,76 @@ def test_an_unwritable_cache_dir_falls_back_to_a_keyed_temporary_one(tmp_path) -
                          env=env, capture_output=True, text=True)
     assert cli.returncode == 2
     assert "warning: cannot use the Numba cache" in cli.stderr and "NUMBA_CACHE_DIR" in cli.stderr
+
+
+# ------------------------------------------------ issue 21 item 1: one cache, any install
+def _installed_twice(dist: Path, tmp_path: Path) -> list[Path]:
+    """The wheel installed twice, in two places (as the wheel and another clone are)."""
+    (wheel,) = dist.glob("*.whl")
+    targets = []
+    for name in ("first", "second"):
+        target = tmp_path / name
+        subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                        "--no-index", "--target", str(target), str(wheel)], check=True,
+                       timeout=120)
+        targets.append(target)
+    return targets
+
+
+def _from(target: Path, *argv: str, **kw) -> subprocess.Popen:
+    """``python -m doa_daemon ARGV`` of the install in ``target``, on this session's
+    cache base (which ``make test`` compiled: the sources are the same)."""
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    return subprocess.Popen([sys.executable, "-m", "doa_daemon", *argv], env=env,
+                            cwd=target, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
+
+
+@pytest.fixture(scope="module")
+def two_installs(dist, tmp_path_factory) -> list[Path]:
+    first, second = _installed_twice(dist, tmp_path_factory.mktemp("installs"))
+    # the first install compiles whatever the cache lacks, with progress
+    proc = _from(first, "compile")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    assert "doa_daemon/__init__.py" not in err   # no traceback
+    return [first, second]
+
+
+def test_a_second_install_loads_the_first_ones_kernels(two_installs) -> None:
+    """The wheel installed elsewhere compiles nothing: Numba's files are found by their
+    path inside the package and their source's hash, not the install's absolute path
+    (before, its markers said "compiled" while Numba compiled everything silently)."""
+    first, second = two_installs
+    proc = _from(second, "compile")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    assert "groups already cached" in err and "compiling" not in err, err
+    assert "were not in the cache and compiled now" not in err, err
+    probe = ("import doa_daemon, sys; print(doa_daemon.__file__); "
+             "print(doa_daemon.NUMBA_CACHE_DIR)")
+    paths = {}
+    for target in two_installs:
+        result = subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                                text=True, check=True, cwd=target,
+                                env={**os.environ, "PYTHONPATH": str(target)})
+        module, cache = result.stdout.split()
+        assert Path(module).is_relative_to(target)
+        paths[target] = cache
+    assert paths[first] == paths[second] == os.environ["NUMBA_CACHE_DIR"]
+    assert list(Path(paths[first]).glob("doa_daemon/pipeline/*.nbi"))   # by package path
+
+
+@pytest.mark.timing
+def test_a_second_install_replays_its_first_line_within_3_s(two_installs) -> None:
+    """Issue 21's figure: the second install's first replay line within 3 s (it was
+    110 s of silence on a loaded machine)."""
+    import time
+
+    sample = "doa_daemon/data/sample-throw.tlv"
+    t0 = time.monotonic()
+    proc = _from(two_installs[1], "--replay", sample)
+    first_line = proc.stdout.readline()
+    elapsed = time.monotonic() - t0
+    proc.communicate(timeout=120)
+    assert first_line.startswith("replay ") and elapsed < 3.0, (first_line, elapsed)

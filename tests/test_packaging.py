@@ -4,26 +4,14 @@ the sdist carries every file its tests, benchmarks and docs refer to."""
 from __future__ import annotations
 
 import subprocess
-import sys
 import tarfile
 import zipfile
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def dist(tmp_path_factory) -> Path:
-    if not (ROOT / ".git").exists():
-        pytest.skip("not a git checkout (an unpacked sdist): nothing to compare with")
-    out = tmp_path_factory.mktemp("dist")
-    # the sdist first, then the wheel built from that sdist (what pip does)
-    result = subprocess.run([sys.executable, "-m", "build", "--outdir", str(out), str(ROOT)],
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    return out
+# `dist` (conftest): the sdist, and the wheel built from it
 
 
 def _tracked(*dirs: str) -> set[str]:

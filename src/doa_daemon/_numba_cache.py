@@ -13,8 +13,19 @@ covered), not the I/O and wiring modules, whose edits cannot change machine code
 Runs from ``doa_daemon/__init__.py``, before any kernel is defined. The base
 directory is ``$NUMBA_CACHE_DIR`` (the systemd unit sets
 ``/var/cache/doa-daemon/numba``) or ``$XDG_CACHE_HOME/doa-daemon/numba``
-(default ``~/.cache``). Old keyed directories are left for ``make clean`` or the
-administrator: two versions may run side by side.
+(default ``~/.cache``), whatever the entry point (``make``, the venv's script,
+``python -m doa_daemon``). Old keyed directories are left for the administrator:
+two versions may run side by side.
+
+**One cache for every install.** Numba files a kernel's machine code under a hash
+of its source file's absolute directory, so a second install of the same sources
+(the wheel, another clone) found this module's "compiled" markers but none of
+Numba's files, and compiled everything again, silently, on first use. Here a
+kernel of this package is filed under its path *inside the package*
+(``<keyed>/doa_daemon/pipeline/...``) and checked against a SHA-256 of its
+source (:class:`_PackageLocator`, put first in Numba's locator list when Numba
+loads): every install of the same sources shares the one compile, and the
+markers tell the truth for all of them.
 
 A base that cannot be written (a read-only ``$NUMBA_CACHE_DIR``) would make Numba
 fall back silently to its own per-file cache next to the sources, the one that
@@ -119,12 +130,65 @@ def _unwritable(directory: str) -> str:
 
 
 def _install_policy_with_numba() -> None:
-    """:func:`doa_daemon._numba_policy.install` now if Numba is loaded, else right
-    after it loads."""
+    """:func:`_with_numba` now if Numba is loaded, else right after it loads."""
     if "numba" in sys.modules:
-        _numba_policy.install()
+        _with_numba()
     elif not any(isinstance(f, _AfterNumba) for f in sys.meta_path):
         sys.meta_path.insert(0, _AfterNumba())
+
+
+def _with_numba() -> None:
+    """What this package changes in Numba: its compile policy and its cache locator."""
+    _numba_policy.install()
+    install_locator()
+
+
+_LOCATOR: list[type] = []   # the locator class, made once Numba is importable
+
+
+def install_locator() -> type:
+    """Put :class:`_PackageLocator` first in Numba's cache locators (once); returns it."""
+    from numba.core import caching
+
+    if not _LOCATOR:
+        _LOCATOR.append(_make_locator(caching))
+    # numba >= 0.61 names it CacheImpl, before _CacheImpl
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+    locators = impl._locator_classes
+    if _LOCATOR[0] not in locators:
+        locators.insert(0, _LOCATOR[0])
+    return _LOCATOR[0]
+
+
+def _make_locator(caching) -> type:
+    class _PackageLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
+        """A kernel of this package, under ``NUMBA_CACHE_DIR``: filed by its path inside
+        the package and stamped with its source's SHA-256, so that any install of the
+        same sources finds it (module docstring)."""
+
+        def __init__(self, py_func, py_file) -> None:
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            inside = Path(py_file).resolve().parent.relative_to(_PACKAGE)
+            from numba.core import config
+
+            self._cache_path = os.path.join(config.CACHE_DIR, _PACKAGE.name, *inside.parts)
+
+        def get_cache_path(self) -> str:
+            return self._cache_path
+
+        def get_source_stamp(self) -> str:
+            return hashlib.sha256(Path(self._py_file).read_bytes()).hexdigest()
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            from numba.core import config
+
+            if not config.CACHE_DIR or not Path(py_file).resolve().is_relative_to(_PACKAGE):
+                return None
+            return super().from_function(py_func, py_file)
+
+    return _PackageLocator
 
 
 class _AfterNumba(importlib.abc.MetaPathFinder):
@@ -141,7 +205,7 @@ class _AfterNumba(importlib.abc.MetaPathFinder):
 
         def exec_then_install(module) -> None:
             exec_module(module)
-            _numba_policy.install()
+            _with_numba()
 
         spec.loader.exec_module = exec_then_install
         return spec
