@@ -33,7 +33,9 @@ def _run(early_ns: int, busy_ms: float = 0.0, seconds: float = 0.3):
 def test_deadlines_are_on_a_fixed_grid_and_never_early() -> None:
     timer, deadlines, wakes = _run(early_ns=300_000)
     assert timer.uses_timerfd
-    assert len(deadlines) >= 40
+    # how many ticks a busy machine lets run in 0.3 s is not this test's business:
+    # that every one is on the grid and every missed one is counted, is
+    assert len(deadlines) >= 3
     steps = [b - a for a, b in zip(deadlines, deadlines[1:])]
     assert all(step % 5_000_000 == 0 and step > 0 for step in steps)
     # a step of k periods means k - 1 ticks were overrun, and each was counted

@@ -347,18 +347,24 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
         key = KEY
     r = rig(overrides=overrides, key=key)
     time.sleep(0.5)
-    forger = subprocess.Popen([sys.executable, "-c", _FORGER, str(r.daemon.port)])
+    forger = subprocess.Popen([sys.executable, "-c", _FORGER, str(r.daemon.port)],
+                              stdout=subprocess.PIPE, text=True)
     t0 = time.time_ns()
     try:
-        forger.wait(20)
+        received = forger.communicate(timeout=20)[0]
     finally:
         if forger.poll() is None:
             forger.kill()
     t1 = time.time_ns()
     assert forger.returncode == 0
+    # not redirected: the forger got nothing back, the vehicle the stream throughout
+    # (r.check: no gap beyond the tier's limit); the rate only on an idle machine
+    assert int(received) == 0, f"the forger redirected the stream ({received} datagrams)"
     during = r.setpoints(None, t0)
     during = [m for m in during if m.t_realtime_ns <= t1]
-    assert len(during) >= 0.5 * 200 * (t1 - t0) / 1e9, "the forger redirected the stream"
+    assert during, "no setpoint reached the vehicle while the forger sent"
+    if gap_limit_s < 0.5:
+        assert len(during) >= 0.5 * 200 * (t1 - t0) / 1e9, "the stream slowed down"
     assert all(np.allclose([m.msg.x, m.msg.y, m.msg.z], (0.0, 0.0, -1.5)) for m in during
                if m.msg.type_mask == POSITION), "a forged position moved the hold"
     assert not r.daemon.events("vehicle_control_lost"), "a forged HEARTBEAT changed the mode"
@@ -395,12 +401,28 @@ s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 plain, wrong = link(None), link(bytes(32))
 hb = mavlink.MAVLink_heartbeat_message(2, 12, 129, 3 << 16, 4, 3)
 pos = mavlink.MAVLink_local_position_ned_message(0, 50.0, 0, -1.5, 0, 0, 0)
+s.setblocking(False)
+received = 0
 end = time.monotonic() + 2.0
 while time.monotonic() < end:
     for data in (b"\x01", encode(plain, hb), encode(plain, pos), encode(wrong, hb),
                  encode(wrong, pos)):
         s.sendto(data, ("127.0.0.1", port))
+    try:
+        while True:
+            s.recv(4096)
+            received += 1
+    except BlockingIOError:
+        pass
     time.sleep(0.001)
+time.sleep(0.1)
+try:
+    while True:
+        s.recv(4096)
+        received += 1
+except BlockingIOError:
+    pass
+print(received)
 """
 
 

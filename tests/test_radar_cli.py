@@ -546,13 +546,23 @@ def test_configure_reports_an_unknown_command(radar_factory, small_cfg) -> None:
         rc.configure_radar(radar.path, small_cfg, 1.0)
 
 
-def test_configure_times_out_on_silence(radar_factory, small_cfg) -> None:
+def _silent_after_flush(radar_factory, small_cfg) -> tuple[float, DoaError, object]:
     radar = radar_factory(lambda line: None if line == "flushCfg" else done(line))
     t0 = time.monotonic()
     with pytest.raises(DoaError) as info:
         rc.configure_radar(radar.path, small_cfg, 0.2, baud=115200)
-    assert time.monotonic() - t0 < 2.0
-    assert str(info.value) == (f"{small_cfg}:4: 'flushCfg': no answer within 0.2 s: is "
+    return time.monotonic() - t0, info.value, radar
+
+
+@pytest.mark.timing
+def test_configure_gives_up_after_the_timeout_asked(radar_factory, small_cfg) -> None:
+    elapsed_s, _, _ = _silent_after_flush(radar_factory, small_cfg)
+    assert elapsed_s < 2.0          # 0.2 s asked, not the 2 s default
+
+
+def test_configure_times_out_on_silence(radar_factory, small_cfg) -> None:
+    _, error, radar = _silent_after_flush(radar_factory, small_cfg)
+    assert str(error) == (f"{small_cfg}:4: 'flushCfg': no answer within 0.2 s: is "
                                f"{radar.path} the radar's CLI port at 115200 baud?")
     assert radar.received == ["sensorStop", "flushCfg"]
 
