@@ -402,27 +402,24 @@ plain, wrong = link(None), link(bytes(32))
 hb = mavlink.MAVLink_heartbeat_message(2, 12, 129, 3 << 16, 4, 3)
 pos = mavlink.MAVLink_local_position_ned_message(0, 50.0, 0, -1.5, 0, 0, 0)
 s.setblocking(False)
+def drain():
+    n = 0
+    try:
+        while True:
+            s.recv(4096)
+            n += 1
+    except BlockingIOError:
+        return n
 received = 0
 end = time.monotonic() + 2.0
 while time.monotonic() < end:
     for data in (b"\x01", encode(plain, hb), encode(plain, pos), encode(wrong, hb),
                  encode(wrong, pos)):
         s.sendto(data, ("127.0.0.1", port))
-    try:
-        while True:
-            s.recv(4096)
-            received += 1
-    except BlockingIOError:
-        pass
+    received += drain()
     time.sleep(0.001)
 time.sleep(0.1)
-try:
-    while True:
-        s.recv(4096)
-        received += 1
-except BlockingIOError:
-    pass
-print(received)
+print(received + drain())
 """
 
 
