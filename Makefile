@@ -4,6 +4,7 @@
 #   make test   create .venv with the test extras and run the whole test suite
 # and more:
 #   make replay        replay the bundled sample throw through the pipeline
+#   make readme        rewrite the README's example of make replay's output
 #   make compile       compile the Numba kernels into the cache (parallel)
 #   make test-timing   the timing thresholds (200 Hz period, latency, stream gaps under
 #                      faults): an idle machine
@@ -18,7 +19,7 @@ BIN    := $(VENV)/bin
 # ~/.cache/doa-daemon/numba), keyed by the kernel sources and shared by every
 # install of them: `make` does not set it (src/doa_daemon/_numba_cache.py).
 
-.PHONY: run replay compile test test-timing test-campaign soak fuzz bench acceptance clean
+.PHONY: run replay readme compile test test-timing test-campaign soak fuzz bench acceptance clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +38,10 @@ run: $(VENV)/.installed
 
 replay: $(VENV)/.installed
 	$(BIN)/doa-daemon --replay src/doa_daemon/data/sample-throw.tlv
+
+# rewrite README.md's example output of `make replay` (tests/test_readme.py checks it)
+readme: $(VENV)/.installed
+	$(BIN)/python tests/readme_example.py --write
 
 compile: $(VENV)/.installed
 	$(BIN)/doa-daemon compile --with-sim

@@ -9,7 +9,7 @@ from conftest import hover_truth
 
 from doa_daemon.cli import main
 from doa_daemon.config import Config
-from doa_daemon.sim.demo import DemoThrow, run_demo, top_view
+from doa_daemon.sim.demo import DemoThrow, ThrowOutcome, run_demo, top_view, verdict_text
 from doa_daemon.sim.throw import throw_at
 
 
@@ -20,8 +20,11 @@ def test_the_demo_runs_the_service_and_reports_a_throw_from_ground_truth() -> No
     # the service's own lines, in words, and the simulator's account
     for words in ("daemon: ready", "pilot: switches PX4 to OFFBOARD", "ball released",
                   "daemon: track #", "daemon: TRIGGER on obstacle", "d_crit",
-                  "closest approach", "top view", "last setpoint was a position hold"):
+                  "closest approach", "top view", "last setpoint was a position hold",
+                  "What this measured: d_s from the simulator's ground truth",
+                  "load average", "the same throws can end differently"):
         assert words in text, words
+    assert f"=> {verdict_text(outcome)}" in text
     assert outcome.trigger is not None
     assert outcome.trigger["d_t_m"] > outcome.trigger["d_crit_m"] > 0
     assert outcome.closest_m is not None and 0.0 <= outcome.closest_m < 2.0
@@ -66,3 +69,21 @@ def test_the_real_service_dodges_a_5_mps_throw_on_the_px4_vehicle_model() -> Non
     assert outcome.trigger is not None, text
     assert outcome.closest_m is not None and outcome.closest_m > outcome.contact_m, text
     assert outcome.verdict in ("dodged", "too close"), text
+
+
+def test_the_verdicts_use_the_glossary_s_contact_and_r_sum() -> None:
+    """Issue 21 item 3: contact is the vehicle's radius plus the ball's, R_sum the
+    vehicle's plus the obstacle radius the avoider assumes; a distance that prints
+    equal to the radius it is compared with gets a third decimal."""
+    def outcome(d_s: float, verdict: str) -> ThrowOutcome:
+        return ThrowOutcome(1, 8.0, 0.0, 0.0, closest_m=d_s, contact_m=0.6, r_sum_m=0.8,
+                            verdict=verdict)
+
+    assert verdict_text(outcome(0.55, "HIT")) == (
+        "HIT: d_s 0.55 m < contact 0.60 m (the vehicle's radius plus the ball's)")
+    assert verdict_text(outcome(0.798, "too close")) == (
+        "too close: d_s 0.798 m: no contact (>= 0.60 m) but inside R_sum 0.80 m (the "
+        "vehicle's radius plus the obstacle radius the avoider assumes)")
+    assert verdict_text(outcome(0.5996, "HIT")).startswith("HIT: d_s 0.5996 m < contact")
+    assert verdict_text(outcome(0.81, "dodged")) == "DODGED: d_s 0.81 m >= R_sum 0.80 m"
+    assert verdict_text(outcome(0.8, "dodged")) == "DODGED: d_s 0.80 m >= R_sum 0.80 m"

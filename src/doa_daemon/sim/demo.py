@@ -14,10 +14,22 @@ manoeuvre), the ball's closest approach from the simulator's ground truth, the
 verdict, and a top view of the dodge. ``--plot FILE.png`` draws the same with
 matplotlib (the ``plots`` extra); ``--json`` prints the outcomes as JSON.
 
-Verdicts compare the closest centre-to-centre distance with the vehicle's
-radius plus the ball's (contact: "hit") and with R_sum, the avoider's safety
-distance (``avoidance.r_ego_m + r_obstacle_m``): at or beyond it "dodged",
-between the two "too close".
+Verdicts compare d_s, the closest centre-to-centre distance, with two radii
+(the README's glossary has the same words):
+
+- **contact**: the vehicle's radius plus the ball's (``avoidance.r_ego_m`` + the
+  simulated ball's 0.1 m = 0.6 m); below it the ball touches the vehicle: "HIT";
+- **R_sum**: the vehicle's radius plus the obstacle radius the avoider assumes
+  (``avoidance.r_ego_m + r_obstacle_m``, 0.5 + 0.3 = 0.8 m, the letter's), the
+  distance it tries to keep: at or beyond it "dodged"; between the two, no contact
+  but "too close".
+
+Everything runs in real time on the machine's CPUs (the service, the simulated PX4
+and the simulated radar are three processes and threads among whatever else runs),
+so a loaded machine delays frames and setpoints and the outcome can differ from run
+to run; the demo ends by saying what it measured and how loaded the machine was
+(:func:`_print_conditions`). ``doa-daemon sim`` flies throws on a virtual clock,
+the same on any machine.
 """
 
 from __future__ import annotations
@@ -36,7 +48,7 @@ import numpy as np
 from doa_daemon.config import Config, to_toml
 from doa_daemon.sim.vehicle import GRAVITY_MPS2
 
-__all__ = ["DEFAULT_THROWS", "DemoThrow", "ThrowOutcome", "run_demo", "top_view"]
+__all__ = ["DEFAULT_THROWS", "DemoThrow", "ThrowOutcome", "run_demo", "top_view", "verdict_text"]
 
 _READY_TIMEOUT_S = 300.0       # a cold cache compiles first
 _PILOT_DELAY_S = 1.0           # setpoints stream this long before OFFBOARD
@@ -102,6 +114,7 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
     workdir = tempfile.mkdtemp(prefix="doa-demo-")
     link = os.path.join(workdir, "radar-data")
     px4 = radar = daemon = None
+    load_before = _load()
     try:
         daemon = DaemonProcess(workdir, link, baud=cfg.radar.data_baud,
                                overrides=_demo_config(cfg))
@@ -137,9 +150,11 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
             outcomes.append(outcome)
             shown = len(daemon.lines)
             _print_throw(say, outcome, throw, px4.truth(), len(throws), spec)
-        _stop(daemon, px4, radar, say, clock)
+        _stop(daemon, px4, say, clock)
         daemon = None
         _print_summary(say, outcomes)
+        _print_conditions(say, load_before, _load(), radar.frames_late,
+                          radar.frames_written, px4.truth())
         if plot_path:
             _plot(plot_path, radar.throws, px4.truth(), outcomes)
             say.line(f"plot written to {plot_path}")
@@ -316,25 +331,75 @@ def _print_throw(say: _Printer, o: ThrowOutcome, throw, truth: np.ndarray, total
     side = "west" if spec.miss_angle_rad == 0.0 else f"at {spec.miss_angle_rad:.2f} rad"
     aim = ("aimed at the vehicle's centre" if spec.miss_m == 0.0 else
            f"aimed to pass {spec.miss_m:.2f} m from the vehicle's centre ({side})")
+    threat = ("a hit if it does not move" if o.aimed_miss_m < o.contact_m else
+              "no contact even if it does not move")
     say.line(f"throw {o.number} of {total}: a ball at {o.speed_mps:.1f} m/s from "
-             f"{spec.distance_m:.1f} m ahead, {aim}: a hit if it does not move (it would "
-             f"pass {o.aimed_miss_m:.2f} m from the centre; contact < {o.contact_m:.2f} m)")
+             f"{spec.distance_m:.1f} m ahead, {aim}: {threat} (it would pass "
+             f"{o.aimed_miss_m:.2f} m from the centre; contact below {o.contact_m:.2f} m, "
+             f"R_sum {o.r_sum_m:.2f} m)")
     for t, text in o.events:
         say.event(t, text)
     if o.closest_m is None:
         say.line("  no ground truth over the throw")
         return
-    verdict = {"HIT": f"HIT: {o.closest_m:.2f} m < {o.contact_m:.2f} m (vehicle radius + "
-                      "ball radius)",
-               "too close": f"too close: {o.closest_m:.2f} m, no contact but inside R_sum "
-                            f"{o.r_sum_m:.2f} m",
-               "dodged": f"DODGED: {o.closest_m:.2f} m >= R_sum {o.r_sum_m:.2f} m"}[o.verdict]
-    say.line(f"  => {verdict}")
+    say.line(f"  => {verdict_text(o)}")
     for row in top_view(throw, truth, o.r_sum_m):
         say.line("  " + row)
 
 
-def _stop(daemon, px4, radar, say, clock) -> None:
+def _beside(value_m: float, threshold_m: float) -> str:
+    """``value_m`` to 2 decimals, or as many more (up to 4) as it takes not to print it
+    equal to the threshold it is compared with (0.798 is "inside R_sum 0.80", not
+    "0.80 inside 0.80")."""
+    for digits in (2, 3, 4):
+        text = f"{value_m:.{digits}f}"
+        if value_m == threshold_m or text != f"{threshold_m:.{digits}f}":
+            return text
+    return text
+
+
+def verdict_text(o: ThrowOutcome) -> str:
+    """The verdict in the glossary's words (module docstring): d_s against contact
+    (vehicle radius + ball radius) and R_sum (vehicle radius + the avoider's obstacle
+    radius)."""
+    if o.verdict == "HIT":
+        return (f"HIT: d_s {_beside(o.closest_m, o.contact_m)} m < contact "
+                f"{o.contact_m:.2f} m (the vehicle's radius plus the ball's)")
+    if o.verdict == "too close":
+        return (f"too close: d_s {_beside(o.closest_m, o.r_sum_m)} m: no contact (>= "
+                f"{o.contact_m:.2f} m) but inside R_sum {o.r_sum_m:.2f} m (the vehicle's "
+                "radius plus the obstacle radius the avoider assumes)")
+    return f"DODGED: d_s {_beside(o.closest_m, o.r_sum_m)} m >= R_sum {o.r_sum_m:.2f} m"
+
+
+def _load() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:       # not available on this system
+        return None
+
+
+def _print_conditions(say: _Printer, load_before: float | None, load_after: float | None,
+                      frames_late: int, frames_written: int, truth: np.ndarray) -> None:
+    """What the demo measured, and why another run (another machine, another load)
+    can end differently."""
+    cores = os.cpu_count() or 1
+    loads = [f"{x:.1f}" for x in (load_before, load_after) if x is not None]
+    steps = np.diff(truth[:, 0]) if len(truth) > 1 else np.zeros(1)
+    say.line()
+    say.line("What this measured: d_s from the simulator's ground truth (the vehicle "
+             "model, stepped in real time), d_t and d_crit from the daemon's own trigger "
+             "lines. All of it ran in real time on this machine, sharing its CPUs: load "
+             f"average {' then '.join(loads) or 'unknown'} on {cores} cores; the simulated "
+             f"radar wrote {frames_written} frames and fell {frames_late} behind; the "
+             f"vehicle's physics steps were {np.median(steps) * 1e3:.0f} ms apart "
+             f"(median; p99 {np.percentile(steps, 99) * 1e3:.0f} ms, at most "
+             f"{steps.max() * 1e3:.0f} ms). On a loaded machine frames and setpoints come "
+             "later, and the same throws can end differently from run to run; "
+             "`doa-daemon sim` flies throws on a virtual clock, the same on any machine.")
+
+
+def _stop(daemon, px4, say, clock) -> None:
     from doa_daemon.px4.messages import TYPE_MASK_POSITION
 
     latency = daemon.events("latency")
@@ -351,9 +416,6 @@ def _stop(daemon, px4, radar, say, clock) -> None:
     say.line(f"daemon stopped (exit {code}; {stopped[-1]['frames'] if stopped else '?'} "
              f"frames); its last setpoint was "
              + ("a position hold, as it must be" if hold else "NOT a position hold"))
-    if radar.frames_late:
-        say.line(f"note: the simulated radar fell behind by {radar.frames_late} frames "
-                 "(a busy machine)")
 
 
 def _print_summary(say: _Printer, outcomes: list[ThrowOutcome]) -> None:
