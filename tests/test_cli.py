@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import signal
 import subprocess
@@ -14,6 +15,8 @@ import pytest
 from doa_daemon import __version__
 from doa_daemon.cli import build_parser, main
 from doa_daemon.sim.sample import SAMPLE_PATH
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_command_is_registered() -> None:
@@ -227,3 +230,56 @@ def test_configure_radar_talks_to_the_port_of_the_config_given_before_it(tmp_pat
         assert cli.received[0] == "sensorStop" and cli.received[-1] == "sensorStart"
     finally:
         cli.close()
+
+
+# ------------------------------------------- issue 21 item 4: no traceback, any command
+_INPUT_COMMANDS = [
+    ["--replay", "{f}"], ["--replay", "{sample}", "--radar-profile", "{f}"],
+    ["inspect", "{f}"], ["inspect", "{sample}", "--radar-profile", "{f}"],
+    ["evaluate", "{f}"], ["evaluate", "{rec}", "--truth", "{f}"],
+    ["export", "{f}", "--mcap", "{d}/o.mcap", "--force"], ["identify", "{f}"],
+    ["radar-profile", "{f}"], ["configure-radar", "{f}", "--port", "{d}/no-tty"],
+    ["config", "--config", "{f}"], ["bench", "--capture", "{f}", "--repeats", "1"],
+    ["bounds", "--config", "{f}"], ["compile", "--config", "{f}"],
+]
+
+
+@pytest.fixture(scope="module")
+def a_recording(tmp_path_factory) -> Path:
+    from doa_daemon.config import Config
+    from doa_daemon.replay import replay
+
+    d = tmp_path_factory.mktemp("rec")
+    replay(Config(), SAMPLE_PATH, record_dir=str(d), out=io.StringIO(), quiet=True)
+    (rec,) = d.glob("*.rec")
+    return rec
+
+
+@pytest.mark.parametrize("bad", ["missing", "directory", "text", "binary noise", "empty"])
+@pytest.mark.parametrize("argv", _INPUT_COMMANDS, ids=lambda a: " ".join(a[:2]))
+def test_no_command_answers_a_bad_input_path_with_a_traceback(argv, bad, tmp_path,
+                                                              a_recording, capsys) -> None:
+    """Every command that reads a file, given a missing one, a directory, a text file,
+    noise or an empty file: exit 2 and one line naming the file, never a traceback.
+    Two answers are no error: `inspect` describes a file that is no capture (exit 0,
+    with the hint), and an empty TOML file is the default configuration."""
+    f = {"missing": tmp_path / "absent.bin", "directory": tmp_path,
+         "text": ROOT / "README.md", "binary noise": tmp_path / "noise.bin",
+         "empty": tmp_path / "empty.bin"}[bad]
+    (tmp_path / "noise.bin").write_bytes(bytes(range(3, 256)) * 40)
+    (tmp_path / "empty.bin").write_bytes(b"")
+    args = [a.format(f=f, d=tmp_path, sample=SAMPLE_PATH, rec=a_recording) for a in argv]
+    try:
+        code = main(args)
+    except SystemExit as stop:       # an argparse refusal
+        code = stop.code
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err + out, err
+    if argv[0] == "inspect" and "--radar-profile" not in argv and bad in (
+            "text", "binary noise", "empty"):
+        assert code == 0 and "hint: " in out, (code, out)
+    elif "--config" in argv and bad == "empty":
+        assert code == 0, (code, err)
+    else:
+        assert code == 2, (code, err)
+        assert str(f) in err or f.name in err, err

@@ -62,6 +62,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # the daemon logs `recording_unavailable` and runs without it.
     if record is not None:
         check_writable_dir(record, "--record")
+    if args.radar_profile is not None:     # a bad .cfg is named before any compile
+        from doa_daemon.radar_cli import load_profile
+
+        load_profile(args.radar_profile)
     ensure_compiled(cfg)
     if args.replay is None:
         from doa_daemon.daemon import run_service
