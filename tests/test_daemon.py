@@ -22,6 +22,9 @@ from doa_daemon.sim.hil import DaemonProcess, FakeRadarCli, FakeVehicle, RadarPt
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 READY_TIMEOUT_S = 240  # a cold Numba cache compiles everything first
+#: How long a test waits for one of the daemon's events: a bound against hanging, not
+#: a speed requirement (beside two busy loops per core an event came 2+ s late).
+EVENT_WAIT_S = 30.0
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -46,7 +49,7 @@ class Rig:
                                     overrides=overrides or {}, env=env, prefix=prefix)
         self.vehicle = FakeVehicle(self.daemon.port).start()
         self.daemon.wait_for("ready", READY_TIMEOUT_S)
-        self.daemon.wait_for("vehicle_link_up", 10)
+        self.daemon.wait_for("vehicle_link_up", EVENT_WAIT_S)
 
     def close(self) -> None:
         code = self.daemon.stop()
@@ -132,7 +135,7 @@ def test_a_thrown_ball_gets_an_evasive_acceleration_away_from_it(rig) -> None:
     side = np.sign(first.afy)
     assert all(np.sign(m.msg.afy) == side for m in evasive[:50] if abs(m.msg.afy) > 1.0)
     assert max(abs(m.msg.afx) for m in evasive) <= 15.0 + 1e-3
-    assert r.daemon.wait_for("manoeuvre_ended", 5)
+    assert r.daemon.wait_for("manoeuvre_ended", EVENT_WAIT_S)
     # one readable line per trigger and per manoeuvre, with what a user needs
     trigger = r.daemon.events("trigger")[0]
     assert trigger["level"] == "warning" and trigger["output"] == "sent"
@@ -176,10 +179,15 @@ def test_garbage_on_the_mavlink_socket_is_counted_and_survived(rig) -> None:
         r.vehicle.send_raw(rng.integers(0, 256, int(rng.integers(1, 300)),
                                         dtype=np.uint8).tobytes())
     r.vehicle.send_raw(b"\xfd" * 280)  # false MAVLink starts
+    t_sent = time.time_ns()
     time.sleep(1.5)
-    latency = r.daemon.wait_for("latency", 5)[-1]
+    latency = r.daemon.wait_for("latency", EVENT_WAIT_S)[-1]
     assert latency["mavlink_bad_bytes"] > 1000
-    assert len(r.setpoints(TYPE_MASK_POSITION)) > before + 200  # the stream went on
+    # the stream went on: setpoints after the garbage, never pausing near PX4's 1 s
+    # failsafe (how many per second is the timing tier's business)
+    after = np.array([m.t_realtime_ns for m in r.setpoints(TYPE_MASK_POSITION)]) / 1e9
+    assert len(after) > before and (after > t_sent / 1e9).sum() > 1
+    assert float(np.diff(after).max()) < 0.5
     assert r.daemon.proc.poll() is None
 
 
@@ -187,12 +195,12 @@ def test_a_silent_radar_is_reported_once_and_its_return_noticed(rig) -> None:
     r = rig(daemon={"radar_silence_s": 0.2})
     r.radar.play(_throws(1, duration_s=0.6)).result()
     time.sleep(0.6)
-    silent = r.daemon.wait_for("radar_silent", 2)
+    silent = r.daemon.wait_for("radar_silent", EVENT_WAIT_S)
     time.sleep(0.5)
     assert len(r.daemon.events("radar_silent")) == len(silent)  # once per transition
     before = len(r.daemon.events("radar_frames_resumed"))
     r.radar.play(_throws(1, duration_s=0.3)).result()
-    assert r.daemon.wait_for("radar_frames_resumed", 3, count=before + 1)
+    assert r.daemon.wait_for("radar_frames_resumed", EVENT_WAIT_S, count=before + 1)
 
 
 def _t(record: dict) -> float:
@@ -204,7 +212,7 @@ def _t(record: dict) -> float:
 def test_silence_counts_from_ready_and_its_hint_follows_the_bytes(rig) -> None:
     r = rig(daemon={"radar_silence_s": 0.3})
     ready = r.daemon.events("ready")[0]
-    first = r.daemon.wait_for("radar_silent", 3)[0]
+    first = r.daemon.wait_for("radar_silent", EVENT_WAIT_S)[0]
     # not the false alarm 5 ms after READY (the warm-up is not silence)
     assert _t(first) - _t(ready) >= 0.3 - 0.01, (first, ready)
     assert first["bytes_since_frame"] == 0 and "no bytes" in first["hint"]
@@ -214,7 +222,7 @@ def test_silence_counts_from_ready_and_its_hint_follows_the_bytes(rig) -> None:
         noise = rng.integers(0, 256, 200, dtype=np.uint8).tobytes().replace(b"\x02", b"")
         os.write(r.radar.master, noise)
         time.sleep(0.01)
-    second = r.daemon.wait_for("radar_silent", 3, count=2)[1]
+    second = r.daemon.wait_for("radar_silent", EVENT_WAIT_S, count=2)[1]
     assert second["bytes_since_frame"] > 0 and "none parse" in second["hint"]
     assert "radar.data_baud" in second["hint"]
     time.sleep(0.3)
@@ -228,7 +236,7 @@ def test_a_vehicle_never_heard_is_reported_once_with_a_hint(tmp_path) -> None:
                            overrides={"px4": {"heartbeat_timeout_s": 0.5}})
     try:
         ready = daemon.wait_for("ready", READY_TIMEOUT_S)[0]
-        warning = daemon.wait_for("vehicle_not_heard", 3)[0]
+        warning = daemon.wait_for("vehicle_not_heard", EVENT_WAIT_S)[0]
         assert warning["level"] == "warning" and _t(warning) - _t(ready) >= 0.5 - 0.01
         assert "nothing arrives" in warning["hint"] and "14540" in warning["hint"]
         time.sleep(1.0)
@@ -243,7 +251,7 @@ def test_the_latency_line_is_short(rig) -> None:
 
     r = rig()
     r.radar.play(_throws(1, duration_s=1.5)).result()
-    lines = r.daemon.wait_for("latency", 5, count=2)
+    lines = r.daemon.wait_for("latency", EVENT_WAIT_S, count=2)
     for line in lines:
         assert len(json.dumps(line)) < 400, line
     last = lines[-1]
@@ -255,7 +263,7 @@ def test_a_ball_during_radar_silence_tracks_coast_and_expire(rig) -> None:
     r = rig(daemon={"radar_silence_s": 0.1})
     # frames stop in mid-flight, with a confirmed track heading for the vehicle
     r.radar.play(_throws(1, duration_s=0.45)).result()
-    ended = r.daemon.wait_for("manoeuvre_ended", 3)
+    ended = r.daemon.wait_for("manoeuvre_ended", EVENT_WAIT_S)
     assert ended and r.daemon.events("radar_silent")
 
 
@@ -266,10 +274,10 @@ def test_killing_the_pty_mid_frame_then_replugging_recovers(rig) -> None:
         r.radar.write_paced(data)
     r.radar.write_paced(frames[10][1][:100])   # half a frame...
     r.radar.unplug()                              # ...and the cable is pulled
-    r.daemon.wait_for("radar_port_lost", 3)
+    r.daemon.wait_for("radar_port_lost", EVENT_WAIT_S)
     time.sleep(0.3)
     r.radar.plug()                                # a new pty behind the same name
-    r.daemon.wait_for("radar_port_open", 5, count=2)
+    r.daemon.wait_for("radar_port_open", EVENT_WAIT_S, count=2)
     t0 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert r.setpoints(TYPE_MASK_ACCELERATION, t0), "no evasion after the radar came back"
@@ -278,12 +286,12 @@ def test_killing_the_pty_mid_frame_then_replugging_recovers(rig) -> None:
 def test_a_lost_vehicle_link_stops_evasive_output_until_it_returns(rig) -> None:
     r = rig(px4={"heartbeat_timeout_s": 0.8})
     r.vehicle.heartbeat_enabled = False
-    r.daemon.wait_for("vehicle_link_lost", 3)
+    r.daemon.wait_for("vehicle_link_lost", EVENT_WAIT_S)
     t0 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert not r.setpoints(TYPE_MASK_ACCELERATION, t0), "evasive output on a lost link"
     r.vehicle.heartbeat_enabled = True
-    r.daemon.wait_for("vehicle_link_up", 3, count=2)
+    r.daemon.wait_for("vehicle_link_up", EVENT_WAIT_S, count=2)
     t1 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert r.setpoints(TYPE_MASK_ACCELERATION, t1)

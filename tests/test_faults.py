@@ -36,6 +36,9 @@ from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
 from test_daemon import _throws
 
 READY_TIMEOUT_S = 240
+#: How long a test waits for one of the daemon's events: a bound against hanging, not
+#: a speed requirement (beside two busy loops per core an event came 2+ s late).
+EVENT_WAIT_S = 30.0
 ACCEL, POSITION = messages.TYPE_MASK_ACCELERATION, messages.TYPE_MASK_POSITION
 OFFBOARD, POSCTL = 6 << 16, 3 << 16
 KEY = bytes(range(50, 82))
@@ -81,7 +84,7 @@ class FaultRig:
         self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
         self.closed = False
         self.daemon.wait_for("ready", READY_TIMEOUT_S)
-        self.daemon.wait_for("vehicle_link_up", 10)
+        self.daemon.wait_for("vehicle_link_up", EVENT_WAIT_S)
 
     @property
     def cfg(self) -> Config:
@@ -175,10 +178,10 @@ def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
         r.radar.write_paced(data)
     r.radar.write_paced(frames[10][1][:100])
     r.radar.unplug()
-    r.daemon.wait_for("radar_port_lost", 3)
+    r.daemon.wait_for("radar_port_lost", EVENT_WAIT_S)
     time.sleep(1.0)
     r.radar.plug()
-    r.daemon.wait_for("radar_port_open", 5, count=2)
+    r.daemon.wait_for("radar_port_open", EVENT_WAIT_S, count=2)
     t0 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert r.setpoints(ACCEL, t0), "no evasion after the radar came back"
@@ -240,11 +243,11 @@ def test_radar_restart_and_silence(rig, gap_limit_s) -> None:
     r.radar.play(_throws(1, duration_s=1.0)).result()
     silent0 = len(r.daemon.events("radar_silent"))
     resumed0 = len(r.daemon.events("radar_frames_resumed"))
-    r.daemon.wait_for("radar_silent", 3, count=silent0 + 1)
+    r.daemon.wait_for("radar_silent", EVENT_WAIT_S, count=silent0 + 1)
     time.sleep(1.0)
     r.radar.play(_throws(1, duration_s=1.0)).result()    # frame numbers restart at 0
-    r.daemon.wait_for("radar_frames_resumed", 3, count=resumed0 + 1)
-    r.daemon.wait_for("radar_silent", 3, count=silent0 + 2)
+    r.daemon.wait_for("radar_frames_resumed", EVENT_WAIT_S, count=resumed0 + 1)
+    r.daemon.wait_for("radar_silent", EVENT_WAIT_S, count=silent0 + 2)
     time.sleep(0.5)
     # once per transition, never a flood
     assert len(r.daemon.events("radar_silent")) == silent0 + 2
@@ -289,12 +292,12 @@ def test_px4_silent_then_back(rig, gap_limit_s) -> None:
     r = rig(overrides={"px4": {"heartbeat_timeout_s": 1.0}})
     time.sleep(0.5)
     r.vehicle.silent = True
-    r.daemon.wait_for("vehicle_link_lost", 3)
+    r.daemon.wait_for("vehicle_link_lost", EVENT_WAIT_S)
     t0 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert not r.setpoints(ACCEL, t0), "evasive output with the vehicle silent"
     r.vehicle.silent = False
-    r.daemon.wait_for("vehicle_link_up", 3, count=2)
+    r.daemon.wait_for("vehicle_link_up", EVENT_WAIT_S, count=2)
     t1 = time.time_ns()
     r.radar.play(_throws(1)).result()
     assert r.setpoints(ACCEL, t1)
@@ -309,7 +312,7 @@ def test_px4_leaving_offboard_is_never_overridden(rig, gap_limit_s) -> None:
     r = rig(overrides={"px4": {"allow_mode_switch": True}})
     playback = _evading(r, _throws(1))
     r.vehicle.custom_mode = POSCTL              # the pilot takes over mid-manoeuvre
-    r.daemon.wait_for("vehicle_mode", 2)
+    r.daemon.wait_for("vehicle_mode", EVENT_WAIT_S)
     t_left = time.time_ns()
     playback.result()
     for k in range(40):                         # and flies 7.6 m north
@@ -324,7 +327,7 @@ def test_px4_leaving_offboard_is_never_overridden(rig, gap_limit_s) -> None:
     hold = r.setpoints(POSITION)[-1].msg
     assert np.allclose([hold.x, hold.y, hold.z], (7.6, 0.0, -1.5)), (hold.x, hold.y)
     r.vehicle.custom_mode = OFFBOARD            # the pilot hands back
-    r.daemon.wait_for("vehicle_control_gained", 2, count=2)
+    r.daemon.wait_for("vehicle_control_gained", EVENT_WAIT_S, count=2)
     time.sleep(0.3)
     hold = r.setpoints(POSITION)[-1].msg
     assert np.allclose([hold.x, hold.y, hold.z], (7.6, 0.0, -1.5)), "back to the old anchor"
@@ -359,7 +362,7 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
     assert forger.returncode == 0
     # not redirected: the forger got nothing back, the vehicle the stream throughout
     # (r.check: no gap beyond the tier's limit); the rate only on an idle machine
-    assert int(received) == 0, f"the forger redirected the stream ({received} datagrams)"
+    assert int(received.split()[0]) == 0, f"the forger redirected the stream ({received})"
     during = r.setpoints(None, t0)
     during = [m for m in during if m.t_realtime_ns <= t1]
     assert during, "no setpoint reached the vehicle while the forger sent"
@@ -372,10 +375,14 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
     if key is not None:
         # the vehicle checked every one of our signatures (its codec has the key)
         c = r.vehicle.codec.counters
-        assert c.bad_signature == 0 and c.messages_in > 100
+        assert c.bad_signature == 0 and c.messages_in >= len(during) > 0
     time.sleep(1.2)
     latency = r.daemon.events("latency")[-1]
-    assert latency["mavlink_foreign_datagrams"] > 1000
+    sent = int(received.split()[1])
+    # every forged datagram is counted as foreign (UDP may drop some on a busy machine)
+    assert 0 < latency["mavlink_foreign_datagrams"] <= sent, (latency, sent)
+    if gap_limit_s < 0.5:
+        assert latency["mavlink_foreign_datagrams"] > 1000
     r.check(gap_limit_s)
 
 
@@ -410,16 +417,17 @@ def drain():
             n += 1
     except BlockingIOError:
         return n
-received = 0
+received = sent = 0
 end = time.monotonic() + 2.0
 while time.monotonic() < end:
     for data in (b"\x01", encode(plain, hb), encode(plain, pos), encode(wrong, hb),
                  encode(wrong, pos)):
         s.sendto(data, ("127.0.0.1", port))
+        sent += 1
     received += drain()
     time.sleep(0.001)
 time.sleep(0.1)
-print(received + drain())
+print(received + drain(), sent)
 """
 
 
@@ -506,11 +514,11 @@ def test_a_recording_of_a_faulty_flight_replays_bit_for_bit(rig, tmp_path) -> No
     playback.result()
     time.sleep(0.4)
     r.vehicle.custom_mode = POSCTL
-    r.daemon.wait_for("vehicle_control_lost", 2)
+    r.daemon.wait_for("vehicle_control_lost", EVENT_WAIT_S)
     r.vehicle.pos[1] = 2.0
     time.sleep(0.3)
     r.vehicle.custom_mode = OFFBOARD
-    r.daemon.wait_for("vehicle_control_gained", 2, count=2)
+    r.daemon.wait_for("vehicle_control_gained", EVENT_WAIT_S, count=2)
     r.radar.play(_throws(1)).result()
     r.check(0.5)
     (path,) = (tmp_path / "rec").iterdir()
