@@ -55,8 +55,11 @@ def readme_block(text: str) -> str:
 
 
 def without_measurements(text: str) -> str:
-    """``text`` with the wall-clock figures masked: they differ from run to run."""
+    """``text`` with the wall-clock figures masked: they differ from run to run. d_crit
+    is one of them: it takes the frame's measured t_end when that exceeds the assumed
+    15 ms (`Avoider.step`), which a busy machine's preemption does (2.47 m became 2.48)."""
     text = re.sub(r"wall \d+\.\d+ s", "wall X s", text)
+    text = re.sub(r"d_crit \d+\.\d+ m", "d_crit X m", text)
     return "\n".join(_STAGE_ROW.sub(lambda m: m.group(1) + m.group(2) + m.group(3)
                                     + m.group(4) + " X", ln) for ln in text.split("\n"))
 

@@ -21,3 +21,5 @@ def test_only_measurements_are_masked() -> None:
     assert masked == "    end of capture: 200 frames, wall X s\n    clustering       200 X"
     assert without_measurements("    0.320 s  frame     31   25 pts  d_t 4.88 m") == \
         "    0.320 s  frame     31   25 pts  d_t 4.88 m"
+    assert without_measurements("TRIGGER obstacle #1 d_t 4.88 m d_crit 2.48 m") == \
+        "TRIGGER obstacle #1 d_t 4.88 m d_crit X m"
