@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from doa_daemon import __version__
-from doa_daemon.argtypes import non_negative_float, positive_float
+from doa_daemon.argtypes import non_negative_float, output_dir, positive_float
 from doa_daemon.errors import DoaError, InputError
 
 Handler = Callable[[argparse.Namespace], int]
@@ -32,8 +32,9 @@ Handler = Callable[[argparse.Namespace], int]
 _SERVICE_OPTIONS = (("replay", "--replay", None), ("record", "--record", None),
                     ("speed", "--speed", None), ("frame_period", "--frame-period", None),
                     ("mavlink", "--mavlink", None), ("quiet", "--quiet", False),
+                    ("radar_profile", "--radar-profile", None),
                     ("log_format", "--log-format", None))
-_REPLAY_ONLY = ("speed", "frame_period", "mavlink", "quiet")
+_REPLAY_ONLY = ("speed", "frame_period", "mavlink", "quiet", "radar_profile")
 #: Commands that run Numba kernels (a cache problem is worth a warning there).
 _KERNEL_COMMANDS = (None, "compile", "demo", "bench", "inspect")
 
@@ -61,6 +62,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # the daemon logs `recording_unavailable` and runs without it.
     if record is not None:
         check_writable_dir(record, "--record")
+    if args.radar_profile is not None:     # a bad .cfg is named before any compile
+        from doa_daemon.radar_cli import load_profile
+
+        load_profile(args.radar_profile)
     ensure_compiled(cfg)
     if args.replay is None:
         from doa_daemon.daemon import run_service
@@ -72,7 +77,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     configure_logging("warning", fmt=args.log_format or "console", stream=sys.stderr)
     result = replay(cfg, args.replay, speed=args.speed or 0.0,
                     frame_period_s=args.frame_period, record_dir=record, quiet=args.quiet,
-                    use_recorded_config=args.config is None, mavlink=args.mavlink)
+                    use_recorded_config=args.config is None, mavlink=args.mavlink,
+                    radar_profile=args.radar_profile)
     return 1 if result.mismatches else 0
 
 
@@ -125,6 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "udpout:127.0.0.1:14580 for PX4 SITL)")
     parser.add_argument("--quiet", action="store_true",
                         help="replay: print only the summary and the latency table")
+    parser.add_argument("--radar-profile", metavar="FILE.cfg", default=None,
+                        help="replay of a raw capture: the .cfg of the radar that made it; "
+                             "its resolutions and limits are used, and checked against the "
+                             "avoidance")
     parser.add_argument("--log-format", choices=("auto", "console", "json"), default=None,
                         help="the service's log lines: JSON, readable text, or auto "
                              "(text on a terminal; default: daemon.log_format)")
@@ -158,7 +168,17 @@ def build_parser() -> argparse.ArgumentParser:
         _config_option(p)
         p.set_defaults(func=_with_config)
     _main_options_reach_commands(parser, sub)
+    _record_dirs_checked(sub)
     return parser
+
+
+def _record_dirs_checked(sub: argparse._SubParsersAction) -> None:
+    """A command's ``--record DIR`` (``sim``'s) is checked when parsed, as every output
+    is (:func:`doa_daemon.argtypes.output_dir`): not after the throws are flown."""
+    for command in sub.choices.values():
+        for action in command._actions:
+            if action.dest == "record" and action.type is None:
+                action.type = output_dir
 
 
 def _main_options_reach_commands(parser: argparse.ArgumentParser,
