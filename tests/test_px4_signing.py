@@ -13,8 +13,11 @@ from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec
 from doa_daemon.px4.signing import (
     EPOCH_2015_UNIX_S,
+    MIN_DISTINCT_KEY_BYTES,
     SigningClock,
+    key_weakness,
     load_signing_key,
+    new_key_hex,
     signature_of,
     timestamp_from_unix,
 )
@@ -127,6 +130,41 @@ def test_the_key_file_is_refused_when_group_or_others_can_read_it(tmp_path) -> N
         load_signing_key(str(path))
     with pytest.raises(ConfigError, match="cannot read"):
         load_signing_key(str(tmp_path / "absent"))
+
+
+@pytest.mark.parametrize("weak, why", [
+    (bytes(32), "all zero"),
+    (b"\x01" * 32, "only 1 distinct"),
+    (bytes.fromhex("deadbeef") * 8, "only 4 distinct"),
+    (bytes(range(MIN_DISTINCT_KEY_BYTES - 1)) * 5, "only 7 distinct"),
+])
+def test_a_weak_key_is_refused_with_how_to_make_one(tmp_path, weak, why) -> None:
+    """Issue 19 item 4: an all-zero key (or one of fewer than 8 distinct bytes) was
+    accepted at start: anyone could sign for the vehicle."""
+    path = tmp_path / "key"
+    path.write_text(weak[:32].hex() + "\n")
+    os.chmod(path, 0o600)
+    with pytest.raises(ConfigError, match=f"px4.signing_key_file.*weak signing key "
+                       f"\\({why}.*doa-daemon signing-key"):
+        load_signing_key(str(path))
+    # eight distinct byte values are enough (the threshold, not a different rule)
+    path.write_text((bytes(range(MIN_DISTINCT_KEY_BYTES)) * 4).hex())
+    assert len(load_signing_key(str(path))) == 32
+
+
+def test_the_cli_prints_fresh_keys_the_daemon_accepts(tmp_path, capsys) -> None:
+    from doa_daemon.cli import main
+
+    keys = []
+    for _ in range(2):
+        assert main(["signing-key"]) == 0
+        keys.append(capsys.readouterr().out.strip())
+    assert keys[0] != keys[1] and all(len(k) == 64 for k in keys)
+    path = tmp_path / "key"
+    path.write_text(keys[0] + "\n")
+    os.chmod(path, 0o600)
+    assert load_signing_key(str(path)).hex() == keys[0]
+    assert key_weakness(bytes.fromhex(new_key_hex())) == ""
 
 
 def test_timestamps_increase_and_survive_a_restart_with_a_clock_in_the_past(tmp_path) -> None:

@@ -50,6 +50,13 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_signing_key(args: argparse.Namespace) -> int:
+    from doa_daemon.px4.signing import new_key_hex
+
+    print(new_key_hex())
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from doa_daemon.config import load_config
 
@@ -134,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("config", help="print the effective configuration as TOML")
     _config_option(p)
     p.set_defaults(func=_cmd_config)
+    p = sub.add_parser("signing-key", help="print a fresh random MAVLink signing key "
+                                           "(64 hex digits) for px4.signing_key_file")
+    p.set_defaults(func=_cmd_signing_key)
 
     from doa_daemon import capture, compile, demo, radar_cli
     from doa_daemon.bench import add_parser as bench_add_parser

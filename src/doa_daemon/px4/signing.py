@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import os
+import secrets
 import stat
 import time
 from collections.abc import Callable
@@ -34,7 +35,8 @@ from pathlib import Path
 from doa_daemon.errors import ConfigError
 
 __all__ = ["EPOCH_2015_UNIX_S", "SIGNATURE_BLOCK_LEN", "SignatureChecker", "SigningClock",
-           "load_signing_key", "signature_of", "timestamp_from_unix"]
+           "key_weakness", "load_signing_key", "new_key_hex", "signature_of",
+           "timestamp_from_unix"]
 
 EPOCH_2015_UNIX_S = 1_420_070_400          # 2015-01-01T00:00:00Z
 TIMESTAMP_UNITS_PER_S = 100_000             # 10 us units
@@ -53,7 +55,9 @@ def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
     """The 32-byte secret from ``path`` (64 hex digits, whitespace ignored).
 
     Refused (ConfigError naming the key and the file) when the file can be read
-    or written by its group or by others: a key others can read is no secret.
+    or written by its group or by others: a key others can read is no secret; and
+    when the key is weak (:func:`key_weakness`): a key anyone can guess is none
+    either. Both messages say how to make a good one.
     """
     try:
         info = os.stat(path)
@@ -71,9 +75,39 @@ def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
     except ValueError:
         secret = b""
     if len(secret) != 32:
-        raise ConfigError(path, key, "the signing key must be 64 hex digits (32 bytes), "
-                          "e.g. from: openssl rand -hex 32")
+        raise ConfigError(path, key, "the signing key must be 64 hex digits (32 bytes); "
+                          f"make one with: {MAKE_KEY_HINT}")
+    weakness = key_weakness(secret)
+    if weakness:
+        raise ConfigError(path, key, f"a weak signing key ({weakness}): anyone can guess "
+                          f"it; make a random one with: {MAKE_KEY_HINT}")
     return secret
+
+
+#: keys with fewer distinct byte values are refused (a random 32-byte key has ~28)
+MIN_DISTINCT_KEY_BYTES = 8
+MAKE_KEY_HINT = "doa-daemon signing-key > FILE (or: openssl rand -hex 32 > FILE)"
+
+
+def key_weakness(secret: bytes) -> str:
+    """Why ``secret`` is no secret ("" when it is not weak): all zero, or fewer than
+    :data:`MIN_DISTINCT_KEY_BYTES` distinct byte values (a repeated pattern, a
+    placeholder). A random key fails the second test with probability below 1e-36."""
+    if not any(secret):
+        return "all zero"
+    distinct = len(set(secret))
+    if distinct < MIN_DISTINCT_KEY_BYTES:
+        return (f"only {distinct} distinct byte values, fewer than "
+                f"{MIN_DISTINCT_KEY_BYTES}")
+    return ""
+
+
+def new_key_hex() -> str:
+    """A fresh random signing key as 64 hex digits (the operating system's CSPRNG)."""
+    while True:
+        secret = secrets.token_bytes(32)
+        if not key_weakness(secret):
+            return secret.hex()
 
 
 def signature_of(secret: bytes, signed_part: bytes | bytearray | memoryview) -> bytes:
