@@ -503,3 +503,50 @@ def test_a_threat_found_passing_behind_the_escape_is_not_chased() -> None:
     assert av.counters["threat_rows_passing_behind"] == 1
     assert cmd.active and cmd.threats == 1                   # still remembered
     assert cmd.accel_ned_mps2[1] * side <= 1e-9               # but no longer chased
+
+
+def test_a_decision_that_may_not_start_takes_no_threat_and_starts_nothing() -> None:
+    """Issue 19 item 5: a frame that waited too long in the receive buffer updates the
+    tracks, but on it the barrier neither starts a manoeuvre nor takes a new threat
+    (nor restarts the hold); the firing edge is kept for the next call that may."""
+    av = _avoider()
+    tr = _tracks()
+    _put(tr, 0, (9.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
+    t_fire, _ = _trigger(_avoider(), _copy(tr))         # when it would fire
+    start = tr.pos.copy()
+    t = 0.0
+    while t <= t_fire + 0.05:                            # past the firing time, stale
+        tr.pos[:] = start + tr.vel * t
+        cmd = av.step(t, Z, Z, Z, tr, may_start=False)
+        assert not cmd.active and not cmd.triggered and cmd.threats == 0
+        t += 0.01
+    assert av.counters["triggers"] == 0 and av.counters["obstacles_firing"] > 0
+    tr.pos[:] = start + tr.vel * t
+    cmd = av.step(t, Z, Z, Z, tr)                        # the next fresh frame starts it
+    assert cmd.active and cmd.triggered and cmd.threats == 1
+    t_start = t
+    # in the manoeuvre, a second ball fires on stale frames: no threat, no new hold
+    _put(tr, 1, (8.0, -3.0, 0.0), (-6.0, 2.4, 0.0))
+    second = tr.pos[1].copy()
+    for _ in range(40):
+        t += 0.01
+        tr.pos[:] = start + tr.vel * t
+        tr.pos[1] = second + tr.vel[1] * (t - t_start)
+        cmd = av.step(t, Z, Z, Z, tr, may_start=False)
+        assert not cmd.triggered and cmd.threats <= 1
+    assert av.counters["triggers"] == 1
+    assert av._state[B.S_T_START] == t_start             # the hold was not restarted
+    firing = av.obstacles[1, T.C_FIRE] > 0.5
+    t += 0.01
+    tr.pos[:] = start + tr.vel * t
+    tr.pos[1] = second + tr.vel[1] * (t - t_start)
+    cmd = av.step(t, Z, Z, Z, tr)                        # fresh again: it becomes a threat
+    assert firing and av.obstacles[1, T.C_FIRE] > 0.5
+    assert cmd.triggered and cmd.threats == 2 and av._state[B.S_T_START] == t
+
+
+def _copy(tr: TrackArrays) -> TrackArrays:
+    out = TrackArrays(tr.status.shape[0])
+    for name in ("status", "track_id", "pos", "vel", "acc", "cov"):
+        getattr(out, name)[:] = getattr(tr, name)
+    return out

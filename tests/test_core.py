@@ -6,6 +6,7 @@ import dataclasses
 import random
 
 import numpy as np
+import pytest
 
 from doa_daemon.config import Config
 from doa_daemon.core import Core
@@ -25,8 +26,12 @@ class _Sink:
         self.ended += 1
 
 
-# A 500 kbaud line: 20 us a byte, so the sample's 200 frames span about 2.2 s.
-CFG = dataclasses.replace(Config(), radar=dataclasses.replace(Config().radar, data_baud=500_000))
+# A 500 kbaud line: 20 us a byte, so the sample's 200 frames span about 2.2 s. A read
+# of many frames holds frames that waited for it (up to 0.6 s here): the bound on a
+# frame's wait is lifted for the tests of timing and chunking (its own tests follow).
+CFG = dataclasses.replace(Config(), radar=dataclasses.replace(Config().radar, data_baud=500_000),
+                          avoidance=dataclasses.replace(Config().avoidance,
+                                                        max_frame_wait_s=10.0))
 NS_PER_BYTE = 20_000
 
 
@@ -113,3 +118,84 @@ def test_a_frame_held_by_the_parser_keeps_the_time_of_its_last_byte() -> None:
     assert core.feed(held, 1_000_000_000) == 0             # held: 02 may begin a magic word
     assert core.feed(nxt, 1_010_000_000) == 2
     assert seen == [1_000_000_000, 1_010_000_000]
+
+
+# -- issue 19 item 5: frames that waited in the receive buffer --------------------------
+def _sample_frames() -> list[bytes]:
+    from doa_daemon.replay import split_frames
+
+    return split_frames(SAMPLE_PATH.read_bytes())
+
+
+def _served(stall_from_frame: int | None, stall_ms: int):
+    """The sample throw on a 3.125 Mbaud line at 10 ms a frame, read every 0.2 ms,
+    except that the reader stalls ``stall_ms`` once frame ``stall_from_frame`` is in
+    (then reads the backlog a full read at a time, as the service does)."""
+    from test_frame_wait import _line, _read
+
+    rng = random.Random(7)
+    frames = _sample_frames()
+    stream, arrival, last = _line(frames, 10_000_000, rng)
+    times, t = [], int(arrival[0])
+    stall_at = last[stall_from_frame][1] if stall_from_frame is not None else None
+    while t <= int(arrival[-1]) + 1_000_000:
+        times.append(t)
+        t += 200_000
+        if stall_at is not None and t > stall_at:
+            t, stall_at = t + stall_ms * 1_000_000, None
+    reads, _ = _read(stream, arrival, times, Core(Config()).read_size)
+    return reads, last
+
+
+class _Decisions(_Sink):
+    """The sink, and per frame: its number, the wait the core estimated, whether a
+    command went out from it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.frames: list[tuple[int, int, bool]] = []
+        self._seen = 0
+
+    def on_decision(self, core, frame, cmd, t_ns) -> None:
+        if frame is not None:
+            self.frames.append((frame.frame_number, core.last_wait_ns,
+                                len(self.sent) > self._seen))
+        self._seen = len(self.sent)
+
+
+def _run_served(reads):
+    sink = _Decisions()
+    core = Core(Config(), sink=sink, observer=sink, live_clock=False)
+    core.set_ego(1, (0.0, 0.0, -1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    for t, chunk in reads:
+        core.feed(chunk, t)
+    return core, sink
+
+
+@pytest.mark.parametrize("stall_from", [20, 40])
+def test_no_evasive_setpoint_comes_from_a_frame_that_waited_too_long(stall_from) -> None:
+    """Read as it arrives, the sample throw triggers at frame 31 and the manoeuvre's
+    commands go out. With the reader stalled 300 ms from frame 20 (before the trigger)
+    or 40 (in the manoeuvre) on, the frames of the backlog update the tracks but none
+    starts the manoeuvre or sends a command: every command sent comes from a frame
+    whose wait was within avoidance.max_frame_wait_s, and the fresh frames after the
+    backlog evade."""
+    bound_ns = Config().avoidance.max_frame_wait_s * 1e9
+    fresh_core, fresh = _run_served(_served(None, 0)[0])
+    assert fresh_core.frames == 200 and fresh_core.frames_stale == 0
+    fresh_sent = [n for n, _, sent in fresh.frames if sent]
+    assert len(fresh_sent) > 10 and min(fresh_sent) == 31
+
+    core, stalled = _run_served(_served(stall_from, 300)[0])
+    assert core.frames == 200
+    stale = [n for n, w, _ in stalled.frames if w > bound_ns]
+    backlog = set(range(stall_from + 1, stall_from + 26))   # 250 ms of its 300 ms
+    assert backlog <= set(stale) and core.frames_stale == len(stale)
+    sent = [(n, w) for n, w, s in stalled.frames if s]
+    assert sent, "the fresh frames after the backlog must still evade"
+    assert all(w <= bound_ns for _, w in sent), sent[:5]
+    assert not set(stale) & {n for n, _ in sent}
+    after = min(n for n, _ in sent if n > stall_from)
+    assert after > max(stale) and core.chain.avoider.counters["manoeuvres"] >= 1
+    if stall_from < 31:         # nothing started before the stall, nor in the backlog
+        assert min(n for n, _ in sent) == after

@@ -97,6 +97,11 @@ class RadarConfig:
                           ge=1, le=4096)
     frame_period_s: float = param(0.010, "radar frame period T_f (paper IV-A: 10 ms)",
                                   unit="s", gt=0)
+    output_jitter_s: float = param(
+        0.005, "how much later than its place in the frame period a frame may reach the data "
+        "port without having waited for the frame path (the radar's processing time varies, "
+        "the USB bridge batches bytes): the frame-wait estimate allows this much "
+        "(doa_daemon.frame_wait)", unit="s", ge=0, le=1.0)
     sdk1_velocity_resolution_mps: float = param(
         0.295, "SDK 1.x radars only: m/s per dopplerIdx step of their Q-format points, "
         "the Doppler FFT bin of that radar's profile (`doa-daemon radar-profile` prints "
@@ -381,6 +386,10 @@ class AvoidanceConfig:
     barrier_authority: float = param(0.999, "fraction of the actuator's remaining capability "
                                      "along a barrier normal that one barrier may demand",
                                      gt=0, le=1)
+    max_frame_wait_s: float = param(
+        0.03, "a radar frame that waited longer than this in the receive buffer (the frame "
+        "path was behind: doa_daemon.frame_wait) updates the tracks, but never starts nor "
+        "renews a manoeuvre: no evasive setpoint is sent from it", unit="s", gt=0, le=10.0)
 
     @property
     def r_sum_m(self) -> float:

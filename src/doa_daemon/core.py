@@ -22,6 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from doa_daemon.config import Config
+from doa_daemon.frame_wait import FrameWait
 from doa_daemon.pipeline.avoidance import AvoidanceCommand
 from doa_daemon.pipeline.chain import Chain
 from doa_daemon.pipeline.ego import EgoState
@@ -77,6 +78,13 @@ class Core:
         self._bytes_fed = 0
         # wire time of one byte at the data baud (8N1), in ns x 1000 (integer maths)
         self._wire_ns_per_byte_x1000 = 10 * 10**12 // cfg.radar.data_baud
+        # One read of the data port takes at most one setpoint period of wire bytes (the
+        # service reads so; a shorter read emptied the buffer: frame_wait's anchor).
+        self.read_size = max(1024, int(cfg.radar.data_baud / 10 / cfg.px4.setpoint_rate_hz))
+        self.frame_wait = FrameWait(cfg.radar, self.read_size)
+        self._max_wait_ns = int(round(cfg.avoidance.max_frame_wait_s * 1e9))
+        self.last_wait_ns = 0        # the last frame's wait in the receive buffer (a bound)
+        self.frames_stale = 0        # frames that waited longer than max_frame_wait_s
         self.frames = 0
         self.coasts = 0
         self.triggers = 0
@@ -128,6 +136,11 @@ class Core:
         only moves forward. Frames that arrive together keep their true spacing
         (the tracker needs a real dt), and the times do not depend on how the
         kernel happened to chunk the bytes.
+
+        A frame that waited in the receive buffer longer than
+        ``avoidance.max_frame_wait_s`` (:class:`~doa_daemon.frame_wait.FrameWait`)
+        updates the tracks but may not start a manoeuvre, and no evasive setpoint
+        is sent from it nor is the one in force renewed by it.
         """
         if self.recorder is not None:
             self.recorder.raw(t_ns, data)
@@ -138,9 +151,12 @@ class Core:
             t_frame = t_ns - max(0, behind) * self._wire_ns_per_byte_x1000 // 1000
             # a frame the parser held (radar_tlv rule 3) keeps the time of its last byte
             t_frame = min(t_frame, frame.arrival_ns)
+            wait = self.frame_wait.frame(frame.frame_number, frame.total_packet_len,
+                                         t_frame, t_ns)
             frame.arrival_ns = max(t_frame, self.last_step_ns + 1)
-            self._step(frame, frame.arrival_ns)
+            self._step(frame, frame.arrival_ns, wait)
             n += 1
+        self.frame_wait.read_done(len(data))
         return n
 
     def flush(self, t_ns: int) -> int:
@@ -161,7 +177,7 @@ class Core:
         self._step(None, t_ns)
 
     # -- the frame path -------------------------------------------------------------
-    def _step(self, frame: Frame | None, t_ns: int) -> None:
+    def _step(self, frame: Frame | None, t_ns: int, wait_ns: int = 0) -> None:
         if not self.ego.known:
             # No pose yet (PX4 has not spoken): a frame cannot be placed in NED and
             # the nominal path has nowhere to start. Count it; do not guess.
@@ -173,12 +189,15 @@ class Core:
             self.anchor(t_ns)
         self.nominal.update(self.ego, t_s)
         a_nom = self.nominal.accel_nominal_ned_mps2
+        fresh = wait_ns <= self._max_wait_ns
         if frame is not None:
             snr = frame.snr_db if frame.has_side_info else None
             cmd = self.chain.run_frame(frame.points, snr, self.ego, a_nom, t_s,
-                                       n_points=frame.n_points)
+                                       n_points=frame.n_points, may_start=fresh)
             self.frames += 1
             self.last_frame_ns = t_ns
+            self.last_wait_ns = wait_ns
+            self.frames_stale += not fresh
         else:
             cmd = self.chain.run_empty(self.ego, a_nom, t_s)
         self.last_step_ns = t_ns
@@ -189,10 +208,11 @@ class Core:
         self.evasive_active = bool(cmd.active)
         sent = False
         if cmd.active:
-            self.evasive_accel[:] = cmd.accel_ned_mps2
-            self.evasive_stamp_ns = t_ns
-            if self.sink is not None:
-                sent = self.sink.evasive(self.evasive_accel, t_ns)
+            if fresh:   # a stale frame's decision neither goes out nor renews the one in force
+                self.evasive_accel[:] = cmd.accel_ned_mps2
+                self.evasive_stamp_ns = t_ns
+                if self.sink is not None:
+                    sent = self.sink.evasive(self.evasive_accel, t_ns)
         elif was_active and self.sink is not None:
             self.sink.manoeuvre_ended()
         done_ns = self.clock_ns()

@@ -87,6 +87,8 @@ class _Guard:
         return True
 
 _EGO_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
+#: fresh frames in a row that end a stale episode (radar_frames_fresh)
+_FRESH_FRAMES = 10
 
 
 class RadarPort:
@@ -240,6 +242,9 @@ class Daemon:
         self.evasive_suppressed = 0
         self._response_warned = False
         self.evasive_stale = 0
+        self._max_wait_ns = int(round(cfg.avoidance.max_frame_wait_s * 1e9))
+        self._frames_stale = False     # frames are coming out of a backlog (logged once)
+        self._fresh_run = 0
         self.guard = _Guard(self.log)
         self.gc_watch = GcWatch()
         self.stop_reason = ""
@@ -384,11 +389,34 @@ class Daemon:
 
     def on_decision(self, core: Core, frame, cmd, t_ns: int) -> None:
         """After each frame (its setpoint already sent): the avoidance log lines."""
+        if frame is not None:
+            self._observe_frame_wait(core)
         output = "sent"
-        if cmd.active and not self._output_allowed(time.monotonic_ns()):
+        if frame is not None and core.last_wait_ns > self._max_wait_ns:
+            output = "not sent: the frame waited too long in the receive buffer"
+        elif cmd.active and not self._output_allowed(time.monotonic_ns()):
             output = ("suppressed: no PX4 link" if not self.vehicle.status.link_up
                       else "suppressed: ego state stale")
         self.avoidance_log.step(core.chain.tracks, cmd, core.ego, t_ns, output)
+
+    def _observe_frame_wait(self, core: Core) -> None:
+        """One warning when frames start coming out of a backlog (each waited longer
+        than avoidance.max_frame_wait_s), one line when _FRESH_FRAMES in a row did not."""
+        stale = core.last_wait_ns > self._max_wait_ns
+        if stale:
+            self._fresh_run = 0
+            if not self._frames_stale:
+                self._frames_stale = True
+                self.log.warning("radar_frames_stale", wait_ms=round(core.last_wait_ns / 1e6, 1),
+                                 max_frame_wait_ms=round(self._max_wait_ns / 1e6, 1),
+                                 evasive_output="neither started nor renewed by these frames",
+                                 hint="the frame path is behind the radar (CPU contention: "
+                                      "see the unit's scheduling settings in the README)")
+        elif self._frames_stale:
+            self._fresh_run += 1
+            if self._fresh_run >= _FRESH_FRAMES:
+                self._frames_stale = False
+                self.log.info("radar_frames_fresh", stale_frames=core.frames_stale)
 
     def _send_nominal(self, now_ns: int) -> None:
         if self.endpoint is None:
@@ -668,6 +696,7 @@ class Daemon:
                     "setpoint_guard": {k: v for k, v in self.setpoint_guard.counts.items()
                                        if v},
                     "evasive_suppressed": self.evasive_suppressed,
+                    "frames_stale": core.frames_stale,
                     "evasive_stale": self.evasive_stale,
                     "ego_samples_rejected": self.vehicle.rejected_samples,
                     "records_dropped": (self.recorder.records_dropped
@@ -693,12 +722,12 @@ class Daemon:
         # radar outpacing the frame path) is then worked off a few frames at a time
         # with the 200 Hz tick in between, and overflows as counted UART overruns,
         # never as a pause of the setpoint stream. In real time a read holds what
-        # arrived since the last one, as before.
-        read_size = max(1024, int(cfg.radar.data_baud / 10 / cfg.px4.setpoint_rate_hz))
+        # arrived since the last one, as before (Core.read_size; a shorter read emptied
+        # the buffer, which the frame-wait estimate uses).
         self.radar = RadarPort(cfg.radar.data_port, cfg.radar.data_baud, self._on_radar_bytes,
                                self.log, backoff_min_s=cfg.daemon.reopen_backoff_min_s,
                                backoff_max_s=cfg.daemon.reopen_backoff_max_s,
-                               read_size=read_size)
+                               read_size=self.core.read_size)
         self.radar.start()
         await self._open_mavlink()
         self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,

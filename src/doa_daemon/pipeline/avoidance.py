@@ -290,8 +290,12 @@ class Avoider:
     # ------------------------------------------------------------------- step
     def step(self, t_s: float, ego_pos_ned: np.ndarray, ego_vel_ned: np.ndarray,
              a_nominal_ned: np.ndarray, tracks: TracksLike,
-             stage_times: StageTimes | None = None) -> AvoidanceCommand:
-        """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection)."""
+             stage_times: StageTimes | None = None, *, may_start: bool = True
+             ) -> AvoidanceCommand:
+        """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
+
+        ``may_start`` False: this decision may neither take a new threat nor start a
+        manoeuvre (:func:`~doa_daemon.pipeline.barrier.barrier_kernel`)."""
         cfg = self.cfg
         cmd = self.command
         count = self._count
@@ -334,7 +338,7 @@ class Avoider:
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
-                              self._bout, self._bcount)
+                              self._bout, self._bcount, may_start)
         t2 = time.perf_counter_ns()
         if self._bout[_b.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start

@@ -632,8 +632,13 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    mem_obs: np.ndarray, mem_mc: np.ndarray, g: np.ndarray, h: np.ndarray,
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
-                   v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray) -> int:
+                   v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
+                   may_start: bool) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
+
+    ``may_start`` False (the decision rests on data that may not be trusted to start
+    anything: a frame that waited too long in the receive buffer): no new threat and
+    no new manoeuvre; a firing obstacle's edge waits for the next call that may start.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
     ``cov``: the tracks (to remember threats); ``tp``: the trigger's parameters (to
@@ -701,9 +706,9 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for i in range(n_slots):
         fired = obs[i, C_VALID] > 0.5 and obs[i, C_FIRE] > 0.5
         rising = fired and (fired_prev[i] == 0 or not active)
-        fired_prev[i] = 1 if fired else 0
+        fired_prev[i] = 1 if fired and (may_start or not rising) else 0
         new_threat[i] = 0
-        if not rising:
+        if not rising or not may_start:
             continue
         known = False
         for k in range(n_mem):

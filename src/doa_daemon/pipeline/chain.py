@@ -50,8 +50,11 @@ class Chain:
 
     def run_frame(self, points_xyzv: np.ndarray, snr_db: np.ndarray | None, ego: EgoState,
                   accel_nominal_ned: np.ndarray, t_s: float,
-                  n_points: int | None = None) -> AvoidanceCommand:
-        """Run every stage on one frame's points (radar frame, rows ``[:n_points]``)."""
+                  n_points: int | None = None, *, may_start: bool = True) -> AvoidanceCommand:
+        """Run every stage on one frame's points (radar frame, rows ``[:n_points]``).
+
+        ``may_start`` False: the frame updates the tracks, but the avoidance may not
+        start a manoeuvre nor take a new threat on it (:meth:`Avoider.step`)."""
         st = self.stage_times
         st.reset()
         self.n_candidates = self.detector.run(points_xyzv, snr_db, ego.pos_ned_m,
@@ -59,7 +62,7 @@ class Chain:
                                               n_points=n_points)
         self.tracker.step(t_s, self.detector.candidates, st)
         return self.avoider.step(t_s, ego.pos_ned_m, ego.vel_ned_mps, accel_nominal_ned,
-                                 self.tracker.tracks, st)
+                                 self.tracker.tracks, st, may_start=may_start)
 
     def run_empty(self, ego: EgoState, accel_nominal_ned: np.ndarray,
                   t_s: float) -> AvoidanceCommand:
