@@ -373,6 +373,48 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
     r.check(gap_limit_s)
 
 
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_a_second_local_sender_never_gets_the_stream_whatever_the_vehicle_s_silences(
+        rig, gap_limit_s) -> None:
+    """Issue 19 item 1, with the defaults (no signing, no px4.peer_address): the vehicle
+    falls silent for longer than the heartbeat timeout while another local socket
+    sends valid, unsigned HEARTBEATs of system 1 all along. The other socket never
+    gets a datagram; the vehicle gets the stream throughout and is heard again when it
+    speaks again; the other source is logged once, with its address."""
+    r = rig()
+    assert not r.cfg.px4.peer_address and r.cfg.px4.signing == "off"
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    intruder.settimeout(0.005)
+    hb = MavlinkCodec(1, 1)
+    got: list[bytes] = []
+    timeout_s = r.cfg.px4.heartbeat_timeout_s
+
+    def talk(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            intruder.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", r.daemon.port))
+            with contextlib.suppress(TimeoutError):
+                got.append(intruder.recv(4096))
+
+    try:
+        talk(0.5)
+        r.vehicle.silent = True
+        talk(timeout_s + 1.5)
+        assert r.daemon.events("vehicle_link_lost"), "the vehicle's silence went unnoticed"
+        r.vehicle.silent = False
+        t_back = time.time_ns()
+        talk(1.5)
+        assert len(r.daemon.events("vehicle_link_up")) == 2, "the vehicle was not heard again"
+    finally:
+        intruder.close()
+    assert got == [], f"the other sender got {len(got)} datagrams"
+    assert len(r.setpoints(None, t_back)) > 100, "the stream did not go on to the vehicle"
+    (foreign,) = r.daemon.events("mavlink_foreign_source")
+    assert foreign["source"].startswith("127.0.0.1:") and foreign["peer"]
+    r.check(gap_limit_s)
+
+
 # The forger: another local process, another port; one garbage byte per ms, forged
 # HEARTBEATs (POSCTL), forged LOCAL_POSITION_NED (50 m away), wrongly signed ones.
 _FORGER = r"""

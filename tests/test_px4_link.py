@@ -291,25 +291,45 @@ def test_a_configured_peer_is_the_only_source_and_may_be_talked_to_first() -> No
     assert _udp_scenario(script, peer=("127.0.0.1", 9)) == []
 
 
-def test_another_source_takes_over_only_while_the_link_is_lost() -> None:
-    lost = [False]
+def test_a_pinned_vehicle_stays_pinned_whatever_its_silences() -> None:
+    """Issue 19 item 1: once pinned, the vehicle is the peer for good. Another source
+    sending valid HEARTBEATs of the target system, before, during and after a silence
+    of the vehicle, is never heard and never sent to; it is reported once, with its
+    address; the vehicle is heard again when it comes back from its address."""
+    from doa_daemon.px4.link import FOREIGN_SOURCES_NAMED
 
     async def script(ep, port, sock, settle, received):
-        old, new = sock(), sock()
+        px4, other = sock(), sock()
         hb = MavlinkCodec(1, 1)
-        old.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        px4.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
         await settle()
-        new.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        assert ep.peer == px4.getsockname()
+        for _ in range(3):                      # the vehicle falls silent; the other talks
+            other.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+            await settle()
+            assert ep.peer == px4.getsockname()
+            assert ep.send(messages.heartbeat())
+            await settle()
+            with pytest.raises(BlockingIOError):
+                other.recv(1000)                # never a byte to the other source
+            assert px4.recv(1000)
+        px4.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))   # back
         await settle()
-        assert ep.peer == old.getsockname()
-        lost[0] = True                          # (PX4 restarted with a new port)
-        new.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", port))
+        assert ep.codec.counters.foreign_datagrams == 3
+        for k in range(FOREIGN_SOURCES_NAMED + 5):  # a flood of sources: named up to a cap
+            s = sock()
+            s.sendto(b"\x00", ("127.0.0.1", port))
+            if k % 16 == 15:
+                await settle()
         await settle()
-        assert ep.peer == new.getsockname()
+        assert ep.codec.counters.foreign_datagrams == 3 + FOREIGN_SOURCES_NAMED + 5
 
-    pinned = []
-    received = _udp_scenario(script, may_repin=lambda: lost[0], on_peer=pinned.append)
-    assert len(received) == 2 and len(pinned) == 2
+    pinned, foreign = [], []
+    received = _udp_scenario(script, on_peer=pinned.append, on_foreign=foreign.append)
+    assert [m.get_type() for m in received] == ["HEARTBEAT", "HEARTBEAT"]
+    assert len(pinned) == 1
+    assert len(foreign) == FOREIGN_SOURCES_NAMED and len(set(foreign)) == len(foreign)
+    assert all(host == "127.0.0.1" and port > 0 for host, port in foreign)
 
 
 def test_an_unchecked_header_claiming_the_rest_of_a_datagram_hides_no_frame() -> None:

@@ -47,7 +47,13 @@ from doa_daemon.errors import DoaError
 from doa_daemon.logs import AvoidanceLog, configure_logging
 from doa_daemon.px4 import messages
 from doa_daemon.px4.guard import SetpointGuard
-from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
+from doa_daemon.px4.link import (
+    FOREIGN_SOURCES_NAMED,
+    MavlinkCodec,
+    MavlinkEndpoint,
+    mavlink,
+    parse_connection,
+)
 from doa_daemon.px4.nominal import yaw_from_quaternion
 from doa_daemon.px4.offboard import EVASIVE, NOTHING, REANCHOR, TRACK, OffboardPolicy
 from doa_daemon.px4.signing import SigningClock, load_signing_key
@@ -237,6 +243,7 @@ class Daemon:
         self._radar_silent = False
         self._ego_fresh = False
         self._mavlink_retry: asyncio.TimerHandle | None = None
+        self._foreign_sources = 0
         self._busy_task: asyncio.Task | None = None
         self.setpoints_sent = 0
         self.evasive_suppressed = 0
@@ -467,6 +474,17 @@ class Daemon:
             self.endpoint.send(messages.request_message_interval(
                 px4.target_system, px4.target_component, msg_id, px4.ego_stream_rate_hz))
 
+    def _on_foreign_source(self, addr: tuple[str, int]) -> None:
+        """Once per source other than the pinned vehicle (px4/link.py)."""
+        self._foreign_sources += 1
+        peer = self.endpoint.peer if self.endpoint is not None else None
+        extra = ({"further_sources": "counted only (mavlink_foreign_datagrams)"}
+                 if self._foreign_sources == FOREIGN_SOURCES_NAMED else {})
+        self.log.warning("mavlink_foreign_source", source=f"{addr[0]}:{addr[1]}",
+                         peer=f"{peer[0]}:{peer[1]}" if peer else None,
+                         action="ignored: not the vehicle" if peer is None
+                         else "ignored: the vehicle is pinned", **extra)
+
     def _on_mavlink_error(self, reason: str) -> None:
         self.log.warning("mavlink_port_lost", reason=reason)
         self.endpoint = None
@@ -487,10 +505,10 @@ class Daemon:
         endpoint = MavlinkEndpoint(
             spec, self.codec, self._on_mavlink, self._on_mavlink_error, time.monotonic_ns,
             peer=peer, target_system=px4.target_system, target_component=px4.target_component,
-            may_repin=lambda: not self.vehicle.status.link_up,
             on_peer=lambda addr: self.log.info("mavlink_peer_pinned", peer=f"{addr[0]}:{addr[1]}",
-                                               authenticated=self.codec.checker is not None),
-            guard=self.setpoint_guard)
+                                               authenticated=self.codec.checker is not None,
+                                               until="the process ends"),
+            on_foreign=self._on_foreign_source, guard=self.setpoint_guard)
         try:
             await endpoint.open()
         except OSError as exc:

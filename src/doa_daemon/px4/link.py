@@ -7,9 +7,9 @@ dialect). A connection string names the transport:
 - ``serial:/dev/serial0:921600``: a UART (the Pi's PL011 on a Pixhawk's TELEM2);
 - ``udpin:0.0.0.0:14540``: listen; the peer is pinned (``px4.peer_address``, or
   the first source that sends a valid message of the target system,
-  authenticated when there is a signing key) and datagrams from any other source
-  are counted and ignored (PX4 SITL's offboard link sends from 14580 to 14540;
-  mavlink-router endpoints alike);
+  authenticated when there is a signing key) for the life of the process, and
+  datagrams from any other source are counted and ignored (PX4 SITL's offboard
+  link sends from 14580 to 14540; mavlink-router endpoints alike);
 - ``udpout:127.0.0.1:14580``: send to a fixed address, accept replies from it.
 
 Nothing here raises on bad bytes: undecodable input is counted
@@ -29,8 +29,11 @@ from doa_daemon.config import ConnectionSpec, parse_connection
 from doa_daemon.px4.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, SigningClock
 from doa_daemon.serial_port import LoopSerial
 
-__all__ = ["EXTRA_CRC", "LinkCounters", "MavlinkCodec", "MavlinkEndpoint", "mavlink",
-           "parse_connection"]
+__all__ = ["EXTRA_CRC", "FOREIGN_SOURCES_NAMED", "LinkCounters", "MavlinkCodec",
+           "MavlinkEndpoint", "mavlink", "parse_connection"]
+
+#: other sources reported by name (``on_foreign``); more are counted only
+FOREIGN_SOURCES_NAMED = 64
 
 
 @dataclass
@@ -312,21 +315,27 @@ class MavlinkEndpoint:
     UDP peer pinning (``udpin``): with ``peer`` the vehicle is that address and
     nothing else; without, the first source whose datagram carries a valid
     message of ``target_system`` (authenticated, when the codec has a key)
-    becomes the peer. Another source may take its place only while
-    ``may_repin()`` says so (the service: while the vehicle link is lost) and
-    only by the same test; ``on_peer(addr)`` reports each pinning. Everything
-    else from other sources is counted (``foreign_datagrams``) and ignored: it
-    can neither redirect the setpoint stream nor reach the vehicle monitor.
-    ``guard`` (a :class:`~doa_daemon.px4.guard.SetpointGuard`) checks every
-    outgoing message just before it is encoded.
+    becomes the peer, reported once by ``on_peer(addr)``, and stays the peer for
+    the life of the endpoint, whatever its silences: a vehicle that comes back
+    from the same address is heard again, and no other source ever takes its
+    place (issue 19: one unsigned HEARTBEAT of system 1 from any local socket,
+    sent while the vehicle was silent for the heartbeat timeout, took the
+    setpoint stream). Everything from other sources is counted
+    (``foreign_datagrams``) and ignored: it can neither redirect the setpoint
+    stream nor reach the vehicle monitor; ``on_foreign(addr)`` reports each such
+    source the first time it sends (the first :data:`FOREIGN_SOURCES_NAMED` of
+    them; a flood of sources is counted, not remembered). ``guard`` (a
+    :class:`~doa_daemon.px4.guard.SetpointGuard`) checks every outgoing message
+    just before it is encoded.
     """
 
     def __init__(self, spec: ConnectionSpec, codec: MavlinkCodec,
                  on_message: Callable[[mavlink.MAVLink_message, int], None],
                  on_error: Callable[[str], None], clock_ns: Callable[[], int], *,
                  peer: tuple[str, int] | None = None, target_system: int = 1,
-                 target_component: int = 0, may_repin: Callable[[], bool] | None = None,
+                 target_component: int = 0,
                  on_peer: Callable[[tuple[str, int]], None] | None = None,
+                 on_foreign: Callable[[tuple[str, int]], None] | None = None,
                  guard=None) -> None:
         self.spec = spec
         self.codec = codec
@@ -336,10 +345,10 @@ class MavlinkEndpoint:
         self._serial: LoopSerial | None = None
         self._udp: asyncio.DatagramTransport | None = None
         self._peer: tuple[str, int] | None = peer
-        self._fixed_peer = peer is not None
         self._target = (target_system, target_component)
-        self._may_repin = may_repin
         self._on_peer = on_peer
+        self._on_foreign = on_foreign
+        self._foreign_seen: set[tuple[str, int]] = set()
         self.guard = guard
         self._loop: asyncio.AbstractEventLoop | None = None
         self.is_open = False
@@ -408,22 +417,29 @@ class MavlinkEndpoint:
                 and (not component or msg.get_srcComponent() == component)
                 and (self.codec.checker is None or msg.doa_authenticated))
 
+    def _foreign(self, addr: tuple[str, int]) -> None:
+        self.codec.counters.foreign_datagrams += 1
+        seen = self._foreign_seen
+        if addr in seen or len(seen) >= FOREIGN_SOURCES_NAMED:
+            return
+        seen.add(addr)
+        if self._on_foreign is not None:
+            self._on_foreign(addr)
+
     def _datagram(self, data: bytes, addr) -> None:
         addr = tuple(addr[:2])
         if addr == self._peer:
             self._deliver(data, self._clock_ns(), datagram=True)
             return
-        if (self.spec.kind != "udpin" or self._fixed_peer
-                or (self._peer is not None
-                    and not (self._may_repin is not None and self._may_repin()))):
-            self.codec.counters.foreign_datagrams += 1
+        if self.spec.kind != "udpin" or self._peer is not None:
+            self._foreign(addr)
             return
-        # no peer yet (or the pinned one went silent): pin the first source that
-        # proves to be the vehicle; its datagram is delivered, any other dropped
+        # no peer yet: pin the first source that proves to be the vehicle, for good;
+        # its datagram is delivered, any other dropped
         t_ns = self._clock_ns()
         msgs = self.codec.decode(data, datagram=True)
         if not any(self._from_target(m) for m in msgs):
-            self.codec.counters.foreign_datagrams += 1
+            self._foreign(addr)
             return
         self._peer = addr
         if self._on_peer is not None:
