@@ -66,7 +66,7 @@ class Vehicle(FakeVehicle):
 
 class FaultRig:
     def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0,
-                 baud=3_125_000):
+                 baud=3_125_000, env=None):
         self.tmp_path = tmp_path
         self.radar = RadarPty(str(tmp_path / "radar-data"), baud)
         self.radar.plug()
@@ -77,7 +77,7 @@ class FaultRig:
             prefix = ("taskset", "-c", str(cores[-1]), *prefix)
             os.sched_setaffinity(0, set(cores[:-1]))
         self.daemon = DaemonProcess(str(tmp_path), self.radar.link, baud=baud,
-                                    overrides=overrides or {}, prefix=prefix)
+                                    overrides=overrides or {}, prefix=prefix, env=env)
         self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
         self.closed = False
         self.daemon.wait_for("ready", READY_TIMEOUT_S)
@@ -444,6 +444,62 @@ while time.monotonic() < end:
         s.sendto(data, ("127.0.0.1", port))
     time.sleep(0.001)
 """
+
+
+# -- the systemd watchdog ---------------------------------------------------------------
+# Started by the interpreter before the daemon (PYTHONPATH): SIGUSR2 makes the main
+# thread spin where it is, as a callback stuck in an endless loop would.
+_HANG_ON_SIGUSR2 = """
+import signal
+
+
+def _hang(signum, frame):
+    while True:
+        pass
+
+
+signal.signal(signal.SIGUSR2, _hang)
+"""
+
+
+def test_a_hung_event_loop_stops_the_watchdog_notifications(rig, tmp_path) -> None:
+    """Issue 19 item 6. Under systemd (NOTIFY_SOCKET, WATCHDOG_USEC as the unit's
+    WatchdogSec=2s sets them) the daemon sends WATCHDOG=1 every 0.5 s; once its event
+    loop hangs they stop, for good, while the process lives on. systemd then kills it
+    with the watchdog signal (SIGABRT) and, Restart=always, starts it again: here the
+    test sends that signal and sees the process end by it."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(_HANG_ON_SIGUSR2)
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(0.1)
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH", "")) if p)
+    r = rig(env={"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "2000000",
+                 "PYTHONPATH": path})
+
+    def received(seconds: float) -> list[tuple[float, bytes]]:
+        out, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                out.append((time.monotonic(), notify.recv(256)))
+        return out
+
+    try:
+        before = [t for t, m in received(3.0) if m == b"WATCHDOG=1"]
+        assert len(before) >= 4, f"{len(before)} watchdog notifications in 3 s"
+        assert max(np.diff(before)) < 1.0           # every WatchdogSec / 4, give or take
+        r.daemon.proc.send_signal(signal.SIGUSR2)   # the loop hangs
+        time.sleep(0.2)
+        after = [m for _, m in received(3.0)]       # longer than WatchdogSec=2s
+        assert b"WATCHDOG=1" not in after, after
+        assert r.daemon.proc.poll() is None, "the hung daemon should still be running"
+        r.daemon.proc.send_signal(signal.SIGABRT)   # what systemd's watchdog does
+        assert r.daemon.proc.wait(10) == -signal.SIGABRT
+    finally:
+        notify.close()
+        r.closed = True
+        r.daemon.stop()
 
 
 # -- the machine ------------------------------------------------------------------------
