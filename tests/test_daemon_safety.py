@@ -434,3 +434,30 @@ def test_mid_manoeuvre_a_frame_overdue_by_half_a_period_is_a_coast_step() -> Non
     stamp = h.d.core.evasive_stamp_ns
     h.tick(2)                              # 20 ms > 1.5 periods
     assert coasts == [stamp + 15 * MS]
+
+
+# -- issue 19 item 5: the flight path's priority -----------------------------------------
+def test_a_refused_real_time_policy_is_logged_once_and_the_service_runs_on(monkeypatch) -> None:
+    import os
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    h = Harness(daemon={"realtime_priority": 50, "lock_memory": False})
+    assert h.d._apply_scheduling() is True                  # busy polling as configured
+    (refused,) = h.log.named("realtime_unavailable")
+    assert refused["level"] == "warning" and refused["action"] == "running on without it"
+    (line,) = h.log.named("scheduling")
+    assert line["policy"] == "other" and line["busy_poll"] is True
+
+
+def test_under_a_real_time_policy_the_loop_never_busy_polls(monkeypatch) -> None:
+    from doa_daemon import scheduling
+
+    monkeypatch.setattr(scheduling, "apply",
+                        lambda cfg: scheduling.Scheduling(policy="fifo", priority=50))
+    h = Harness()
+    assert h.d.cfg.daemon.busy_poll and h.d._apply_scheduling() is False
+    (line,) = h.log.named("scheduling")
+    assert line["policy"] == "fifo" and line["busy_poll_off"]

@@ -85,12 +85,28 @@ def test_systemd_analyze_security_rates_the_unit_2_0_or_lower(tmp_path) -> None:
     assert float(found.group(1)) <= 2.0, result.stdout
 
 
+def test_the_unit_gives_the_flight_path_real_time_priority_and_locked_memory() -> None:
+    """Issue 19 item 5: the unit set RestrictRealtime=yes, no scheduling policy, no
+    memory lock; under CPU contention 81 % of the 200 Hz ticks were late."""
+    s = _service()
+    assert s["CPUSchedulingPolicy"] == ["fifo"] and 1 <= int(s["CPUSchedulingPriority"][0]) <= 99
+    assert s["RestrictRealtime"] == ["no"] and s["LimitMEMLOCK"] == ["infinity"]
+    # mlockall is allowed by the filter (@memlock is in @system-service, not removed)
+    assert "@memlock" not in s["SystemCallFilter"][1]
+    # and the daemon does not set the policy itself by default (the unit does)
+    from doa_daemon.config import DaemonConfig
+
+    assert DaemonConfig().realtime_priority == 0 and DaemonConfig().lock_memory
+    text = UNIT.read_text()
+    assert "#CPUAffinity=3" in text and "isolcpus=3" in text     # how to pin it on a Pi 4B
+
+
 def test_unit_sandbox_promises() -> None:
     s = _service()
     assert s["RestrictAddressFamilies"] == ["AF_UNIX AF_INET"]
     assert s["IPAddressDeny"] == ["any"] and s["IPAddressAllow"] == ["localhost"]
     assert s["SystemCallFilter"][0] == "@system-service"
-    assert s["RestrictRealtime"] == ["yes"] and s["RemoveIPC"] == ["yes"]
+    assert s["RemoveIPC"] == ["yes"]
     assert s["PrivateMounts"] == ["yes"]
     # the signing timestamp lives in the StateDirectory, where the config expects it
     from doa_daemon.config import Px4Config

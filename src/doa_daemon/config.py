@@ -546,7 +546,21 @@ class DaemonConfig:
     busy_poll: bool = param(True, "never sleep in the event loop: poll the radar and MAVLink "
                             "without blocking. Costs one core at 100 %; removes the wake-up "
                             "latency of an idle CPU (here 0.60 -> 0.15 ms median, 1.41 -> "
-                            "0.29 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)")
+                            "0.29 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)."
+                            " Never under a real-time policy: a real-time task that never "
+                            "sleeps would starve the kernel threads it depends on")
+    realtime_priority: int = param(
+        0, "SCHED_FIFO priority the daemon gives itself at start (1-99); 0: keep the policy "
+        "it was started with (the unit's CPUSchedulingPolicy=fifo). Where the system refuses "
+        "it (no CAP_SYS_NICE nor RLIMIT_RTPRIO, a system call filter) it is logged once and "
+        "the daemon runs on", ge=0, le=99)
+    cpu_affinity: tuple[int, ...] = param(
+        (), "CPU cores the daemon may run on (empty: any; the unit's CPUAffinity= does the "
+        "same); refused: logged once, the daemon runs on", ge=0, le=1023)
+    lock_memory: bool = param(
+        True, "lock the daemon's memory in RAM (mlockall) after the warm-up, so that no page "
+        "fault of the frame path waits for the disk; needs LimitMEMLOCK=infinity (the unit "
+        "sets it) or CAP_IPC_LOCK, else logged once and the daemon runs on")
     replay_hover_ned_m: tuple[float, ...] = param(
         (0.0, 0.0, -1.5), "ego position assumed when replaying raw TLV captures (hover; "
         "paper V-D: ~1.5 m)", unit="m", length=3)

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import structlog
 
+from doa_daemon import scheduling
 from doa_daemon.clock import PeriodicTimer
 from doa_daemon.config import Config, to_toml
 from doa_daemon.core import Core
@@ -244,6 +245,7 @@ class Daemon:
         self._ego_fresh = False
         self._mavlink_retry: asyncio.TimerHandle | None = None
         self._foreign_sources = 0
+        self.scheduling: scheduling.Scheduling | None = None   # what start() obtained
         self._busy_task: asyncio.Task | None = None
         self.setpoints_sent = 0
         self.evasive_suppressed = 0
@@ -733,6 +735,7 @@ class Daemon:
         seconds = self.core.warm_up()
         frozen = self.gc_watch.freeze_startup_heap()
         self.log.info("warm_up_done", seconds=round(seconds, 3), gc_frozen_objects=frozen)
+        busy_poll = self._apply_scheduling()
         self._check_radar_profile()
         if cfg.radar.configure_on_start:
             await self._configure_radar()
@@ -749,16 +752,32 @@ class Daemon:
         self.radar.start()
         await self._open_mavlink()
         self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,
-                                   early_ns=0 if cfg.daemon.busy_poll
+                                   early_ns=0 if busy_poll
                                    else int(cfg.daemon.tick_spin_s * 1e9))
         self.timer.start()
-        if cfg.daemon.busy_poll:
+        if busy_poll:
             self._busy_task = asyncio.get_running_loop().create_task(self._busy_poll())
         self.notifier.ready(status="running")
         self._ready_ns = time.monotonic_ns()
         self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
                       timerfd=self.timer.uses_timerfd,
                       recording=str(self.recorder.path) if self.recorder else None)
+
+    def _apply_scheduling(self) -> bool:
+        """The real-time policy, cores and memory lock the configuration asks for, as
+        far as the system allows (each refusal logged once); returns whether the loop
+        busy-polls: never under a real-time policy (scheduling.py)."""
+        sched = scheduling.apply(self.cfg.daemon)
+        for event, fields in sched.refused:
+            self.log.warning(event, **fields, action="running on without it")
+        busy_poll = self.cfg.daemon.busy_poll and not sched.realtime
+        self.log.info("scheduling", policy=sched.policy, priority=sched.priority,
+                      nice=sched.nice, cpus=list(sched.cpus), memory_locked=sched.memory_locked,
+                      busy_poll=busy_poll, **({"busy_poll_off": "a real-time task must sleep"}
+                                              if self.cfg.daemon.busy_poll and not busy_poll
+                                              else {}))
+        self.scheduling = sched
+        return busy_poll
 
     def _check_radar_profile(self) -> None:
         """Warn (once each) where the configuration does not describe the radar's cfg."""
