@@ -37,12 +37,29 @@ from doa_daemon.sim.scene import ThrowScene, scene_frames
 PAPER_T_CM_MS = 10.0  # letter Table III, t_cm mean (light, laptop)
 
 
-def _schedule(throws: int, ball: bool) -> list[tuple[float, bytes]]:
+def schedule(throws: int, ball: bool) -> list[tuple[float, bytes]]:
     out = []
     for j in range(throws):
         for t, data in scene_frames(ThrowScene(seed=j + 1, ball=ball)):
             out.append((2.0 * j + t, data))
     return out
+
+
+def stream_figures(setpoints, written: np.ndarray, t_quiet: int,
+                   t_ball: int) -> tuple[np.ndarray, np.ndarray]:
+    """(|period - 5 ms| [ms] of the nominal setpoints received in [t_quiet, t_ball),
+    latency [ns] from each frame's last byte written to the first setpoint carrying
+    its stamp, received from t_ball on)."""
+    nominal = np.array([m.t_realtime_ns for m in setpoints
+                        if m.msg.type_mask == TYPE_MASK_POSITION
+                        and t_quiet <= m.t_realtime_ns < t_ball], dtype=np.int64)
+    first_of_stamp: dict[int, int] = {}
+    for m in setpoints:
+        if m.msg.type_mask == TYPE_MASK_ACCELERATION and m.t_realtime_ns >= t_ball:
+            first_of_stamp.setdefault(m.msg.time_boot_ms, m.t_realtime_ns)
+    latency = np.array([t - written[np.searchsorted(written, t) - 1]
+                        for t in first_of_stamp.values()], dtype=np.float64)
+    return np.abs(np.diff(nominal) / 1e6 - 5.0), latency
 
 
 def measure(busy_poll: bool, throws: int) -> dict:
@@ -55,23 +72,16 @@ def measure(busy_poll: bool, throws: int) -> dict:
             daemon.wait_for("ready", 300)
             daemon.wait_for("vehicle_link_up", 10)
             t_quiet = time.time_ns()
-            radar.play(_schedule(max(1, throws // 2), ball=False)).result()
+            radar.play(schedule(max(1, throws // 2), ball=False)).result()
             t_ball = time.time_ns()
-            written = np.array(radar.play(_schedule(throws, ball=True)).result())
+            written = np.array(radar.play(schedule(throws, ball=True)).result())
         finally:
             daemon.stop()
             vehicle.stop()
             radar.unplug()
-    sp = vehicle.messages("SET_POSITION_TARGET_LOCAL_NED")
-    nominal = np.array([m.t_realtime_ns for m in sp if m.msg.type_mask == TYPE_MASK_POSITION
-                        and t_quiet <= m.t_realtime_ns < t_ball], dtype=np.int64)
-    first_of_stamp: dict[int, int] = {}
-    for m in sp:
-        if m.msg.type_mask == TYPE_MASK_ACCELERATION and m.t_realtime_ns >= t_ball:
-            first_of_stamp.setdefault(m.msg.time_boot_ms, m.t_realtime_ns)
-    lat = np.array([(t - written[np.searchsorted(written, t) - 1]) / 1e3
-                    for t in first_of_stamp.values()])
-    dev = np.abs(np.diff(nominal) / 1e6 - 5.0)
+    dev, lat_ns = stream_figures(vehicle.messages("SET_POSITION_TARGET_LOCAL_NED"), written,
+                                 t_quiet, t_ball)
+    lat = lat_ns / 1e3
     return {"busy_poll": busy_poll, "samples": int(len(lat)),
             "latency_p50_us": float(np.percentile(lat, 50)),
             "latency_p99_us": float(np.percentile(lat, 99)),
