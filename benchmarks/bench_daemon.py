@@ -21,6 +21,7 @@ ratio shows what polling buys on this machine. The letter's command latency t_cm
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 import tempfile
 import time
@@ -35,13 +36,20 @@ from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 PAPER_T_CM_MS = 10.0  # letter Table III, t_cm mean (light, laptop)
+_FRAME_NUMBER_AT = 20  # frameNumber's offset in the SDK 3 header (radar_tlv)
 
 
 def schedule(throws: int, ball: bool) -> list[tuple[float, bytes]]:
+    """``throws`` scenes of 2 s back to back, their frames numbered on from one scene
+    to the next as one radar numbers them (a scene alone starts at 0: back to back,
+    that reads as a radar restart, and the parser drops the frame before a restart
+    when both come in one read: radar_tlv rule 3)."""
     out = []
     for j in range(throws):
         for t, data in scene_frames(ThrowScene(seed=j + 1, ball=ball)):
-            out.append((2.0 * j + t, data))
+            frame = bytearray(data)
+            struct.pack_into("<I", frame, _FRAME_NUMBER_AT, len(out))  # (sdk3: no checksum)
+            out.append((2.0 * j + t, bytes(frame)))
     return out
 
 

@@ -4,9 +4,11 @@ Each target takes one input (``bytes``) and raises on a defect: an exception oth
 than the one the parser is documented to raise, or an oracle that fails.
 
 - ``radar_tlv``: :class:`~doa_daemon.radar_tlv.StreamParser`. Oracle: chunking
-  invariance (the same frames, point for point, whether the bytes come at once or
-  split where the input's first two bytes say) and a trailing intact SDK 3 frame
-  is always recovered after any bytes (by a parser set to that dialect).
+  (the bytes split where the input's first two bytes say) can only add frames that
+  end where a read ends (rule 3: the bytes after a frame confirm it; a frame with
+  none after it yet is accepted), never lose or change one (a parser set to SDK 3;
+  under "auto" the first frames choose the dialect, by design); and a trailing
+  intact SDK 3 frame is always recovered after any bytes.
 - ``mavlink``: :class:`~doa_daemon.px4.link.MavlinkCodec` on a stream and per
   datagram, with and without a signing key. Oracle: chunking invariance on a
   stream; an intact (signed, where there is a key) HEARTBEAT appended to any bytes
@@ -45,28 +47,41 @@ def _scratch(name: str) -> Path:
 
 
 # ---------------------------------------------------------------- radar TLV parser
+def _bounds(data: bytes, cuts: list[int]) -> list[int]:
+    return [0, *sorted(c % (len(data) + 1) for c in cuts), len(data)]
+
+
 def _frames(data: bytes, cuts: list[int], dialect: str = "auto") -> list[tuple]:
     from doa_daemon.radar_tlv import StreamParser
 
     parser = StreamParser(dialect, max_points=64, slots=2, max_frame_bytes=8192)
     out = []
-    bounds = [0, *sorted(c % (len(data) + 1) for c in cuts), len(data)]
+    bounds = _bounds(data, cuts)
     for a, b in zip(bounds, bounds[1:]):
         for f in parser.feed(data[a:b], 0):
             n = f.n_points
             out.append((f.dialect, f.frame_number, n, f.points[:n].tobytes(),
-                        f.stream_offset))
+                        f.stream_offset, f.stream_offset + f.total_packet_len))
     parser.flush()
     return out
+
+
+#: what rule 3 reads after a frame to confirm it: the next magic word and header
+_CONFIRMING_BYTES = 52
 
 
 def radar_tlv(data: bytes) -> None:
     if len(data) < 2:
         return
     cuts, body = [data[0] * 37, data[1] * 101], data[2:]
-    whole = _frames(body, [])
-    assert _frames(body, cuts) == whole, "the frames depend on how the bytes were chunked"
-    # (a fixed dialect: under "auto" the stream's first frames choose it, by design)
+    _frames(body, cuts)                                   # auto: never raises
+    whole = _frames(body, [], "sdk3")
+    parts = _frames(body, cuts, "sdk3")
+    assert set(whole) <= set(parts), "chunking lost or changed a frame"
+    ends = _bounds(body, cuts)
+    for extra in set(parts) - set(whole):
+        assert any(0 <= e - extra[5] < _CONFIRMING_BYTES for e in ends), \
+            "chunking added a frame that does not end where a read does"
     tail = _TLV_TAIL()
     got = _frames(body + tail, [], "sdk3")
     assert got and got[-1][1] == 0xC0FFEE, "an intact frame after the input was lost"

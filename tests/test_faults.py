@@ -186,12 +186,14 @@ def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
 
 
 @pytest.mark.parametrize("gap_limit_s", TIERS)
-def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
+def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s, tmp_path) -> None:
     """Bytes lost at rates 1e-4, 1e-3 and 1e-2 (a UART overrun): every intact frame
-    is processed, exactly once."""
-    from doa_daemon.radar_tlv import StreamParser
+    is processed, exactly once (the daemon's recording names each frame it processed).
+    Read as they arrive, a frame's end is the end of its read, so the rule that lets
+    the bytes after a frame confirm it (radar_tlv rule 3) drops no intact frame here."""
+    from doa_daemon.recording import read_recording
 
-    r = rig()
+    r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}})
     rng = np.random.default_rng(10)
     schedule, intact = [], set()
     for k, rate in enumerate((1e-4, 1e-3, 1e-2)):
@@ -204,18 +206,16 @@ def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
     r.radar.play(schedule).result()
     time.sleep(0.3)
     stopped = r.check(gap_limit_s)
-    # The daemon's parser is chunking-invariant: the same bytes parsed here give the
-    # frames it processed. Every intact frame (segment, frame number) must be there.
-    parser = StreamParser.from_config(r.cfg.radar)
-    seen, segment, last = set(), 0, -1
-    for f in parser.feed(b"".join(data for _, data in schedule), 0):
-        segment += f.frame_number < last
-        last = f.frame_number
-        seen.add((segment, f.frame_number))
-    lost = sorted(intact - seen)
+    (path,) = (tmp_path / "rec").iterdir()
+    seen, segment, last = [], 0, -1
+    for record in read_recording(path):
+        if record[0] == "decision" and record[2] >= 0:      # a frame (not a coast step)
+            segment += record[2] < last
+            last = record[2]
+            seen.append((segment, record[2]))
+    lost = sorted(intact - set(seen))
     assert not lost, f"intact frames lost: {lost[:10]}"
-    assert stopped["frames"] == len(seen), (stopped["frames"], len(seen))
-    assert len(seen) <= len(schedule)
+    assert len(seen) == len(set(seen)) == stopped["frames"] <= len(schedule)
 
 
 @pytest.mark.parametrize("gap_limit_s", TIERS)

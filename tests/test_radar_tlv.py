@@ -220,24 +220,29 @@ EXTRA_TYPES = {"sdk1": (2, 3, 5, 6, 9), "sdk3": (2, 3, 5, 6, 9, 1010),
                "overhead_52": (7, 8, 9)}
 
 
+def point_forms(dialect: str) -> st.SearchStrategy[str]:
+    """The point TLVs a dialect's frames may carry (see :func:`frame_specs`)."""
+    if dialect == "sdk1":
+        return st.just("q")
+    if dialect == "overhead_52":
+        return st.just("legacy")
+    if dialect == "people_counting_48":
+        return st.sampled_from(("compressed", "spherical"))
+    return st.sampled_from(("float", "q", "compressed", "ext", "spherical"))
+
+
 @st.composite
-def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
+def frame_specs(draw, dialect: str, min_points: int = 0, form: str | None = None) -> dict:
     """Encoder arguments and the frame the parser must produce from them.
 
     ``spec["form"]``: the point TLV drawn (float/q type 1, compressed 1020 or type 6,
-    ext 301, spherical 1000, legacy type 6 of the 52-byte header).
+    ext 301, spherical 1000, legacy type 6 of the 52-byte header), or ``form``.
     """
     n = draw(st.integers(min_points, 12))
     spec: dict = {"frame_number": draw(st.integers(0, 2**32 - 1)), "kwargs": {}}
     kw = spec["kwargs"]
-    if dialect == "sdk1":
-        form = "q"
-    elif dialect == "overhead_52":
-        form = "legacy"
-    elif dialect == "people_counting_48":
-        form = draw(st.sampled_from(("compressed", "spherical")))
-    else:
-        form = draw(st.sampled_from(("float", "q", "compressed", "ext", "spherical")))
+    if form is None:
+        form = draw(point_forms(dialect))
     if form == "q":  # on the Q grid, so the round trip is exact
         q = draw(st.integers(6, 12))
         raw = np.array(draw(st.lists(st.tuples(*[st.integers(-30000, 30000)] * 4),
@@ -295,6 +300,17 @@ def frame_specs(draw, dialect: str, min_points: int = 0) -> dict:
     spec["expected"] = expected
     spec["form"] = form
     return spec
+
+
+def numbered(specs: list[dict], first: int) -> list[dict]:
+    """The frames of one radar's stream (drawn with one point form): numbered one after
+    the other, all of the first one's SDK version, as a radar sends them."""
+    version = specs[0]["kwargs"].get("version")
+    for k, spec in enumerate(specs):
+        spec["frame_number"] = (first + k) & 0xFFFFFFFF
+        if version is not None:
+            spec["kwargs"]["version"] = version
+    return specs
 
 
 def encode(dialect: str, spec: dict) -> bytes:
@@ -397,12 +413,15 @@ def test_encoder_pads_with_the_filler_and_rejects_what_it_cannot_carry() -> None
 # ------------------------------------------------------------------- corruption
 @st.composite
 def corrupted_streams(draw, dialect: str):
-    """Frames separated by noise, then damaged: flips, insertions, deletions, lengths."""
+    """Frames, back to back or separated by noise, then damaged: flips, insertions,
+    deletions, lengths."""
     actual = draw(st.sampled_from(DIALECTS)) if dialect == "auto" else dialect
-    specs = draw(st.lists(frame_specs(actual, min_points=1 if dialect == "auto" else 0),
-                          min_size=1, max_size=6))
+    form = draw(point_forms(actual))
+    specs = numbered(draw(st.lists(frame_specs(actual, min_points=1 if dialect == "auto"
+                                               else 0, form=form), min_size=1, max_size=6)),
+                     draw(st.integers(0, 2**32 - 1)))
     frames = [encode(actual, s) for s in specs]
-    noise = [draw(st.binary(max_size=40)) for _ in range(len(frames) + 1)]
+    noise = [draw(st.just(b"") | st.binary(max_size=40)) for _ in range(len(frames) + 1)]
     assume(not any(MAGIC[:2] in g for g in noise))  # no magic word can form in the noise
     stream = bytearray(noise[0])
     spans = []
@@ -453,8 +472,10 @@ def check_corruption(dialect: str, data) -> None:
     A yielded frame whose bytes are undamaged must be the sent frame at that place,
     decoded as sent; a damaged one may only be some sent frame's content or contain the
     damage (a flipped payload byte is undetectable without a checksum). Every frame
-    whose own bytes arrive undamaged and contiguous is yielded whatever happened around
-    it (auto mode only promises this once the dialect is known, so not checked there).
+    whose own bytes arrive undamaged and contiguous, followed by the end of the stream
+    or by the next frame's header, undamaged (rule 3: what follows confirms its end),
+    is yielded whatever happened elsewhere (auto mode only promises this once the
+    dialect is known, so not checked there).
     """
     actual, specs, frames, spans, stream, origin = data.draw(corrupted_streams(dialect))
     refs = reference_signatures(actual, frames)
@@ -481,10 +502,23 @@ def check_corruption(dialect: str, data) -> None:
         # rule 3: a magic word beginning inside a frame (formed with the bytes after it)
         # makes it not intact, whatever its own bytes
         intact = intact and stream.find(MAGIC, pos[0] + 1, pos[0] + (b - a) + 7) < 0
+        intact = intact and _confirmed(origin, pos[0] + (b - a), spans, k, actual)
         if intact and dialect != "auto":
             assert pos[0] in yielded, f"intact frame {k} of {len(spans)} lost"
     offsets = [f.stream_offset for f in got]
     assert offsets == sorted(offsets) and len(set(offsets)) == len(offsets)
+
+
+def _confirmed(origin: list[int], end: int, spans, k: int, dialect: str) -> bool:
+    """Frame k ends at ``end`` of the damaged stream: is it followed by the stream's end
+    or, right after it and undamaged, by the next frame's header (as much as came)?"""
+    if end >= len(origin):
+        return True
+    if k + 1 >= len(spans) or spans[k + 1][0] != spans[k][1]:
+        return False
+    nxt = spans[k + 1][0]
+    got = origin[end:end + HEADER_BYTES[dialect]]
+    return got == list(range(nxt, nxt + len(got)))
 
 
 CORRUPTION_HEALTH = [HealthCheck.too_slow, HealthCheck.filter_too_much]
@@ -514,7 +548,9 @@ def test_random_bytes_never_raise_and_never_make_a_frame(noise, chunk) -> None:
     assert parser.counters.bytes_skipped == len(noise)
 
 
-def test_a_garbage_total_length_costs_only_its_own_frame() -> None:
+def test_a_garbage_total_length_costs_its_frame_and_the_one_it_follows() -> None:
+    """A damaged header costs its own frame and, when the two come in one read, the
+    frame before it: its end is not confirmed (rule 3)."""
     good = [encode_frame("sdk3", i, [[0.1 * i, 2.0, 0.0, 0.5]], snr_db=[20.0]) for i in range(4)]
     broken = bytearray(good[1])
     broken[12:16] = struct.pack("<I", 60000)  # claims far more than it has
@@ -524,6 +560,9 @@ def test_a_garbage_total_length_costs_only_its_own_frame() -> None:
     assert parser.counters.dropped == {"truncated": 1}
     broken[12:16] = struct.pack("<I", 0xFFFFFFF0)  # beyond max_frame_bytes
     frames, parser = parse([good[0] + bytes(broken) + good[2]])
+    assert [f.frame_number for f in frames] == [2]
+    assert parser.counters.dropped == {"bad_length": 1, "unconfirmed": 1}
+    frames, parser = parse([good[0], bytes(broken) + good[2]])    # read as it came
     assert [f.frame_number for f in frames] == [0, 2]
     assert parser.counters.dropped == {"bad_length": 1}
 
@@ -557,8 +596,10 @@ def test_a_frame_with_a_non_finite_point_is_dropped_and_counted() -> None:
                         noise_db=[0.0] * 2)
     pts = np.array([[0, 1, 0, 0], [np.nan, 1, 0, 0], [0, np.inf, 0, 0], [1, 2, 3, 4]], float)
     bad = encode_frame("sdk3", 2, pts, snr_db=[1.0, 2.0, 3.0, 4.0], noise_db=[0.0] * 4)
-    frames, parser = parse([good + bad + good])
-    assert [f.frame_number for f in frames] == [1, 1]
+    good3 = encode_frame("sdk3", 3, [[0, 1, 0, 0], [1, 2, 3, 4]], snr_db=[1.0, 2.0],
+                         noise_db=[0.0] * 2)
+    frames, parser = parse([good + bad + good3])
+    assert [f.frame_number for f in frames] == [1, 3]
     c = parser.counters
     assert c.dropped == {"nonfinite_point": 1} and c.points_nonfinite == 2
     check_accounting(parser)
@@ -607,35 +648,46 @@ def test_inconsistent_frames_are_dropped_by_reason(mutate, reason) -> None:
     assert frames == [] and parser.counters.dropped == {reason: 1}
 
 
-def test_auto_mode_breaks_a_tie_with_the_previous_frames_dialect() -> None:
+def test_auto_mode_takes_a_frame_without_tlvs_provisionally_then_locks() -> None:
+    """A frame without TLVs fits the 36-, 40- and 44-byte headers alike: before the
+    dialect is known it is taken as the 40-byte header (it carries no values), without
+    deciding the dialect; the first frame that tells the sizes apart does, and from
+    then on the stream is judged as that dialect, exactly as if it were configured."""
     empty = encode_frame("area_scanner_44", 1)            # no TLVs: fits 36, 40 and 44
     full = encode_frame("area_scanner_44", 2, [[0.5, 2, 0, 1]], snr_db=[12.0],
                         num_static_obj=3)
-    frames, parser = parse([empty + full + empty])
-    assert [f.frame_number for f in frames] == [2, 1]
-    assert frames[0].num_static_obj == 3 and frames[1].dialect == "area_scanner_44"
-    assert parser.counters.dropped == {"ambiguous_dialect": 1}
-    assert parser.counters.dialect == "area_scanner_44"
+    frames, parser = parse([empty + full + encode_frame("area_scanner_44", 3)])
+    assert [(f.frame_number, f.dialect) for f in frames] == [
+        (1, "sdk3"), (2, "area_scanner_44"), (3, "area_scanner_44")]
+    assert frames[1].num_static_obj == 3 and frames[0].n_points == frames[2].n_points == 0
+    assert parser.counters.dropped == {} and parser.counters.dialect == "area_scanner_44"
 
 
-def test_auto_mode_decides_the_dialect_per_frame() -> None:
-    """Issue 11 item 2: one 44-byte frame no longer makes the 199 SDK 3 frames after it
-    drop, nor do people-counting frames hide the L-SDK frames between them."""
+def test_auto_mode_judges_as_the_detected_dialect_and_follows_a_radar_that_changed() -> None:
+    """Issue 19 item 3: auto accepted frames that the detected dialect rejects (another
+    header size explained them). Once detected, the dialect is the one frames are
+    judged in; only when _RELOCK_FRAMES = 3 frames in a row fail it and another
+    dialect explains them does auto take that one (a different radar on the port).
+    A 44-byte frame of another platform in front of an SDK 3 stream is dropped (the
+    next header, another radar's, does not confirm it: rule 3) and decides nothing
+    (issue 11 had all 199 after it dropped); a people-counting stream that turns
+    L-SDK costs its last frame (the same) and the next radar's first two."""
     pts = [[0.3, 2.5, 0.2, -1.0], [-0.4, 3.5, -0.1, 0.7]]
     area = encode_frame("area_scanner_44", 0, pts, snr_db=[15.0, 16.0], noise_db=[1, 2])
     sdk3 = [encode_frame("sdk3", i, pts, snr_db=[15.0, 16.0], noise_db=[1, 2])
             for i in range(1, 200)]
     frames, parser = parse([area + b"".join(sdk3)])
-    assert len(frames) == 200 and parser.counters.dropped == {}
-    assert parser.counters.frames_by_dialect == {"sdk3": 199, "area_scanner_44": 1}
-    assert parser.counters.dialect == "sdk3"
+    assert [f.frame_number for f in frames] == list(range(1, 200))
+    assert parser.counters.frames_by_dialect == {"sdk3": 199}
+    assert parser.counters.dropped == {"unconfirmed": 1}
     pc = [encode_frame("people_counting_48", i, pts, snr_db=[15.0, 16.0]) for i in range(3)]
-    lsdk = [encode_frame("sdk3", 100 + i, pts, point_tlv="ext", version=0x05030002,
+    lsdk = [encode_frame("sdk3", 3 + i, pts, point_tlv="ext", version=0x05030002,
                          platform=0xA6432, snr_db=[13.5, 14.0], noise_db=[73.0, 70.0],
                          num_detected_obj=0) for i in range(100)]
-    frames, parser = parse([pc[0] + b"".join(lsdk) + pc[1] + pc[2]])
-    assert [f.frame_number for f in frames] == [0, *range(100, 200), 1, 2]
-    assert parser.counters.frames_by_dialect == {"sdk3": 100, "people_counting_48": 3}
+    frames, parser = parse([b"".join(pc) + b"".join(lsdk)])
+    assert [f.frame_number for f in frames] == [0, 1, *range(5, 103)]
+    assert parser.counters.frames_by_dialect == {"sdk3": 98, "people_counting_48": 2}
+    assert sum(parser.counters.dropped.values()) == 3 and parser.counters.dialect == "sdk3"
     assert all(f.n_points == 2 for f in frames)
 
 
@@ -858,46 +910,192 @@ def test_a_frame_ending_like_a_magic_word_is_held_then_emitted() -> None:
 
 @st.composite
 def lossy_streams(draw):
-    """Back-to-back frames (what a radar sends) losing bytes anywhere, the way a UART
-    overrun loses them; the magic word after a damaged frame arrives whole (rule 3's
-    proviso: with that one gone too, the damage can end exactly on a frame boundary).
-    A frame whose own magic word loses a byte makes its boundary with the frame
-    before ambiguous: the tail of that frame may complete the magic word (its payload
-    ending in 0x02 and the next magic's 0x02 lost read exactly like one of its own
-    0x02s lost), so that frame may be dropped; it must still never come out changed."""
+    """Back-to-back frames (what a radar sends), numbered as a radar numbers them, losing
+    bytes the ways a UART overrun and a flaky line lose them (issue 19): 256-byte pieces
+    at p = 0.2 or 0.5 (the pieces at any alignment), single bytes at 1e-3 or 1e-2, or
+    one to four runs of 1 to 300 bytes anywhere, across frame boundaries and magic
+    words included. Returns the dialect, the frames, where each began in the stream,
+    the damaged stream and, per damaged byte, the stream position it came from."""
     dialect = draw(st.sampled_from(DIALECTS))
-    specs = draw(st.lists(frame_specs(dialect), min_size=2, max_size=6))
+    form = draw(point_forms(dialect))
+    specs = numbered(draw(st.lists(frame_specs(dialect, form=form), min_size=2, max_size=8)),
+                     draw(st.integers(0, 2**32 - 1)))
     frames = [encode(dialect, s) for s in specs]
-    damaged = draw(st.lists(st.booleans(), min_size=len(frames), max_size=len(frames)))
-    stream = bytearray()
-    sent = []
-    for k, raw in enumerate(frames):
-        keep = bytearray(raw)
-        head_ok = k == 0 or not damaged[k - 1]
-        if damaged[k]:
-            lo = 0 if head_ok else _MAGIC_LEN
-            for _ in range(draw(st.integers(1, 3))):
-                if len(keep) > lo:
-                    at = draw(st.integers(lo, len(keep) - 1))
-                    del keep[at]
-                    if at < _MAGIC_LEN and sent:            # the boundary is ambiguous
-                        sent[-1] = (sent[-1][0], False)
-        sent.append((raw, bytes(keep) == raw))
-        stream += keep
-    return dialect, frames, sent, bytes(stream)
+    starts = list(np.cumsum([0] + [len(f) for f in frames[:-1]]))
+    stream = b"".join(frames)
+    rng = random.Random(draw(st.integers(0, 2**32 - 1)))
+    keep = np.ones(len(stream), dtype=bool)
+    mode = draw(st.sampled_from(("pieces", "bytes", "runs")))
+    if mode == "pieces":
+        p, phase = draw(st.sampled_from((0.2, 0.5))), draw(st.integers(0, 255))
+        for lo in range(-phase, len(stream), 256):
+            if rng.random() < p:
+                keep[max(lo, 0):lo + 256] = False
+    elif mode == "bytes":
+        rate = draw(st.sampled_from((1e-3, 1e-2)))
+        keep = np.array([rng.random() >= rate for _ in range(len(stream))])
+    else:
+        for _ in range(draw(st.integers(1, 4))):
+            at = draw(st.integers(0, len(stream) - 1))
+            keep[at:at + draw(st.integers(1, 300))] = False
+    origin = [int(i) for i in np.flatnonzero(keep)]
+    return dialect, frames, starts, bytes(stream[i] for i in origin), origin
 
 
-_MAGIC_LEN = 8
+#: the bytes after a frame that confirm it (rule 3): the next magic word and header
+CONFIRMING_BYTES = 52
+
+
+def check_byte_loss(data, chunk_seed: int | None) -> int:
+    """No frame followed by the next frame's magic word and header comes out with a
+    changed point, SNR or noise value; every intact frame followed by the end or by
+    the next frame's intact header comes out. Parsed as one read, or (``chunk_seed``)
+    in random reads. A damaged frame can still come out when its claimed end is less
+    than a header before the end of a read, the stream's end included: nothing after
+    it confirms it (the radar idles between frames, so the parser does not hold a
+    frame for the next one). Returns how many did."""
+    dialect, frames, starts, stream, origin = data
+    refs = reference_signatures(dialect, frames)
+    if chunk_seed is None:
+        chunks = [stream]
+    else:
+        chunks = list(chunked(stream, random.Random(chunk_seed), 600))
+    ends = set(np.cumsum([len(c) for c in chunks]).tolist())
+    got, parser = parse(chunks, dialect=dialect, **WIDE)
+    check_accounting(parser)
+    unconfirmed = 0
+    for f in got:
+        if signature(f) not in refs:
+            end = f.stream_offset + f.total_packet_len
+            assert any(0 <= e - end < CONFIRMING_BYTES for e in ends), \
+                "a damaged frame confirmed by the bytes after it came out with changed values"
+            unconfirmed += 1
+    yielded = {signature(f) for f in got}
+    spans = [(a, a + len(f)) for a, f in zip(starts, frames, strict=True)]
+    where = {o: i for i, o in enumerate(origin)}
+    for k, (a, b) in enumerate(spans):
+        i = where.get(a)
+        if i is None or origin[i:i + (b - a)] != list(range(a, b)):
+            continue
+        if _confirmed(origin, i + (b - a), spans, k, dialect):
+            assert refs[k] in yielded, f"intact frame {k} of {len(frames)} lost"
+    return unconfirmed
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
+@given(data=lossy_streams())
+def test_byte_loss_anywhere_never_yields_a_frame_with_changed_values(data) -> None:
+    check_byte_loss(data, None)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
+@given(data=lossy_streams(), seed=st.integers(0, 2**16))
+def test_byte_loss_in_random_reads_changes_a_value_only_at_a_read_s_end(data, seed) -> None:
+    check_byte_loss(data, seed)
+
+
+
+
+def check_auto_agrees(data) -> None:
+    """Auto mode against the stream's dialect configured: identical from the first
+    frame that tells the dialect (the first with a TLV) on, every frame, every field;
+    before it, auto accepts only frames without TLVs (provisionally), each one the
+    configured dialect accepts too with the same values, and misses at most one."""
+    dialect, frames, starts, stream, origin = data
+    explicit, _ = parse([stream], dialect=dialect, **WIDE)
+    auto, _ = parse([stream], dialect="auto", **WIDE)
+    told = next((i for i, f in enumerate(auto) if f.num_tlvs > 0), len(auto))
+    cut = auto[told].stream_offset if told < len(auto) else len(stream) + 1
+    after = [(f.stream_offset, signature(f)) for f in explicit if f.stream_offset >= cut]
+    assert [(f.stream_offset, signature(f)) for f in auto[told:]] == after
+    before = {f.stream_offset: f for f in explicit if f.stream_offset < cut}
+    for f in auto[:told]:
+        e = before.pop(f.stream_offset)
+        assert f.num_tlvs == e.num_tlvs == 0 and f.n_points == e.n_points == 0
+        assert (f.frame_number, f.total_packet_len) == (e.frame_number, e.total_packet_len)
+    assert len(before) <= 1, f"auto missed {len(before)} frames before it told the dialect"
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
-@given(data=lossy_streams(), seed=st.integers(0, 2**16))
-def test_byte_loss_anywhere_never_yields_a_frame_with_changed_values(data, seed) -> None:
-    dialect, frames, sent, stream = data
-    refs = reference_signatures(dialect, frames)
-    got, parser = parse(chunked(stream, random.Random(seed), 200), dialect=dialect, **WIDE)
-    check_accounting(parser)
-    for f in got:
-        assert signature(f) in refs, "a damaged frame was accepted with changed values"
-    intact = [refs[k] for k, (_, whole) in enumerate(sent) if whole]
-    assert all(r in [signature(f) for f in got] for r in intact), "an intact frame was lost"
+@given(data=lossy_streams())
+def test_auto_mode_agrees_with_the_configured_dialect_after_the_first_frame(data) -> None:
+    check_auto_agrees(data)
+
+
+# -- issue 19 item 2's campaign: seeded streams at the issue's loss patterns -----------
+def _campaign_stream(rng: random.Random):
+    """One stream as :func:`lossy_streams` draws it, from ``rng`` (fast: no hypothesis):
+    6 to 14 back-to-back frames of one dialect, 0 to 40 points, side info, a temperature
+    TLV now and then; losses: 256-byte pieces at p = 0.2 or 0.5, single bytes at 1e-3
+    or 1e-2, or one to four runs of 1 to 300 bytes anywhere."""
+    dialect = rng.choice(DIALECTS)
+    first = rng.randrange(2**32)
+    frames = []
+    for k in range(rng.randint(6, 14)):
+        n = rng.randint(0, 40)
+        pts = np.array([[rng.uniform(-2, 2), rng.uniform(3, 12), rng.uniform(-1, 1),
+                         rng.uniform(-5, 5)] for _ in range(n)]).reshape(-1, 4)
+        kw: dict = {}
+        if dialect in PADDED:
+            if rng.random() < 0.7:
+                kw["snr_db"] = [round(rng.uniform(5, 40), 1) for _ in range(n)]
+                kw["noise_db"] = [round(rng.uniform(50, 90), 1) for _ in range(n)]
+            if rng.random() < 0.3:
+                kw["extra_tlvs"] = [(9, bytes(rng.randrange(256) for _ in range(28)))]
+        else:
+            kw["snr_db"] = [round(rng.uniform(5, 40), 1) for _ in range(n)]
+        try:
+            frames.append(encode_frame(dialect, (first + k) & 0xFFFFFFFF, pts, **kw))
+        except ValueError:                  # the payload held the magic word: skip it
+            return None
+    starts = list(np.cumsum([0] + [len(f) for f in frames[:-1]]))
+    stream = b"".join(frames)
+    keep = np.ones(len(stream), dtype=bool)
+    mode = rng.choice(("pieces", "bytes", "runs"))
+    if mode == "pieces":
+        p, phase = rng.choice((0.2, 0.5)), rng.randrange(256)
+        for lo in range(-phase, len(stream), 256):
+            if rng.random() < p:
+                keep[max(lo, 0):lo + 256] = False
+    elif mode == "bytes":
+        rate = rng.choice((1e-3, 1e-2))
+        keep = np.array([rng.random() >= rate for _ in range(len(stream))])
+    else:
+        for _ in range(rng.randint(1, 4)):
+            at = rng.randrange(len(stream))
+            keep[at:at + rng.randint(1, 300)] = False
+    origin = [int(i) for i in np.flatnonzero(keep)]
+    return dialect, frames, starts, bytes(stream[i] for i in origin), origin
+
+
+def run_loss_campaign(streams: int, seed: int) -> dict:
+    """Every check of item 2 and 3 on ``streams`` seeded streams: no changed value, no
+    intact (confirmed) frame lost, auto agreeing; returns how much damage was met."""
+    rng = random.Random(seed)
+    done = damaged = at_end = 0
+    while done < streams:
+        data = _campaign_stream(rng)
+        if data is None:
+            continue
+        at_end += check_byte_loss(data, None)
+        check_auto_agrees(data)
+        damaged += len(data[4]) < sum(len(f) for f in data[1])
+        done += 1
+    return {"streams": done, "damaged": damaged, "changed_at_the_end": at_end}
+
+
+def test_a_loss_campaign_at_the_issue_s_patterns() -> None:
+    got = run_loss_campaign(1_000, seed=19)
+    assert got["damaged"] > 900                          # (what there was to survive)
+    assert got["changed_at_the_end"] < 0.01 * got["streams"]
+
+
+@pytest.mark.soak
+@pytest.mark.timeout(7200)
+def test_a_loss_campaign_of_100_000_streams() -> None:
+    """Issue 19's done-when: 10^5 streams, 0 damaged frames with bytes after them
+    accepted with changed values (and no confirmed intact frame lost, auto agreeing);
+    a stream's last frame, damaged, nothing after it, is the one exception (counted)."""
+    got = run_loss_campaign(100_000, seed=1)
+    print("\nloss campaign:", got)
+    assert got["streams"] == 100_000 and got["changed_at_the_end"] < 0.01 * got["streams"]

@@ -75,9 +75,20 @@ Synchronisation rules (no length field is ever trusted):
    really begins there (a frame whose last byte happens to be 0x02: about 1 in 256 with
    TI's garbage padding; in a live stream it is then emitted with the next frame's first
    bytes, stamped with the time of its own last byte). At ``flush`` a held frame is
-   accepted: no magic word followed it.
-4. Once all claimed bytes are in, walk the TLV chain: every TLV must fit inside the
-   frame (``tlv_overrun``); point payloads must be whole records whose count matches
+   accepted: no magic word followed it. A radar sends its frames back to back, so the
+   bytes already in after a complete frame must confirm where it ends: they must begin
+   a magic word (else ``truncated``: bytes were lost inside the frame *and* of the next
+   frame's magic word, so its claimed span took bytes that came after it), and once the
+   next header's frame number is in, that header must be this radar's (the same
+   version and platform) and, all in, valid (else ``unconfirmed``), and it must number
+   this frame (a sub-frame) or the next one (else ``sequence_gap``): whole frames or
+   bytes were lost after it, and the loss may have taken its tail and left a claimed
+   span that ends on a later frame's boundary. A frame with nothing after it yet is
+   accepted at once (the radar idles between frames: it is not held for the next
+   one); the cost of the rule is the frame in front of a damaged magic word or header,
+   dropped with it, and the frame before a radar restart.
+4. Once all claimed bytes are in, walk the TLV chain: every TLV must have a type (TI
+   numbers them from 1) and fit inside the frame (``tlv_overrun``); point payloads must be whole records whose count matches
    the header's numDetectedObj (types 1/7) or their own counts (301), and each other
    (``bad_payload``); the chain must end less than 32 bytes before ``totalPacketLen`` on
    the padded dialects and exactly on it on the others (``padding``). Padding content is
@@ -88,22 +99,32 @@ Synchronisation rules (no length field is ever trusted):
    whole frame is dropped, because a value the radar cannot have sent means the frame
    was damaged on the wire. TI's SDK frames carry no CRC, so a flipped bit that leaves
    the values plausible cannot be detected; lost bytes always can (rule 3).
-6. ``dialect = "auto"`` decides the dialect per frame: a valid 48- or 52-byte checksum
-   proposes those dialects (and when that frame's TLV chain fails, the SDK headers are
-   tried before it is dropped); otherwise the frame is tried with the 40-, 44- and
-   36-byte headers and the one whose TLV chain is consistent wins; among several, the
-   one whose point-cloud TLV carries the header's numDetectedObj points, then the
-   dialect of the previous accepted frame. A frame still explained by more than one
-   header size (one without TLVs fits all three) and no previous frame is dropped as
-   ``ambiguous_dialect`` rather than guessed. A frame no header size explains is
-   dropped with the reason of the size whose chain got furthest (so a valid SDK 3.6
-   header with a damaged TLV reads ``tlv_overrun``, not "no dialect").
+6. ``dialect = "auto"`` detects the dialect on the first frame that tells it, then
+   judges every later frame exactly as that dialect configured would (issue 19: judged
+   per frame, auto accepted damaged frames that another header size happened to
+   explain). Detection: a valid 48- or 52-byte checksum proposes those dialects (and
+   when that frame's TLV chain fails, the SDK headers are tried before it is dropped);
+   otherwise the frame is tried with the 40-, 44- and 36-byte headers and the one whose
+   TLV chain is consistent wins; among several, the one whose point-cloud TLV carries
+   the header's numDetectedObj points. A frame without TLVs fits all three: before the
+   dialect is known it is accepted as the 40-byte header, provisionally (it carries no
+   values; it does not decide the dialect). A frame with TLVs still explained by more
+   than one header size is dropped as ``ambiguous_dialect`` rather than guessed. A
+   frame no header size explains is dropped with the reason of the size whose chain
+   got furthest (so a valid SDK 3.6 header with a damaged TLV reads ``tlv_overrun``,
+   not "no dialect"). Once detected, a frame the dialect rejects (by its structure;
+   values out of limits are damage, rule 5) is also tried in every dialect before it
+   is dropped for the detected dialect's reason: when :data:`_RELOCK_FRAMES` frames in
+   a row are explained by one other dialect, that one is the stream's dialect from
+   the third on (another radar on the port).
 
-Drop reasons (``ParserCounters.dropped``): ``truncated`` (rule 3), ``truncated_at_eof``
-(``flush`` with a frame still arriving), ``bad_length``, ``too_many_tlvs`` and
-``checksum`` (rule 2), ``tlv_overrun``, ``bad_payload`` and ``padding`` (rule 4),
-``nonfinite_point`` and ``point_out_of_limits`` (rule 5), ``ambiguous_dialect`` (rule
-6), ``not_consumed`` (frames of a feed whose generator was left early).
+Drop reasons (``ParserCounters.dropped``): ``truncated``, ``unconfirmed`` and
+``sequence_gap`` (rule 3),
+``truncated_at_eof`` (``flush`` with a frame still arriving), ``bad_length``,
+``too_many_tlvs`` and ``checksum`` (rule 2), ``tlv_overrun``, ``bad_payload`` and
+``padding`` (rule 4), ``nonfinite_point`` and ``point_out_of_limits`` (rule 5),
+``ambiguous_dialect`` (rule 6), ``not_consumed`` (frames of a feed whose generator was
+left early).
 
 Points beyond ``max_points`` are counted in ``Frame.points_overflow`` and the counters,
 never lost silently (they are not decoded, so rule 5 covers the stored points). A
@@ -199,10 +220,11 @@ _MAX_Q_FORMAT = 31
 # Drop reasons (codes are indices into DROP_REASONS).
 DROP_REASONS = ("truncated", "truncated_at_eof", "bad_length", "too_many_tlvs", "checksum",
                 "tlv_overrun", "padding", "bad_payload", "nonfinite_point",
-                "point_out_of_limits", "ambiguous_dialect", "not_consumed")
+                "point_out_of_limits", "ambiguous_dialect", "sequence_gap", "unconfirmed",
+                "not_consumed")
 (_R_TRUNCATED, _R_EOF, _R_BAD_LENGTH, _R_TOO_MANY_TLVS, _R_CHECKSUM, _R_TLV_OVERRUN,
- _R_PADDING, _R_BAD_PAYLOAD, _R_NONFINITE, _R_LIMITS, _R_AMBIGUOUS,
- _R_NOT_CONSUMED) = range(len(DROP_REASONS))
+ _R_PADDING, _R_BAD_PAYLOAD, _R_NONFINITE, _R_LIMITS, _R_AMBIGUOUS, _R_SEQUENCE,
+ _R_UNCONFIRMED, _R_NOT_CONSUMED) = range(len(DROP_REASONS))
 _R_OK = -1
 _R_NEED = -2
 
@@ -210,9 +232,17 @@ _R_NEED = -2
 # only); _S_EXCL: auto mode, 1 + the drop reason of a checksum dialect whose TLV chain
 # failed on the current candidate (the SDK headers are tried next), else 0. _S_HELD: the
 # current candidate is complete but held by rule 3; _S_HOLDS counts the holds begun.
+# Auto mode (rule 6): _S_LOCK, the dialect detected (-1: none yet), judged as if it had
+# been configured; _S_PROBE, the candidate failed it and is being judged unlocked, and
+# _S_LOCK_FAIL is 1 + the locked dialect's reason; _S_RIVAL, the other dialect that
+# explained the last _S_RIVALS such candidates in a row.
 (_S_START, _S_END, _S_SCAN, _S_CAND, _S_TOTAL, _S_INNER, _S_HYP, _S_LAST, _S_COUNTED,
- _S_BASE, _S_HINT, _S_SRC, _S_EXCL, _S_HELD, _S_HOLDS) = range(15)
-_N_STATE = 15
+ _S_BASE, _S_HINT, _S_SRC, _S_EXCL, _S_HELD, _S_HOLDS, _S_LOCK, _S_PROBE, _S_LOCK_FAIL,
+ _S_RIVAL, _S_RIVALS) = range(20)
+_N_STATE = 20
+#: auto mode: candidates in a row that the detected dialect rejects and another one
+#: explains before that other one becomes the detected dialect (the radar changed)
+_RELOCK_FRAMES = 3
 
 # Counters (int64 array); frames by dialect follow _C_BY_DIALECT, drop reasons _C_DROPPED.
 (_C_BYTES_IN, _C_BYTES_SKIPPED, _C_BYTES_FRAMED, _C_FRAMES, _C_MAGIC, _C_OVERFLOW,
@@ -317,6 +347,40 @@ def _magic_may_begin(buf, lo, end, stop):
 
 
 @njit(cache=True)
+def _boundary(buf, start, stop, end, d, cfg_i):
+    """Rule 3's second half: what the bytes already in after a complete frame's claimed
+    end say of it. _R_TRUNCATED when they do not begin a magic word (bytes were lost
+    inside the frame, and its claimed span took bytes of what came after it); once the
+    next header's frame number is in, _R_UNCONFIRMED when that header is not this
+    radar's (its version or platform differ) or, all in, not valid, and _R_SEQUENCE
+    when it numbers a frame other than this one's (a sub-frame) or the one after it
+    (either way bytes or frames were lost right after this frame, and the loss may have
+    taken its tail); else _R_OK (nothing after it yet included: the radar idles
+    between frames, the frame is not held for the next)."""
+    for j in range(min(end - stop, _MAGIC_LEN)):
+        if buf[stop + j] != _MAGIC_T[j]:
+            return _R_TRUNCATED
+    field = 24 if d == _OH52 else 20          # frameNumber's offset in the header
+    platform = 12 if d == _OH52 else 16
+    if end < stop + field + 4:
+        return _R_OK
+    # the next header must be this radar's (same version and platform) and, once all
+    # of it is in, valid: a damaged one means bytes were lost right after this frame,
+    # and the loss may have reached into it
+    if (_u32(buf, stop + 8) != _u32(buf, start + 8)
+            or _u32(buf, stop + platform) != _u32(buf, start + platform)):
+        return _R_UNCONFIRMED
+    hlen = _HDR_LEN[_SDK1] if d == _SDK_FAMILY else _HDR_LEN[d]
+    if end >= stop + hlen and _check_header(buf, stop, d, cfg_i)[0] != _R_OK:
+        return _R_UNCONFIRMED
+    mine = _u32(buf, start + field)
+    nxt = _u32(buf, stop + field)
+    if nxt != mine and nxt != ((mine + 1) & 0xFFFFFFFF):
+        return _R_SEQUENCE
+    return _R_OK
+
+
+@njit(cache=True)
 def _checksum_ok(buf, s, nbytes):
     """TI header checksum: the folded 16-bit sum of all header words, inverted, is 0."""
     acc = np.int64(0)
@@ -359,10 +423,10 @@ def _check_header(buf, s, d, cfg_i):
 
 
 @njit(cache=True)
-def _judge_header(buf, s, end, st, cfg_i):
-    """Classify the candidate at ``s``: (reason or _R_NEED/_R_OK, total, hypothesis)."""
+def _judge_header(buf, s, end, st, cfg_i, d):
+    """Classify the candidate at ``s`` in dialect ``d`` (_AUTO: any): (reason or
+    _R_NEED/_R_OK, total, hypothesis)."""
     avail = end - s
-    d = cfg_i[_CFG_DIALECT]
     if d >= 0:
         if avail < _HDR_LEN[d]:
             return _R_NEED, 0, d
@@ -561,6 +625,8 @@ def _walk(buf, s, total, d, decode, vres_mps, cfg_f, hdr, points, snr, noise, tl
             return _R_TLV_OVERRUN, pos, -1, i
         tlv_type = _u32(buf, pos)
         length = _u32(buf, pos + 4)
+        if tlv_type == 0:      # TI numbers TLV types from 1: the walk has left the chain
+            return _R_TLV_OVERRUN, pos, -1, i
         if pc:
             if length < TLV_HEADER_BYTES:
                 return _R_TLV_OVERRUN, pos, -1, i
@@ -680,7 +746,11 @@ def _advance(st, ctr, new_start):
 
 @njit(cache=True)
 def _drop(st, ctr, reason, resume):
-    """Drop the current candidate for ``reason`` and resume the search at ``resume``."""
+    """Drop the current candidate for ``reason`` and resume the search at ``resume``
+    (a candidate the detected dialect rejected is dropped for that dialect's reason)."""
+    if st[_S_PROBE] != 0:
+        reason = st[_S_LOCK_FAIL] - 1
+        st[_S_PROBE] = 0
     ctr[_C_DROPPED + reason] += 1
     st[_S_CAND] = 0
     st[_S_EXCL] = 0
@@ -699,13 +769,16 @@ def _bit_count(mask):
 
 @njit(cache=True)
 def _choose_sdk_header(buf, s, total, vres_mps, cfg_f, hdr, points, snr, noise, tlvs, last):
-    """Auto mode, rule 6: (dialect, reason) of the SDK header size that explains the frame.
+    """Auto mode, rule 6: (dialect, reason, provisional) of the SDK header size that
+    explains the frame.
 
     A size explains the frame when its TLV chain is consistent; among several, the ones
     whose point-cloud TLV carries the header's numDetectedObj (> 0) points, then the
-    dialect ``last`` of the previous accepted frame. Without a winner the dialect is -1
-    and the reason says why: ambiguous, or the failure of the size whose chain got
-    furthest (ties: 40, 44, 36 bytes).
+    dialect ``last`` of the previous accepted frame. A frame without TLVs fits every
+    size: it is taken as the 40-byte header, provisionally (it carries no values; only
+    its header fields beyond byte 36 depend on the choice). Without a winner the
+    dialect is -1 and the reason says why: ambiguous, or the failure of the size whose
+    chain got furthest (ties: 40, 44, 36 bytes).
     """
     num_obj = _u32(buf, s + 28)
     consistent = 0
@@ -724,14 +797,16 @@ def _choose_sdk_header(buf, s, total, vres_mps, cfg_f, hdr, points, snr, noise, 
             far_reason = reason
     pool = strong if strong else consistent
     if pool == 0:
-        return -1, far_reason
+        return -1, far_reason, False
     if _bit_count(pool) == 1:
         for d in (_SDK3, _AREA44, _SDK1):
             if pool & (1 << d):
-                return d, _R_OK
+                return d, _R_OK, False
     if last >= 0 and last <= _AREA44 and pool & (1 << last):
-        return last, _R_OK
-    return -1, _R_AMBIGUOUS
+        return last, _R_OK, False
+    if _u32(buf, s + 32) == 0 and pool & (1 << _SDK3):
+        return _SDK3, _R_OK, True
+    return -1, _R_AMBIGUOUS, False
 
 
 @njit(cache=True)
@@ -781,10 +856,16 @@ def _step(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, t
 @njit(cache=True)
 def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, table, eof):
     """Advance over ``buf[start:end]`` until a frame is ready or the bytes run out."""
-    auto = cfg_i[_CFG_DIALECT] < 0
     while True:
         start = st[_S_START]
         end = st[_S_END]
+        # the dialect this candidate is judged in: the configured one, else the one
+        # detected (auto mode locks on its first frame, rule 6), else any (_AUTO)
+        eff = cfg_i[_CFG_DIALECT]
+        if eff < 0 and st[_S_LOCK] >= 0 and st[_S_PROBE] == 0:
+            eff = st[_S_LOCK]
+        auto = eff < 0
+        locked = cfg_i[_CFG_DIALECT] < 0 and eff >= 0
         if st[_S_CAND] == 0:
             p = _find_magic(buf, max(st[_S_SCAN], start), end)
             if p < 0:
@@ -798,7 +879,7 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
             st[_S_INNER] = p + _MAGIC_LEN
             start = p
         if st[_S_TOTAL] == 0:
-            reason, total, hyp = _judge_header(buf, start, end, st, cfg_i)
+            reason, total, hyp = _judge_header(buf, start, end, st, cfg_i, eff)
             if reason == _R_NEED:
                 # a magic word inside a header that never completes still ends this one
                 q = _find_magic(buf, st[_S_INNER], end)
@@ -810,6 +891,9 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
             if reason != _R_OK:
                 if st[_S_EXCL] != 0:  # the checksum dialect's own failure says more
                     reason = st[_S_EXCL] - 1
+                if locked:
+                    _probe(st, reason)
+                    continue
                 _drop(st, ctr, reason, start + _MAGIC_LEN)
                 continue
             st[_S_TOTAL] = total
@@ -831,8 +915,13 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
                 st[_S_HELD] = 1
                 st[_S_HOLDS] += 1
             return _EV_NEED_DATA  # held: the next bytes tell
+        reason = _boundary(buf, start, stop, end, st[_S_HYP], cfg_i)
+        if reason != _R_OK:
+            _drop(st, ctr, reason, start + _MAGIC_LEN)
+            continue
         d = st[_S_HYP]
         decided = False
+        provisional = False
         if d == _SDK_FAMILY:
             last = st[_S_LAST]
             if _u32(buf, start + 28) > 0 and last >= 0 and last <= _AREA44:
@@ -845,8 +934,9 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
                     reason == _R_OK or reason == _R_NONFINITE or reason == _R_LIMITS)
                 d = last
             if not decided:
-                d, reason = _choose_sdk_header(buf, start, total, vres_mps, cfg_f, hdr,
-                                               points, snr, noise, tlvs, last)
+                d, reason, provisional = _choose_sdk_header(buf, start, total, vres_mps,
+                                                            cfg_f, hdr, points, snr, noise,
+                                                            tlvs, last)
                 if d < 0:
                     if st[_S_EXCL] != 0:
                         reason = st[_S_EXCL] - 1
@@ -856,8 +946,9 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
             reason, _, _, _ = _walk(buf, start, total, d, True, vres_mps, cfg_f, hdr, points,
                                     snr, noise, tlvs)
         if reason != _R_OK:
-            ctr[_C_NONFINITE] += hdr[_H_NONFINITE] if reason == _R_NONFINITE else 0
-            ctr[_C_LIMITS] += hdr[_H_OUT_OF_LIMITS] if reason == _R_LIMITS else 0
+            if st[_S_PROBE] == 0:    # (a probe's reading in another dialect counts nothing)
+                ctr[_C_NONFINITE] += hdr[_H_NONFINITE] if reason == _R_NONFINITE else 0
+                ctr[_C_LIMITS] += hdr[_H_OUT_OF_LIMITS] if reason == _R_LIMITS else 0
             if d == _PC48 or d == _OH52:
                 st[_S_HINT] = d
                 if auto and st[_S_EXCL] == 0:
@@ -867,9 +958,28 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
                     continue
             if st[_S_EXCL] != 0:
                 reason = st[_S_EXCL] - 1
+            if locked and reason != _R_NONFINITE and reason != _R_LIMITS:
+                _probe(st, reason)       # (a value failure is damage, not another radar)
+                continue
             _drop(st, ctr, reason, start + _MAGIC_LEN)
             continue
-        st[_S_LAST] = d
+        if st[_S_PROBE] != 0:
+            # the detected dialect rejected it, another explains it: the radar changed
+            # only once _RELOCK_FRAMES in a row say so; until then it is dropped
+            if d != st[_S_RIVAL]:
+                st[_S_RIVAL] = d
+                st[_S_RIVALS] = 0
+            st[_S_RIVALS] += 1
+            if st[_S_RIVALS] < _RELOCK_FRAMES:
+                _drop(st, ctr, st[_S_LOCK_FAIL] - 1, start + _MAGIC_LEN)
+                continue
+            st[_S_PROBE] = 0
+            st[_S_LOCK] = d
+        elif cfg_i[_CFG_DIALECT] < 0 and not provisional:
+            st[_S_LOCK] = d
+        st[_S_RIVALS] = 0
+        if not provisional:
+            st[_S_LAST] = d
         hdr[_H_HELD] = st[_S_HELD]
         st[_S_HELD] = 0
         _fill_header(buf, start, d, total, st[_S_BASE], hdr)
@@ -890,6 +1000,16 @@ def _parse(buf, st, cfg_i, cfg_f, vres_mps, hdr, points, snr, noise, ctr, tlvs, 
 
 
 @njit(cache=True)
+def _probe(st, reason):
+    """Auto mode: the detected dialect rejected the candidate for ``reason``; judge it
+    again in any dialect (rule 6) before it is dropped for that reason."""
+    st[_S_PROBE] = 1
+    st[_S_LOCK_FAIL] = reason + 1
+    st[_S_TOTAL] = 0
+    st[_S_EXCL] = 0
+
+
+@njit(cache=True)
 def _flush(st, ctr):
     """End of stream: a pending candidate is dropped as truncated_at_eof."""
     if st[_S_CAND] != 0:
@@ -897,6 +1017,7 @@ def _flush(st, ctr):
         st[_S_CAND] = 0
         st[_S_EXCL] = 0
         st[_S_HELD] = 0
+        st[_S_PROBE] = 0
     _advance(st, ctr, st[_S_END])
 
 
@@ -1087,6 +1208,8 @@ class StreamParser:
         self._st = np.zeros(_N_STATE, dtype=np.int64)
         self._st[_S_LAST] = -1
         self._st[_S_HINT] = -1
+        self._st[_S_LOCK] = -1
+        self._st[_S_RIVAL] = -1
         self._ctr = np.zeros(_N_COUNTERS, dtype=np.int64)
         self._cfg_i = np.array([_AUTO if dialect == "auto" else DIALECTS.index(dialect),
                                 max_frame_bytes, max_tlvs], dtype=np.int64)
