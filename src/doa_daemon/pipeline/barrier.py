@@ -69,10 +69,15 @@ the normal case):
   S(t) growing as in :mod:`.trigger`, and constrained on that prediction;
 * a threat is dropped ``pass_margin_s`` after it has passed the vehicle (it has
   crossed the plane through the vehicle normal to its own velocity, whatever the
-  vehicle does meanwhile), or when it has gone ``max_prediction_s`` without a track.
+  vehicle does meanwhile), or when it has gone ``max_prediction_s`` without a track;
+* the memory lives only as long as the manoeuvre: when it ends (no rows left after
+  t_min, or t_max) every threat goes with it, so nothing carries over to the next
+  one. A firing track is a known threat only when both its slot and its id match.
 
 A track that fires within the gate of a threat that another track already
 backs is the same ball (a duplicate track) and does not become a second threat.
+A frame whose static world disagrees with the ego state (``pipeline.ego_motion``:
+distrusted) makes no new threat: the static world never starts a manoeuvre.
 
 Which side. At the start of a manoeuvre the escape direction e is chosen once:
 of the two horizontal perpendiculars of the firing threat's approach, the one
@@ -226,7 +231,8 @@ BK_REIDENTIFIED = 4   # a lost threat taken up again by another track
 BK_PREDICTED = 5      # calls with a threat predicted without a track
 BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
 BK_PASSING_BEHIND = 7  # threat rows left out: it passes beyond R_sum behind the escape
-N_BCOUNTERS = 8
+BK_HELD = 8           # fires held back: the frame's static world disagreed with the ego
+N_BCOUNTERS = 9
 
 _TINY = 1e-12
 #: a re-identified track's velocity may differ from the threat's by this at least [m/s]
@@ -625,6 +631,21 @@ def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.n
 
 
 @numba.njit(cache=True)
+def _end_manoeuvre(state: np.ndarray, mem: np.ndarray) -> None:
+    """The manoeuvre is over: no threat outlives it.
+
+    The threat memory exists only while a manoeuvre is in force (module docstring,
+    "Threats and commitment"). A threat left behind would be matched, by its track
+    slot, to whatever track takes that slot next, and a ball there would never become
+    a threat: after a clutter episode against real PX4 a stale threat in slot 0 kept
+    six balls in a row from triggering for 42 s.
+    """
+    state[S_ACTIVE] = 0.0
+    for k in range(mem.shape[0]):
+        mem[k, M_USED] = 0.0
+
+
+@numba.njit(cache=True)
 def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: np.ndarray,
                    obs: np.ndarray, miss_cov: np.ndarray, pos: np.ndarray, vel: np.ndarray,
                    cov: np.ndarray, fired_prev: np.ndarray, q: np.ndarray, tp: np.ndarray,
@@ -633,12 +654,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
                    v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
-                   may_start: bool) -> int:
+                   may_start: bool = True) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
-
-    ``may_start`` False (the decision rests on data that may not be trusted to start
-    anything: a frame that waited too long in the receive buffer): no new threat and
-    no new manoeuvre; a firing obstacle's edge waits for the next call that may start.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
     ``cov``: the tracks (to remember threats); ``tp``: the trigger's parameters (to
@@ -649,7 +666,10 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     starts (obstacle slot i: i; box face j, side s: T + 2 j + s; speed barrier:
     T + 6; threat k: T + 7 + k). new_threat (T,) int8, work3 (3,), work66 (6, 6):
     scratch. v_evasive (3,): out, the velocity the manoeuvre has added (its own
-    array: a threat predicted without a track uses all of work66).
+    array: a threat predicted without a track uses all of work66). ``may_start``
+    False: this frame makes no new threat and starts no manoeuvre (its static world
+    disagreed with the ego state); a fire then counts as a rising edge in the next
+    frame that may.
     """
     n_slots = obs.shape[0]
     n_mem = mem.shape[0]
@@ -706,16 +726,19 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for i in range(n_slots):
         fired = obs[i, C_VALID] > 0.5 and obs[i, C_FIRE] > 0.5
         rising = fired and (fired_prev[i] == 0 or not active)
-        fired_prev[i] = 1 if fired and (may_start or not rising) else 0
+        fired_prev[i] = 1 if fired and may_start else 0
         new_threat[i] = 0
-        if not rising or not may_start:
+        if not rising:
+            continue
+        if not may_start:
+            counters[BK_HELD] += 1                 # not on a frame the ego check distrusts
             continue
         known = False
         for k in range(n_mem):
             if mem[k, M_USED] < 0.5:
                 continue
-            if int(mem[k, M_SLOT]) == i:
-                known = True
+            if int(mem[k, M_SLOT]) == i and mem[k, M_ID] == obs[i, C_ID]:
+                known = True                       # the track that backs a threat
             elif _near_threat(mem, mem_cov, k, t_s, pos, vel, i, q[Q_REID_GATE]) < math.inf:
                 known = True                       # a duplicate track of a threat
                 counters[BK_DUPLICATES] += 1
@@ -730,8 +753,6 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         counters[BK_TRIGGERS] += 1
         if not active:
             counters[BK_MANOEUVRES] += 1
-            for k in range(n_mem):
-                mem[k, M_USED] = 0.0
             for j in range(3):
                 work3[j] = 0.0
             _choose_escape(obs, first, d, mem, mem_obs, work66[0], work3, escape)
@@ -773,9 +794,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     if active and t_s - state[S_T_START] >= q[Q_HOLD_MAX]:
         counters[BK_HOLD_MAX] += 1
         active = False
-        state[S_ACTIVE] = 0.0
-        for k in range(n_mem):
-            mem[k, M_USED] = 0.0
+        _end_manoeuvre(state, mem)
     out[O_D_T] = state[S_D_T]
     out[O_VREL_T] = state[S_VREL_T]
     out[O_THREAT_ID] = -1.0
@@ -841,7 +860,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     out[O_OBSTACLE_ROWS] = m
     if m == 0 and t_s - state[S_T_START] >= q[Q_HOLD_MIN]:
         counters[BK_ENDED] += 1
-        state[S_ACTIVE] = 0.0
+        _end_manoeuvre(state, mem)
         return 0
     out[O_ACTIVE] = 1.0
     for j in range(3):
