@@ -297,7 +297,9 @@ class Avoider:
         """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
 
         ``may_start`` False: no new threat and no new manoeuvre from this call (the
-        frame's static world disagreed with the ego state); a manoeuvre in force goes on.
+        frame's static world disagreed with the ego state, or the frame waited too long
+        in the receive buffer: :class:`~doa_daemon.frame_wait.FrameWait`); a manoeuvre
+        in force goes on.
         """
         cfg = self.cfg
         cmd = self.command
