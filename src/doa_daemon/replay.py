@@ -288,15 +288,19 @@ class _Comparison:
             if self.first_mismatch is None:
                 self.first_mismatch = i
 
-    def finish(self) -> tuple[int, int, int | None]:
-        """(compared, mismatches, first mismatch) once the input is done."""
+    def finish(self, cut: bool = False) -> tuple[int, int, int | None]:
+        """(compared, mismatches, first mismatch) once the input is done. In a recording
+        ``cut`` short, the inputs before the cut may have made decisions whose records
+        came after it: those are not mismatches."""
         for i, key in self.pending:
             if i < len(self.produced):
                 self._check(i, key)
         self.pending.clear()
         compared = min(self.recorded, len(self.produced))
-        return (compared, self.mismatches + abs(self.recorded - len(self.produced)),
-                self.first_mismatch)
+        extra = len(self.produced) - self.recorded   # < 0: recorded decisions not made
+        if cut and extra > 0:
+            extra = 0
+        return compared, self.mismatches + abs(extra), self.first_mismatch
 
 
 async def _replay_recording(core: Core, records: Iterable[list[Any]], speed: float,
@@ -424,7 +428,8 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     result.decisions = printer.decisions
     result.recording_truncated_at = info.truncated_at
     if kind == "recording":
-        result.compared, result.mismatches, result.first_mismatch = comparison.finish()
+        result.compared, result.mismatches, result.first_mismatch = comparison.finish(
+            cut=info.truncated_at is not None)
     warning = point_tlv_warning(core.parser.counters)
     if warning:
         result.warnings.append(warning)
