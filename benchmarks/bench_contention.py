@@ -52,6 +52,7 @@ HARNESS_PRIORITY = 60         # the hardware stand-ins: above the daemon's 50
 UNIT_PRIORITY = 50            # systemd/doa-daemon.service, CPUSchedulingPriority
 PERIOD_P99_LIMIT_MS = 2.0     # the criteria
 T_CM_P99_LIMIT_MS = 2.0
+BACKGROUND_NOTE_SHARE = 0.3   # background busier than this gets a note in the results
 CONFIGS = {
     "default": ("chrt", "--other", "0"),
     "nice -20": ("chrt", "--other", "0", "nice", "-n", "-20"),
@@ -203,6 +204,12 @@ def main(argv: list[str]) -> None:
             f"{r['period_dev_max_ms']:.1f} | {100 * r['periods_late_over_0p5ms']:.1f} % | "
             f"{t_cm} | {r['frames_lost']} ({r['frames_written']}) | {r['frames_stale']} | "
             f"{100 * r['machine_busy_share']:.0f} % / {100 * r['machine_steal_share']:.0f} % |")
+    if before["busy_share"] > BACKGROUND_NOTE_SHARE:
+        table += ["", f"Note: before the run, with nothing of this benchmark running, the "
+                  f"machine was already {100 * before['busy_share']:.0f} % busy (other "
+                  f"work: load average {before['load_avg'][0]}): the spinners came on top "
+                  f"of that, so the contention here was heavier than the {count} "
+                  f"spinners alone, and the figures are this machine's at that moment."]
     table += ["", "The issue's criteria, for the unit's way: " + ", ".join(
         f"{k} {'met' if v else 'NOT met'}" for k, v in verdicts.items())
         + f" (period deviation p99 <= {PERIOD_P99_LIMIT_MS} ms, t_cm p99 <= "
