@@ -650,8 +650,8 @@ def test_inconsistent_frames_are_dropped_by_reason(mutate, reason) -> None:
 
 def test_auto_mode_takes_a_frame_without_tlvs_provisionally_then_locks() -> None:
     """A frame without TLVs fits the 36-, 40- and 44-byte headers alike: before the
-    dialect is known it is taken as the 40-byte header (it carries no values), without
-    deciding the dialect; the first frame that tells the sizes apart does, and from
+    dialect is known it is taken as the 40-byte header (it carries no values either
+    way), without deciding the dialect; the first frame that tells the sizes apart does, and from
     then on the stream is judged as that dialect, exactly as if it were configured."""
     empty = encode_frame("area_scanner_44", 1)            # no TLVs: fits 36, 40 and 44
     full = encode_frame("area_scanner_44", 2, [[0.5, 2, 0, 1]], snr_db=[12.0],
@@ -996,24 +996,29 @@ def test_byte_loss_in_random_reads_changes_a_value_only_at_a_read_s_end(data, se
 
 
 
-def check_auto_agrees(data) -> None:
+def check_auto_agrees(data, max_missed: int | None = None) -> None:
     """Auto mode against the stream's dialect configured: identical from the first
-    frame that tells the dialect (the first with a TLV) on, every frame, every field;
-    before it, auto accepts only frames without TLVs (provisionally), each one the
-    configured dialect accepts too with the same values, and misses at most one."""
+    frame that tells the dialect (the first with points) on, every frame, every field;
+    before it, auto accepts only frames without points (provisionally, when they fit
+    several header sizes), each one the configured dialect accepts too with the same
+    values, and misses ``max_missed`` at most, or else only frames it dropped as
+    ``ambiguous_dialect`` (frames with points that several header sizes explain: the
+    hypothesis strategies' sub-frame numbers and zero static counts read as TLVs)."""
     dialect, frames, starts, stream, origin = data
     explicit, _ = parse([stream], dialect=dialect, **WIDE)
-    auto, _ = parse([stream], dialect="auto", **WIDE)
-    told = next((i for i, f in enumerate(auto) if f.num_tlvs > 0), len(auto))
+    auto, auto_parser = parse([stream], dialect="auto", **WIDE)
+    told = next((i for i, f in enumerate(auto) if f.n_points > 0), len(auto))
     cut = auto[told].stream_offset if told < len(auto) else len(stream) + 1
     after = [(f.stream_offset, signature(f)) for f in explicit if f.stream_offset >= cut]
     assert [(f.stream_offset, signature(f)) for f in auto[told:]] == after
     before = {f.stream_offset: f for f in explicit if f.stream_offset < cut}
     for f in auto[:told]:
         e = before.pop(f.stream_offset)
-        assert f.num_tlvs == e.num_tlvs == 0 and f.n_points == e.n_points == 0
+        assert f.n_points == e.n_points == 0
         assert (f.frame_number, f.total_packet_len) == (e.frame_number, e.total_packet_len)
-    assert len(before) <= 1, f"auto missed {len(before)} frames before it told the dialect"
+    allowed = (max_missed if max_missed is not None
+               else auto_parser.counters.dropped.get("ambiguous_dialect", 0))
+    assert len(before) <= allowed, f"auto missed {len(before)} frames before it told the dialect"
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=CORRUPTION_HEALTH)
@@ -1078,7 +1083,7 @@ def run_loss_campaign(streams: int, seed: int) -> dict:
         if data is None:
             continue
         at_end += check_byte_loss(data, None)
-        check_auto_agrees(data)
+        check_auto_agrees(data, max_missed=1)
         damaged += len(data[4]) < sum(len(f) for f in data[1])
         done += 1
     return {"streams": done, "damaged": damaged, "changed_at_the_end": at_end}

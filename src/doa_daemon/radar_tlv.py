@@ -106,10 +106,12 @@ Synchronisation rules (no length field is ever trusted):
    when that frame's TLV chain fails, the SDK headers are tried before it is dropped);
    otherwise the frame is tried with the 40-, 44- and 36-byte headers and the one whose
    TLV chain is consistent wins; among several, the one whose point-cloud TLV carries
-   the header's numDetectedObj points. A frame without TLVs fits all three: before the
-   dialect is known it is accepted as the 40-byte header, provisionally (it carries no
-   values; it does not decide the dialect). A frame with TLVs still explained by more
-   than one header size is dropped as ``ambiguous_dialect`` rather than guessed. A
+   the header's numDetectedObj points. A frame that several sizes explain without a
+   point in any of their readings (one without TLVs fits all three) is accepted before
+   the dialect is known as the first of them in the order 40, 44, 36 bytes,
+   provisionally: it carries no values either way, and it does not decide the dialect.
+   A frame with points still explained by more than one header size is dropped as
+   ``ambiguous_dialect`` rather than guessed. A
    frame no header size explains is dropped with the reason of the size whose chain
    got furthest (so a valid SDK 3.6 header with a damaged TLV reads ``tlv_overrun``,
    not "no dialect"). Once detected, a frame the dialect rejects (by its structure;
@@ -774,14 +776,16 @@ def _choose_sdk_header(buf, s, total, vres_mps, cfg_f, hdr, points, snr, noise, 
 
     A size explains the frame when its TLV chain is consistent; among several, the ones
     whose point-cloud TLV carries the header's numDetectedObj (> 0) points, then the
-    dialect ``last`` of the previous accepted frame. A frame without TLVs fits every
-    size: it is taken as the 40-byte header, provisionally (it carries no values; only
-    its header fields beyond byte 36 depend on the choice). Without a winner the
-    dialect is -1 and the reason says why: ambiguous, or the failure of the size whose
-    chain got furthest (ties: 40, 44, 36 bytes).
+    dialect ``last`` of the previous accepted frame. A frame that several sizes explain
+    with no points in any of their readings (one without TLVs fits them all; a small
+    sub-frame number reads as a TLV type) is taken as the first of them in the order
+    40, 44, 36 bytes, provisionally: it carries no values either way, only its header
+    fields beyond byte 36 depend on the choice. Without a winner the dialect is -1 and the reason says why: ambiguous,
+    or the failure of the size whose chain got furthest (ties: 40, 44, 36 bytes).
     """
     num_obj = _u32(buf, s + 28)
     consistent = 0
+    valued = 0
     strong = 0
     far_tlvs = -1
     far_reason = _R_TLV_OVERRUN
@@ -790,6 +794,8 @@ def _choose_sdk_header(buf, s, total, vres_mps, cfg_f, hdr, points, snr, noise, 
                                            points, snr, noise, tlvs)
         if reason == _R_OK:
             consistent |= 1 << d
+            if n_cloud > 0:
+                valued |= 1 << d
             if num_obj > 0 and n_cloud == num_obj:
                 strong |= 1 << d
         elif walked > far_tlvs:
@@ -804,8 +810,10 @@ def _choose_sdk_header(buf, s, total, vres_mps, cfg_f, hdr, points, snr, noise, 
                 return d, _R_OK, False
     if last >= 0 and last <= _AREA44 and pool & (1 << last):
         return last, _R_OK, False
-    if _u32(buf, s + 32) == 0 and pool & (1 << _SDK3):
-        return _SDK3, _R_OK, True
+    if pool & valued == 0:
+        for d in (_SDK3, _AREA44, _SDK1):
+            if pool & (1 << d):
+                return d, _R_OK, True
     return -1, _R_AMBIGUOUS, False
 
 
