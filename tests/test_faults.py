@@ -69,7 +69,7 @@ class Vehicle(FakeVehicle):
 
 class FaultRig:
     def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0,
-                 baud=3_125_000):
+                 baud=3_125_000, env=None):
         self.tmp_path = tmp_path
         self.radar = RadarPty(str(tmp_path / "radar-data"), baud)
         self.radar.plug()
@@ -80,7 +80,7 @@ class FaultRig:
             prefix = ("taskset", "-c", str(cores[-1]), *prefix)
             os.sched_setaffinity(0, set(cores[:-1]))
         self.daemon = DaemonProcess(str(tmp_path), self.radar.link, baud=baud,
-                                    overrides=overrides or {}, prefix=prefix)
+                                    overrides=overrides or {}, prefix=prefix, env=env)
         self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
         self.closed = False
         self.daemon.wait_for("ready", READY_TIMEOUT_S)
@@ -189,12 +189,14 @@ def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
 
 
 @pytest.mark.parametrize("gap_limit_s", TIERS)
-def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
+def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s, tmp_path) -> None:
     """Bytes lost at rates 1e-4, 1e-3 and 1e-2 (a UART overrun): every intact frame
-    is processed, exactly once."""
-    from doa_daemon.radar_tlv import StreamParser
+    is processed, exactly once (the daemon's recording names each frame it processed).
+    Read as they arrive, a frame's end is the end of its read, so the rule that lets
+    the bytes after a frame confirm it (radar_tlv rule 3) drops no intact frame here."""
+    from doa_daemon.recording import read_recording
 
-    r = rig()
+    r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}})
     rng = np.random.default_rng(10)
     schedule, intact = [], set()
     for k, rate in enumerate((1e-4, 1e-3, 1e-2)):
@@ -207,18 +209,16 @@ def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s) -> None:
     r.radar.play(schedule).result()
     time.sleep(0.3)
     stopped = r.check(gap_limit_s)
-    # The daemon's parser is chunking-invariant: the same bytes parsed here give the
-    # frames it processed. Every intact frame (segment, frame number) must be there.
-    parser = StreamParser.from_config(r.cfg.radar)
-    seen, segment, last = set(), 0, -1
-    for f in parser.feed(b"".join(data for _, data in schedule), 0):
-        segment += f.frame_number < last
-        last = f.frame_number
-        seen.add((segment, f.frame_number))
-    lost = sorted(intact - seen)
+    (path,) = (tmp_path / "rec").iterdir()
+    seen, segment, last = [], 0, -1
+    for record in read_recording(path):
+        if record[0] == "decision" and record[2] >= 0:      # a frame (not a coast step)
+            segment += record[2] < last
+            last = record[2]
+            seen.append((segment, record[2]))
+    lost = sorted(intact - set(seen))
     assert not lost, f"intact frames lost: {lost[:10]}"
-    assert stopped["frames"] == len(seen), (stopped["frames"], len(seen))
-    assert len(seen) <= len(schedule)
+    assert len(seen) == len(set(seen)) == stopped["frames"] <= len(schedule)
 
 
 @pytest.mark.parametrize("gap_limit_s", TIERS)
@@ -386,6 +386,48 @@ def test_forged_mavlink_from_another_local_process_changes_nothing(
     r.check(gap_limit_s)
 
 
+@pytest.mark.parametrize("gap_limit_s", TIERS)
+def test_a_second_local_sender_never_gets_the_stream_whatever_the_vehicle_s_silences(
+        rig, gap_limit_s) -> None:
+    """Issue 19 item 1, with the defaults (no signing, no px4.peer_address): the vehicle
+    falls silent for longer than the heartbeat timeout while another local socket
+    sends valid, unsigned HEARTBEATs of system 1 all along. The other socket never
+    gets a datagram; the vehicle gets the stream throughout and is heard again when it
+    speaks again; the other source is logged once, with its address."""
+    r = rig()
+    assert not r.cfg.px4.peer_address and r.cfg.px4.signing == "off"
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    intruder.settimeout(0.005)
+    hb = MavlinkCodec(1, 1)
+    got: list[bytes] = []
+    timeout_s = r.cfg.px4.heartbeat_timeout_s
+
+    def talk(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            intruder.sendto(hb.encode(messages.heartbeat()), ("127.0.0.1", r.daemon.port))
+            with contextlib.suppress(TimeoutError):
+                got.append(intruder.recv(4096))
+
+    try:
+        talk(0.5)
+        r.vehicle.silent = True
+        talk(timeout_s + 1.5)
+        assert r.daemon.events("vehicle_link_lost"), "the vehicle's silence went unnoticed"
+        r.vehicle.silent = False
+        t_back = time.time_ns()
+        talk(1.5)
+        assert len(r.daemon.events("vehicle_link_up")) == 2, "the vehicle was not heard again"
+    finally:
+        intruder.close()
+    assert got == [], f"the other sender got {len(got)} datagrams"
+    assert len(r.setpoints(None, t_back)) > 100, "the stream did not go on to the vehicle"
+    (foreign,) = r.daemon.events("mavlink_foreign_source")
+    assert foreign["source"].startswith("127.0.0.1:") and foreign["peer"]
+    r.check(gap_limit_s)
+
+
 # The forger: another local process, another port; one garbage byte per ms, forged
 # HEARTBEATs (POSCTL), forged LOCAL_POSITION_NED (50 m away), wrongly signed ones.
 _FORGER = r"""
@@ -429,6 +471,62 @@ while time.monotonic() < end:
 time.sleep(0.1)
 print(received + drain(), sent)
 """
+
+
+# -- the systemd watchdog ---------------------------------------------------------------
+# Started by the interpreter before the daemon (PYTHONPATH): SIGUSR2 makes the main
+# thread spin where it is, as a callback stuck in an endless loop would.
+_HANG_ON_SIGUSR2 = """
+import signal
+
+
+def _hang(signum, frame):
+    while True:
+        pass
+
+
+signal.signal(signal.SIGUSR2, _hang)
+"""
+
+
+def test_a_hung_event_loop_stops_the_watchdog_notifications(rig, tmp_path) -> None:
+    """Issue 19 item 6. Under systemd (NOTIFY_SOCKET, WATCHDOG_USEC as the unit's
+    WatchdogSec=2s sets them) the daemon sends WATCHDOG=1 every 0.5 s; once its event
+    loop hangs they stop, for good, while the process lives on. systemd then kills it
+    with the watchdog signal (SIGABRT) and, Restart=always, starts it again: here the
+    test sends that signal and sees the process end by it."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(_HANG_ON_SIGUSR2)
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(0.1)
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH", "")) if p)
+    r = rig(env={"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "2000000",
+                 "PYTHONPATH": path})
+
+    def received(seconds: float) -> list[tuple[float, bytes]]:
+        out, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                out.append((time.monotonic(), notify.recv(256)))
+        return out
+
+    try:
+        before = [t for t, m in received(3.0) if m == b"WATCHDOG=1"]
+        assert len(before) >= 4, f"{len(before)} watchdog notifications in 3 s"
+        assert max(np.diff(before)) < 1.0           # every WatchdogSec / 4, give or take
+        r.daemon.proc.send_signal(signal.SIGUSR2)   # the loop hangs
+        time.sleep(0.2)
+        after = [m for _, m in received(3.0)]       # longer than WatchdogSec=2s
+        assert b"WATCHDOG=1" not in after, after
+        assert r.daemon.proc.poll() is None, "the hung daemon should still be running"
+        r.daemon.proc.send_signal(signal.SIGABRT)   # what systemd's watchdog does
+        assert r.daemon.proc.wait(10) == -signal.SIGABRT
+    finally:
+        notify.close()
+        r.closed = True
+        r.daemon.stop()
 
 
 # -- the machine ------------------------------------------------------------------------

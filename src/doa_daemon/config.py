@@ -99,6 +99,11 @@ class RadarConfig:
                           ge=1, le=4096)
     frame_period_s: float = param(0.010, "radar frame period T_f (paper IV-A: 10 ms)",
                                   unit="s", gt=0)
+    output_jitter_s: float = param(
+        0.005, "how much later than its place in the frame period a frame may reach the data "
+        "port without having waited for the frame path (the radar's processing time varies, "
+        "the USB bridge batches bytes): the frame-wait estimate allows this much "
+        "(doa_daemon.frame_wait)", unit="s", ge=0, le=1.0)
     measurement_latency_s: float = param(
         0.004, "from the instant a frame measures (the middle of its chirps) to its first "
         "byte on the data UART: the rest of the chirps and the on-chip processing (the "
@@ -475,6 +480,10 @@ class AvoidanceConfig:
     barrier_authority: float = param(0.999, "fraction of the actuator's remaining capability "
                                      "along a barrier normal that one barrier may demand",
                                      gt=0, le=1)
+    max_frame_wait_s: float = param(
+        0.03, "a radar frame that waited longer than this in the receive buffer (the frame "
+        "path was behind: doa_daemon.frame_wait) updates the tracks, but never starts nor "
+        "renews a manoeuvre: no evasive setpoint is sent from it", unit="s", gt=0, le=10.0)
 
     @property
     def r_sum_m(self) -> float:
@@ -642,7 +651,21 @@ class DaemonConfig:
     busy_poll: bool = param(True, "never sleep in the event loop: poll the radar and MAVLink "
                             "without blocking. Costs one core at 100 %; removes the wake-up "
                             "latency of an idle CPU (here 0.60 -> 0.15 ms median, 1.41 -> "
-                            "0.29 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)")
+                            "0.29 ms p99 radar-to-setpoint: benchmarks/results/bench_daemon.md)."
+                            " Never under a real-time policy: a real-time task that never "
+                            "sleeps would starve the kernel threads it depends on")
+    realtime_priority: int = param(
+        0, "SCHED_FIFO priority the daemon gives itself at start (1-99); 0: keep the policy "
+        "it was started with (the unit's CPUSchedulingPolicy=fifo). Where the system refuses "
+        "it (no CAP_SYS_NICE nor RLIMIT_RTPRIO, a system call filter) it is logged once and "
+        "the daemon runs on", ge=0, le=99)
+    cpu_affinity: tuple[int, ...] = param(
+        (), "CPU cores the daemon may run on (empty: any; the unit's CPUAffinity= does the "
+        "same); refused: logged once, the daemon runs on", ge=0, le=1023)
+    lock_memory: bool = param(
+        True, "lock the daemon's memory in RAM (mlockall) after the warm-up, so that no page "
+        "fault of the frame path waits for the disk; needs LimitMEMLOCK=infinity (the unit "
+        "sets it) or CAP_IPC_LOCK, else logged once and the daemon runs on")
     replay_hover_ned_m: tuple[float, ...] = param(
         (0.0, 0.0, -1.5), "ego position assumed when replaying raw TLV captures (hover; "
         "paper V-D: ~1.5 m)", unit="m", length=3)

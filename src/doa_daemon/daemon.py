@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import structlog
 
+from doa_daemon import scheduling
 from doa_daemon.clock import PeriodicTimer
 from doa_daemon.config import Config, to_toml
 from doa_daemon.core import Core
@@ -47,7 +48,13 @@ from doa_daemon.errors import DoaError
 from doa_daemon.logs import AvoidanceLog, configure_logging
 from doa_daemon.px4 import messages
 from doa_daemon.px4.guard import SetpointGuard
-from doa_daemon.px4.link import MavlinkCodec, MavlinkEndpoint, mavlink, parse_connection
+from doa_daemon.px4.link import (
+    FOREIGN_SOURCES_NAMED,
+    MavlinkCodec,
+    MavlinkEndpoint,
+    mavlink,
+    parse_connection,
+)
 from doa_daemon.px4.offboard import REANCHOR, OffboardPolicy
 from doa_daemon.px4.signing import SigningClock, load_signing_key
 from doa_daemon.px4.vehicle import VehicleMonitor
@@ -87,6 +94,8 @@ class _Guard:
         return True
 
 _EGO_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY")
+#: fresh frames in a row that end a stale episode (radar_frames_fresh)
+_FRESH_FRAMES = 10
 
 
 class RadarPort:
@@ -262,8 +271,13 @@ class Daemon:
         self._radar_silent = False
         self._ego_fresh = False
         self._mavlink_retry: asyncio.TimerHandle | None = None
+        self._foreign_sources = 0
+        self.scheduling: scheduling.Scheduling | None = None   # what start() obtained
         self._busy_task: asyncio.Task | None = None
         self._response_warned = False
+        self._max_wait_ns = int(round(cfg.avoidance.max_frame_wait_s * 1e9))
+        self._frames_stale = False     # frames are coming out of a backlog (logged once)
+        self._fresh_run = 0
         self.guard = _Guard(self.log)
         self.gc_watch = GcWatch()
         self.stop_reason = ""
@@ -379,11 +393,34 @@ class Daemon:
 
     def on_decision(self, core: Core, frame, cmd, t_ns: int) -> None:
         """After each frame (its setpoint already sent): the avoidance log lines."""
+        if frame is not None:
+            self._observe_frame_wait(core)
         output = "sent"
-        if cmd.active and not self._output_allowed(time.monotonic_ns()):
+        if frame is not None and core.last_wait_ns > self._max_wait_ns:
+            output = "not sent: the frame waited too long in the receive buffer"
+        elif cmd.active and not self._output_allowed(time.monotonic_ns()):
             output = ("suppressed: no PX4 link" if not self.vehicle.status.link_up
                       else "suppressed: ego state stale")
         self.avoidance_log.step(core.chain.tracks, cmd, core.ego, t_ns, output)
+
+    def _observe_frame_wait(self, core: Core) -> None:
+        """One warning when frames start coming out of a backlog (each waited longer
+        than avoidance.max_frame_wait_s), one line when _FRESH_FRAMES in a row did not."""
+        stale = core.last_wait_ns > self._max_wait_ns
+        if stale:
+            self._fresh_run = 0
+            if not self._frames_stale:
+                self._frames_stale = True
+                self.log.warning("radar_frames_stale", wait_ms=round(core.last_wait_ns / 1e6, 1),
+                                 max_frame_wait_ms=round(self._max_wait_ns / 1e6, 1),
+                                 evasive_output="neither started nor renewed by these frames",
+                                 hint="the frame path is behind the radar (CPU contention: "
+                                      "see the unit's scheduling settings in the README)")
+        elif self._frames_stale:
+            self._fresh_run += 1
+            if self._fresh_run >= _FRESH_FRAMES:
+                self._frames_stale = False
+                self.log.info("radar_frames_fresh", stale_frames=core.frames_stale)
 
     # -- inputs -------------------------------------------------------------------------
     def _on_radar_bytes(self, data: bytes, t_ns: int) -> None:
@@ -421,6 +458,17 @@ class Daemon:
             self.endpoint.send(messages.request_message_interval(
                 px4.target_system, px4.target_component, msg_id, px4.ego_stream_rate_hz))
 
+    def _on_foreign_source(self, addr: tuple[str, int]) -> None:
+        """Once per source other than the pinned vehicle (px4/link.py)."""
+        self._foreign_sources += 1
+        peer = self.endpoint.peer if self.endpoint is not None else None
+        extra = ({"further_sources": "counted only (mavlink_foreign_datagrams)"}
+                 if self._foreign_sources == FOREIGN_SOURCES_NAMED else {})
+        self.log.warning("mavlink_foreign_source", source=f"{addr[0]}:{addr[1]}",
+                         peer=f"{peer[0]}:{peer[1]}" if peer else None,
+                         action="ignored: not the vehicle" if peer is None
+                         else "ignored: the vehicle is pinned", **extra)
+
     def _on_mavlink_error(self, reason: str) -> None:
         self.log.warning("mavlink_port_lost", reason=reason)
         self.endpoint = None
@@ -441,10 +489,10 @@ class Daemon:
         endpoint = MavlinkEndpoint(
             spec, self.codec, self._on_mavlink, self._on_mavlink_error, time.monotonic_ns,
             peer=peer, target_system=px4.target_system, target_component=px4.target_component,
-            may_repin=lambda: not self.vehicle.status.link_up,
             on_peer=lambda addr: self.log.info("mavlink_peer_pinned", peer=f"{addr[0]}:{addr[1]}",
-                                               authenticated=self.codec.checker is not None),
-            guard=self.setpoint_guard)
+                                               authenticated=self.codec.checker is not None,
+                                               until="the process ends"),
+            on_foreign=self._on_foreign_source, guard=self.setpoint_guard)
         try:
             await endpoint.open()
         except OSError as exc:
@@ -641,6 +689,7 @@ class Daemon:
                     "setpoint_guard": {k: v for k, v in self.setpoint_guard.counts.items()
                                        if v},
                     "evasive_suppressed": self.evasive_suppressed,
+                    "frames_stale": core.frames_stale,
                     "evasive_stale": self.evasive_stale,
                     "ego_samples_rejected": self.vehicle.rejected_samples,
                     "records_dropped": (self.recorder.records_dropped
@@ -659,6 +708,7 @@ class Daemon:
         seconds = self.core.warm_up()
         frozen = self.gc_watch.freeze_startup_heap()
         self.log.info("warm_up_done", seconds=round(seconds, 3), gc_frozen_objects=frozen)
+        busy_poll = self._apply_scheduling()
         self._check_radar_profile()
         if cfg.radar.configure_on_start:
             await self._configure_radar()
@@ -666,25 +716,41 @@ class Daemon:
         # radar outpacing the frame path) is then worked off a few frames at a time
         # with the 200 Hz tick in between, and overflows as counted UART overruns,
         # never as a pause of the setpoint stream. In real time a read holds what
-        # arrived since the last one, as before.
-        read_size = max(1024, int(cfg.radar.data_baud / 10 / cfg.px4.setpoint_rate_hz))
+        # arrived since the last one, as before (Core.read_size; a shorter read emptied
+        # the buffer, which the frame-wait estimate uses).
         self.radar = RadarPort(cfg.radar.data_port, cfg.radar.data_baud, self._on_radar_bytes,
                                self.log, backoff_min_s=cfg.daemon.reopen_backoff_min_s,
                                backoff_max_s=cfg.daemon.reopen_backoff_max_s,
-                               read_size=read_size)
+                               read_size=self.core.read_size)
         self.radar.start()
         await self._open_mavlink()
         self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,
-                                   early_ns=0 if cfg.daemon.busy_poll
+                                   early_ns=0 if busy_poll
                                    else int(cfg.daemon.tick_spin_s * 1e9))
         self.timer.start()
-        if cfg.daemon.busy_poll:
+        if busy_poll:
             self._busy_task = asyncio.get_running_loop().create_task(self._busy_poll())
         self.notifier.ready(status="running")
         self._ready_ns = time.monotonic_ns()
         self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
                       timerfd=self.timer.uses_timerfd,
                       recording=str(self.recorder.path) if self.recorder else None)
+
+    def _apply_scheduling(self) -> bool:
+        """The real-time policy, cores and memory lock the configuration asks for, as
+        far as the system allows (each refusal logged once); returns whether the loop
+        busy-polls: never under a real-time policy (scheduling.py)."""
+        sched = scheduling.apply(self.cfg.daemon)
+        for event, fields in sched.refused:
+            self.log.warning(event, **fields, action="running on without it")
+        busy_poll = self.cfg.daemon.busy_poll and not sched.realtime
+        self.log.info("scheduling", policy=sched.policy, priority=sched.priority,
+                      nice=sched.nice, cpus=list(sched.cpus), memory_locked=sched.memory_locked,
+                      busy_poll=busy_poll, **({"busy_poll_off": "a real-time task must sleep"}
+                                              if self.cfg.daemon.busy_poll and not busy_poll
+                                              else {}))
+        self.scheduling = sched
+        return busy_poll
 
     def _check_radar_profile(self) -> None:
         """Warn (once each) where the configuration does not describe the radar's cfg."""
