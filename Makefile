@@ -55,7 +55,7 @@ test-timing: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -m timing
 
 soak: $(VENV)/.installed-test
-	$(BIN)/python -m pytest -m soak
+	HYPOTHESIS_PROFILE=explore $(BIN)/python -m pytest -m soak
 
 # the long fuzzing campaign: FUZZ_RUNS inputs per parser (tests/fuzz_main.py)
 FUZZ_RUNS ?= 1000000

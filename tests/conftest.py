@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the real radar captures live.
+"""Shared test fixtures: where the real radar captures live; Hypothesis's profiles.
 
 Only two places are looked at: ``$DOA_CAPTURES_DIR``, else ``../shared/captures``
 beside the project root (the team's layout). Nothing else up the tree counts: a
@@ -14,8 +14,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# `make test` draws the same examples every run: a failure reproduces, and CI does not
+# pass or fail by the draw. HYPOTHESIS_PROFILE=explore draws new ones every run (`make
+# soak` does: a counterexample it finds becomes a test).
+settings.register_profile("repeatable", derandomize=True, print_blob=True)
+settings.register_profile("explore", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 
 def find_captures(root: Path = ROOT, environ=os.environ) -> Path | None:
