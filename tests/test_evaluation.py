@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -120,10 +122,10 @@ DELAY_S = 0.004
 DEAD_TIME_S = 0.06
 
 
-def _campaign(tmp_path, name: str, errors: InjectedErrors) -> tuple:
+def _campaign(tmp_path, name: str, errors: InjectedErrors, throws: int = THROWS) -> tuple:
     # the truth as the ego state, at once: the errors evaluate reports are the injected
     # ones (PX4's own streams add their noise and delay, tested in test_sim_engine.py)
-    spec = CampaignSpec(throws=THROWS, seed=11, radar=RADAR, errors=errors,
+    spec = CampaignSpec(throws=throws, seed=11, radar=RADAR, errors=errors,
                         ego=PERFECT_EGO_PATH)
     result = simulate_campaign(tmp_path / f"{name}.rec", tmp_path / f"{name}.csv", spec, CFG)
     flight = replay_flight(result.recording)
@@ -133,13 +135,20 @@ def _campaign(tmp_path, name: str, errors: InjectedErrors) -> tuple:
 @pytest.fixture(scope="module")
 def campaigns(tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("campaigns")
-    return {"base": _campaign(d, "base", InjectedErrors()),
-            "offset": _campaign(d, "offset", InjectedErrors(radar_offset_m=OFFSET)),
+    runs = {"base": (InjectedErrors(), THROWS),
+            "offset": (InjectedErrors(radar_offset_m=OFFSET), THROWS),
             # the noise alone: a delay or another dead time changes how the vehicle
             # dodges, and with it which bins the errors are sampled in
-            "noise": _campaign(d, "noise", InjectedErrors(radar_noise_m=NOISE_M)),
-            "timing": _campaign(d, "timing", InjectedErrors(
-                processing_delay_s=DELAY_S, vehicle_dead_time_s=DEAD_TIME_S))}
+            "noise": (InjectedErrors(radar_noise_m=NOISE_M), THROWS),
+            # (the virtual clock makes t_cm exact and t_r varies little: fewer throws)
+            "timing": (InjectedErrors(processing_delay_s=DELAY_S,
+                                      vehicle_dead_time_s=DEAD_TIME_S), 6)}
+    # each campaign is seeded and on a virtual clock: flown side by side (the suite
+    # itself runs on one core), the same as one after another
+    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("fork")) as pool:
+        futures = {name: pool.submit(_campaign, d, name, errors, throws)
+                   for name, (errors, throws) in runs.items()}
+        return {name: f.result() for name, f in futures.items()}
 
 
 def test_the_campaign_is_scored_like_the_letter(campaigns) -> None:
@@ -210,7 +219,9 @@ def test_a_recording_without_t_cm_is_evaluated_without_a_numpy_warning(campaigns
     t_cm was recorded (a replay's recording); it says so in words instead."""
     import warnings
 
-    _, flight, truth = campaigns["base"]
+    # (the campaign with a processing delay: on a virtual clock t_cm is that delay)
+    _, flight, truth = campaigns["timing"]
+    assert np.isfinite(flight.t_cm_s).any()
     without = dataclasses.replace(flight, t_cm_s=np.full_like(flight.t_cm_s, np.nan))
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -69,6 +69,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # the daemon logs `recording_unavailable` and runs without it.
     if record is not None:
         check_writable_dir(record, "--record")
+    if args.replay is not None:            # a missing file is named before any compile
+        from doa_daemon.replay import check_source
+
+        check_source(args.replay)
     if args.radar_profile is not None:     # a bad .cfg is named before any compile
         from doa_daemon.radar_cli import load_profile
 

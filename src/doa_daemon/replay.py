@@ -48,8 +48,8 @@ from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.radar_tlv import MAGIC, point_tlv_warning
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
 
-__all__ = ["INPUT_KINDS", "ReplayResult", "apply_input", "capture_period", "iter_frame_chunks",
-           "recorded_config", "replay", "split_frames"]
+__all__ = ["INPUT_KINDS", "ReplayResult", "apply_input", "capture_period", "check_source",
+           "iter_frame_chunks", "recorded_config", "replay", "split_frames"]
 
 READ_BLOCK_BYTES = 1 << 16
 _CUT_AFTER_MAGIC = len(MAGIC) - 1   # a read ends this far into the next magic word
@@ -398,6 +398,14 @@ def recorded_config(source: str, toml_text: str) -> Config:
     return config_from_mapping(mapping, f"{source} (header)")
 
 
+def check_source(path: str | Path) -> None:
+    """Raise :class:`InputError` unless ``path`` is a file (the command line asks this
+    before compiling anything: a mistyped name costs no cold compile)."""
+    if not Path(path).is_file():
+        raise InputError(str(path), "no such file" if not Path(path).exists()
+                         else "not a file")
+
+
 def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
            frame_period_s: float | None = None, record_dir: str | None = None,
            out: TextIO | None = None, quiet: bool = False,
@@ -415,8 +423,7 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     """
     out = out or sys.stdout
     source = str(path)
-    if not Path(path).is_file():
-        raise InputError(source, "no such file" if not Path(path).exists() else "not a file")
+    check_source(path)
     kind = "recording" if is_recording(path) else "capture"
     info = RecordingInfo()
     records: Iterator[list[Any]] = iter(())
