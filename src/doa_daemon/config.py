@@ -248,8 +248,11 @@ class EgoCheckConfig:
     enabled: bool = param(True, "check every frame's ego velocity against its static "
                           "returns (and correct or distrust it)")
     min_static_points: int = param(
-        8, "fewer usable points than this: the frame is not checked (open sky)", ge=3,
-        le=65535)
+        6, "fewer usable points than this: the frame is not checked (open sky). 6, not "
+        "more: mid-dodge the radar often sees 6-7 static points, and an unchecked frame "
+        "compensates with PX4's velocity, late or not (100 ms late, from 45 deg: 0.75 "
+        "tracks of static scatterers a throw at 8, 0.33 at 6); the spread the check "
+        "asks of them keeps one object from passing for the world", ge=3, le=65535)
     min_inlier_fraction: float = param(
         0.5, "the best rigid velocity must explain at least this share of the frame's "
         "points, else the frame is distrusted (its static world moves in a way no ego "
