@@ -1,4 +1,4 @@
-"""Issue 9's acceptance in closed loop, with the machine and the command: ``make acceptance``.
+"""The avoidance's acceptance in closed loop, with the machine and the command: ``make acceptance``.
 
 ``doa-daemon sim --acceptance`` (:mod:`doa_daemon.sim.acceptance`) as a result file:
 every row (the real chain against the ``px4`` and ``ideal`` vehicle models and the

@@ -189,13 +189,18 @@ def _criterion_params():
 
     # Criteria the shipped avoider does not meet, each with the reason measured; strict:
     # a change that meets one fails here until the README and this list are updated.
+    letter = ("the letter's radar sees a ball in a few frames only and places it 0.2-0.5 m "
+              "off: from its first detection {saveable} of 100 throws were saveable by any "
+              "controller at all, and {lost} of those were lost")
     open_ = {
-        ("px4", "head-on-6.5"): "88 % of saveable throws: the side is a coin flip at first "
-        "sight (93 % were saveable on the side taken)",
-        ("px4", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be evaded "
-        "before its miss is observable: 72 % triggers, from 30 % below 5 m/s",
-        ("px4", "pass-by-2"): "2 m is inside the letter's risk zone (R_sum + theta/sqrt(alpha) "
-        "+ c_alpha sigma = 1.3 m + 2.7 sigma) with the radar's cross-range sigma",
+        ("px4 letter", "head-on-3"): letter.format(saveable=100, lost=2),
+        ("px4 letter", "head-on-5"): letter.format(saveable=94, lost=1),
+        ("px4 letter", "side-45"): letter.format(saveable=92, lost=2),
+        ("px4 clean", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be "
+        "evaded before its miss is observable: 83 % triggers, 56 % below 5 m/s",
+        ("px4 clean", "pass-by-2"): "2 m is inside the letter's risk zone (R_sum + "
+        "theta/sqrt(alpha) + c_alpha sigma = 1.3 m + 2.7 sigma) with the radar's "
+        "cross-range sigma",
     }
     for c in CRITERIA:
         reason = open_.get((c.vehicle, c.scenario))
@@ -205,7 +210,7 @@ def _criterion_params():
 
 @pytest.mark.campaign
 @pytest.mark.parametrize("criterion", list(_criterion_params()))
-def test_issue_9_acceptance(acceptance, criterion) -> None:
+def test_the_acceptance_criteria(acceptance, criterion) -> None:
     v = acceptance[(criterion.vehicle, criterion.scenario, criterion.metric)]
     assert v.passed, (criterion, v.value, v.detail)
 
