@@ -46,9 +46,12 @@ readme: $(VENV)/.installed
 compile: $(VENV)/.installed
 	$(BIN)/doa-daemon compile --with-sim
 
+# the suite on TEST_JOBS workers (one test file each at a time: a module's fixtures are
+# built once); the timing tier below runs alone, on an idle machine
+TEST_JOBS ?= 2
 test: $(VENV)/.installed-test
 	$(BIN)/doa-daemon compile --with-sim
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 test-timing: $(VENV)/.installed-test
 	$(BIN)/doa-daemon compile --with-sim
