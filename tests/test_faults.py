@@ -191,21 +191,28 @@ def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
 @pytest.mark.parametrize("gap_limit_s", TIERS)
 def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s, tmp_path) -> None:
     """Bytes lost at rates 1e-4, 1e-3 and 1e-2 (a UART overrun): every intact frame
-    is processed, exactly once (the daemon's recording names each frame it processed).
-    Read as they arrive, a frame's end is the end of its read, so the rule that lets
-    the bytes after a frame confirm it (radar_tlv rule 3) drops no intact frame here."""
+    followed by an intact one is processed, exactly once (the daemon's recording names
+    each frame it processed). An intact frame followed by a damaged one is processed
+    when its read ends with it, as it does while the daemon keeps up; on a loaded
+    machine the two may come in one read, and then the damaged bytes after it cannot
+    confirm it (radar_tlv rule 3: the price of never accepting a frame with changed
+    values, in the README)."""
     from doa_daemon.recording import read_recording
 
     r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}})
     rng = np.random.default_rng(10)
-    schedule, intact = [], set()
+    schedule, frames = [], []            # frames: (segment, index in it, intact)
     for k, rate in enumerate((1e-4, 1e-3, 1e-2)):
         for t, data in _throws(1, start_s=2.2 * k, ball=False):
             keep = rng.random(len(data)) >= rate
-            if keep.all():
-                intact.add((k, len([s for s in schedule if s[0] >= 2.2 * k])))
+            frames.append((k, len([s for s in schedule if s[0] >= 2.2 * k]),
+                           bool(keep.all())))
             schedule.append((t, bytes(np.frombuffer(data, np.uint8)[keep])))
-    assert 0 < len(intact) < len(schedule)
+    intact = {(k, i) for k, i, ok in frames if ok}
+    # confirmed by the next frame's header whatever the reads: intact, then intact
+    confirmable = {(k, i) for (k, i, ok), (_, _, ok_next) in zip(frames, frames[1:])
+                   if ok and ok_next} | ({frames[-1][:2]} if frames[-1][2] else set())
+    assert 0 < len(confirmable) < len(intact) < len(schedule)
     r.radar.play(schedule).result()
     time.sleep(0.3)
     stopped = r.check(gap_limit_s)
@@ -216,7 +223,7 @@ def test_byte_loss_costs_only_the_damaged_frames(rig, gap_limit_s, tmp_path) -> 
             segment += record[2] < last
             last = record[2]
             seen.append((segment, record[2]))
-    lost = sorted(intact - set(seen))
+    lost = sorted(confirmable - set(seen))
     assert not lost, f"intact frames lost: {lost[:10]}"
     assert len(seen) == len(set(seen)) == stopped["frames"] <= len(schedule)
 
