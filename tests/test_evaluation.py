@@ -120,6 +120,9 @@ OFFSET = (0.4, 0.5, -0.4)        # radar frame: across, boresight, up [m]
 NOISE_M = 0.25
 DELAY_S = 0.004
 DEAD_TIME_S = 0.06
+#: the four campaigns take about a minute here; on a machine as loaded as four spinners
+#: on two cores, five: more than pytest-timeout's 300 s for a test
+pytestmark = pytest.mark.timeout(900)
 
 
 def _campaign(tmp_path, name: str, errors: InjectedErrors, throws: int = THROWS) -> tuple:
