@@ -281,13 +281,13 @@ def test_a_predicted_threat_keeps_the_manoeuvres_own_velocity() -> None:
         t += 0.01
         a_nom = np.array([0.0, -3.0 * side, 0.0])             # the hold pulls back
         cmd = av.step(t, Z, v_e, a_nom, tr)
-        if not cmd.active:
-            break
-        assert cmd.predicted_threats == 1
+        if not cmd.threats:
+            break                                             # (then it settles)
+        assert cmd.active and cmd.predicted_threats == 1
         np.testing.assert_allclose(av._v_evasive, v_e, atol=1e-12)
         g, h, slot, _ = _rows(av)
         k = int(np.flatnonzero(slot >= 0)[0])
-        n = g[k, :2]
+        n = g[k, :2].copy()                                   # (g is reused)
         if t > t0 + 5.0 / 7.0 + 0.05:                         # the prediction has passed
             passed_rows.append(float(h[k] + n @ a_nom[:2]))    # the bound on n . a
     assert passed_rows
@@ -353,13 +353,79 @@ def test_no_return_towards_the_path_before_the_threat_has_passed() -> None:
         if x > 0.0:                                           # not passed yet
             assert cmd.active
             assert a_n >= -CFG.no_return_gain_per_s * float(v_e @ n) - 1e-9
-    # well after the pass the nominal pull is the command again
+    # well after the pass, once the vehicle has come to rest, the nominal pull is the
+    # command again
     for _ in range(60):
         t += 0.01
         x -= 0.05
         tr.pos[0] = (x, 0.0, 0.0)
-        cmd = av.step(t, 3.0 * n, v_e, pull_back, tr)
+        cmd = av.step(t, 3.0 * n, Z, pull_back, tr)
     assert not cmd.active and cmd.accel_ned_mps2 == pytest.approx(pull_back)
+
+
+def _pass_a_threat(av: Avoider, tr: TrackArrays, v_e) -> tuple[float, np.ndarray]:
+    """Trigger on a head-on ball and fly it past the vehicle (its track lost at 1 m);
+    the ego moves at ``v_e`` throughout. Returns the time the threat was dropped and
+    the escape direction."""
+    _put(tr, 0, (9.0, 0.0, 0.0), (-7.0, 0.0, 0.0))
+    t, cmd = _trigger(av, tr)
+    n = np.array([0.0, np.sign(cmd.accel_ned_mps2[1]), 0.0])
+    while tr.pos[0, 0] > 1.0:
+        t += 0.01
+        tr.pos[0, 0] -= 0.07
+        av.step(t, Z, v_e(n), Z, tr)
+    tr.status[0] = 0
+    while av.command.threats:
+        t += 0.01
+        av.step(t, Z, v_e(n), Z, tr)
+    return t, n
+
+
+def test_when_the_threats_have_passed_the_vehicle_brakes_to_rest_then_the_manoeuvre_ends():
+    """The settling: no coast on acceleration setpoints. Once no threat is left the
+    command is a brake on the velocity the manoeuvre added, -k_b v_e (at most a_max),
+    and the manoeuvre goes on until that velocity is below rest_speed_mps."""
+    av = _avoider()
+    tr = _tracks()
+    t, n = _pass_a_threat(av, tr, lambda n: 2.0 * n)
+    moving = 2.0 * n
+    for speed in (2.0, 1.0, 0.5, 0.3):
+        t += 0.01
+        cmd = av.step(t, Z, speed * n, Z, tr)
+        assert cmd.active and cmd.threats == 0
+        want = -min(CFG.brake_gain_per_s * speed, CFG.a_max_mps2) * n
+        np.testing.assert_allclose(cmd.accel_ned_mps2[:2], want[:2], atol=1e-6)
+    assert float(cmd.accel_ned_mps2 @ moving) < 0.0
+    t += 0.01
+    cmd = av.step(t, Z, 0.5 * CFG.rest_speed_mps * n, Z, tr)
+    assert not cmd.active
+    np.testing.assert_allclose(cmd.accel_ned_mps2, 0.0, atol=1e-12)   # the nominal's
+    assert av.counters["manoeuvres_ended"] == 1
+
+
+def test_the_settling_ends_at_t_max_if_the_vehicle_never_comes_to_rest() -> None:
+    av = _avoider(hold_max_s=1.5)
+    tr = _tracks()
+    t, n = _pass_a_threat(av, tr, lambda n: 2.0 * n)
+    while av.step(t, Z, 2.0 * n, Z, tr).active:
+        t += 0.01
+        assert t < 5.0
+    assert av.counters["hold_max_reached"] == 1
+
+
+def test_a_fire_while_settling_starts_a_new_manoeuvre_with_a_side_of_its_own() -> None:
+    """Settling is not a manoeuvre a new ball joins: it gets its own side, chosen on its
+    own approach (the first ball's side was chosen for the first ball)."""
+    av = _avoider()
+    tr = _tracks()
+    t, n = _pass_a_threat(av, tr, lambda n: 0.3 * n)
+    assert av.step(t + 0.01, Z, 0.3 * n, Z, tr).active           # settling
+    # a second ball, passing 0.5 m on the side the vehicle escaped to: its side is the
+    # other one
+    _put(tr, 1, (6.0, 0.5 * n[1], 0.0), (-7.0, 0.0, 0.0))
+    t0, cmd = _trigger(av, tr, t0=t + 0.02, speed_e=float(0.3 * n[1]))
+    assert av.counters["manoeuvres"] == 2
+    assert float(cmd.escape_ned @ n) < 0.0
 
 
 def test_hold_lasts_at_most_t_max() -> None:

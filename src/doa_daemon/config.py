@@ -483,6 +483,15 @@ class AvoidanceConfig:
     barrier_authority: float = param(0.999, "fraction of the actuator's remaining capability "
                                      "along a barrier normal that one barrier may demand",
                                      gt=0, le=1)
+    brake_gain_per_s: float = param(
+        4.0, "k_b: once a manoeuvre's threats have passed it settles, the command a brake "
+        "on the velocity the manoeuvre added, a = -k_b v_e (|a| <= a_max; the vertical "
+        "keeps the altitude hold), instead of coasting on acceleration setpoints",
+        unit="1/s", gt=0, le=100)
+    rest_speed_mps: float = param(
+        0.2, "the settling ends once the velocity the manoeuvre added is below this (the "
+        "vehicle is at rest), at t_max at the latest; the daemon then holds there and "
+        "returns to the nominal path at px4.cruise_speed_mps", unit="m/s", gt=0, le=5.0)
     max_frame_wait_s: float = param(
         0.03, "a radar frame that waited longer than this in the receive buffer (the frame "
         "path was behind: doa_daemon.frame_wait) updates the tracks, but never starts nor "
@@ -580,7 +589,12 @@ class Px4Config:
                          choices=("hold", "waypoints"))
     waypoints_ned_m: tuple[tuple[float, ...], ...] = param(
         (), "waypoints in local NED for nominal = 'waypoints'", unit="m")
-    cruise_speed_mps: float = param(1.0, "speed limit along the waypoints", unit="m/s", gt=0)
+    cruise_speed_mps: float = param(1.0, "speed limit along the waypoints, and of the "
+                                    "return to the path after a manoeuvre", unit="m/s", gt=0)
+    resume_hold_s: float = param(
+        0.5, "after a manoeuvre the vehicle holds where it came to rest for this long, then "
+        "returns to its nominal path (the hold point, or the waypoints) at cruise_speed_mps",
+        unit="s", ge=0, le=10.0)
     nominal_kp_per_s2: float = param(4.0, "nominal acceleration a_nom = kp (p_sp - p) + "
                                      "kd (v_sp - v): position gain", unit="1/s^2", gt=0)
     nominal_kd_per_s: float = param(3.0, "nominal acceleration: velocity gain", unit="1/s",

@@ -258,8 +258,12 @@ class Core:
                 self.evasive_stamp_ns = t_ns
                 if self.sink is not None:
                     sent = self.sink.evasive(self.evasive_accel, t_ns)
-        elif was_active and self.sink is not None:
-            self.sink.manoeuvre_ended()
+        elif was_active:
+            # the manoeuvre is over (the vehicle came to rest): hold there, then back to
+            # the nominal path at the cruise speed, never a jump of the position target
+            self.nominal.resume(self.ego, t_ns * 1e-9)
+            if self.sink is not None:
+                self.sink.manoeuvre_ended()
         done_ns = self.clock_ns()
         frame_age = start_ns - t_ns if (self.live_clock and frame is not None) else -1
         self.stats.record_frame(self.chain.stage_times, frame_age)

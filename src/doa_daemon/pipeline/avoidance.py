@@ -25,8 +25,9 @@ carry the letter's stage names (Table IV):
   reached within the time left after the actuation delay and lag (divided by
   k_t), through the vehicle's command-to-achieved ratio; and no acceleration back
   towards a threat's path before it has passed. The stage also runs the hold
-  (t_min to t_max) and, in lateral-only mode, restricts the correction to the
-  horizontal plane.
+  (t_min to t_max) and the settling (once the threats have passed, a brake on the
+  velocity the manoeuvre added until the vehicle is at rest) and, in lateral-only
+  mode, restricts the correction to the horizontal plane.
 * ``projection`` (:mod:`.projection`): the fixed-budget Gauss-Southwell
   (Hildreth) projection of the nominal acceleration onto the half-spaces, the
   actuator box and the speed barrier. The multipliers are warm-started from the
@@ -202,6 +203,8 @@ class Avoider:
         q[_b.Q_REID_GATE] = cfg.reidentify_gate_m
         q[_b.Q_RETURN_GAIN] = cfg.no_return_gain_per_s
         q[_b.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
+        q[_b.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
+        q[_b.Q_REST_SPEED] = cfg.rest_speed_mps
         self._p, self._q = p, q
         self._dim = 2 if cfg.lateral_only else 3
         # trigger stage

@@ -118,9 +118,21 @@ keeps the nominal altitude hold. In full 3-D mode n is the miss direction,
 latched to its side.
 
 Other obstacles (not threats) are constrained while their DR-CVaR loss is
-positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; it ends when no
-threat is left and no obstacle is constrained (a threat without a row, passing
-behind, still holds it and its side), and at t_max at the latest.
+positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; when no threat is
+left and no obstacle is constrained (a threat without a row, passing behind,
+still holds it and its side) it settles, and it ends at t_max at the latest.
+
+Settling. An acceleration setpoint carries no velocity feedback: a manoeuvre that
+simply ended would leave the vehicle coasting at the speed of its escape until
+PX4's position control caught it, then flying back to the hold point as fast as
+its position gain asks. So once no threat is left the manoeuvre's nominal is a
+brake on the velocity it added, a_nom,h = -k_b v_e,h with |a_nom,h| <= a_max
+(``brake_gain_per_s``; the vertical keeps the altitude hold), and the manoeuvre
+ends only when |v_e,h| <= ``rest_speed_mps``; the daemon then holds where the
+vehicle came to rest and returns to its path at the cruise speed
+(:meth:`doa_daemon.px4.nominal.NominalController.resume`). A settling manoeuvre is
+idle to the trigger: a new fire starts a new manoeuvre, with a side chosen on its
+own approach.
 
 Rows are written in the coordinates u of the admissible subspace: (Delta a_N,
 Delta a_E) in lateral mode, Delta a in full 3-D mode. So the QP of the
@@ -184,7 +196,9 @@ Q_MAX_COAST = 17     # longest a threat is predicted without a track [s]
 Q_REID_GATE = 18     # re-identification gate around a threat's prediction [m]
 Q_RETURN_GAIN = 19   # k_ret of the no-return row n . a >= -k_ret (n . v_ego) [1/s]
 Q_RETREAT_MAX = 20   # largest retreat angle of a threat's escape [rad]
-N_QPARAMS = 21
+Q_BRAKE_GAIN = 21    # k_b of the braking nominal a_nom = -k_b v_e once threats passed [1/s]
+Q_REST_SPEED = 22    # a manoeuvre ends only once |v_e| is below this [m/s]
+N_QPARAMS = 23
 
 # manoeuvre state
 S_ACTIVE = 0
@@ -638,6 +652,19 @@ def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.n
 
 
 @numba.njit(cache=True)
+def _brake(v_evasive: np.ndarray, gain: float, a_max: float, a_nom: np.ndarray) -> None:
+    """The braking nominal: a_nom,h = -k_b v_e,h, |a_nom,h| <= a_max (horizontal)."""
+    bx = -gain * v_evasive[0]
+    by = -gain * v_evasive[1]
+    norm = math.sqrt(bx * bx + by * by)
+    if norm > a_max:
+        bx *= a_max / norm
+        by *= a_max / norm
+    a_nom[0] = bx
+    a_nom[1] = by
+
+
+@numba.njit(cache=True)
 def _end_manoeuvre(state: np.ndarray, mem: np.ndarray) -> None:
     """The manoeuvre is over: no threat outlives it.
 
@@ -726,7 +753,15 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                     or t_s - mem[k, M_T_SEEN] > q[Q_MAX_COAST]):
                 mem[k, M_USED] = 0.0
     # ---- 2. new threats: a rising edge of the fire flag, or any fire while idle;
-    # the one with the largest loss decides the side of a new manoeuvre
+    # the one with the largest loss decides the side of a new manoeuvre. A manoeuvre
+    # that is only settling (no threat left) is idle in this: a new fire starts a new
+    # manoeuvre, with its own side
+    settling = active
+    for k in range(n_mem):
+        if mem[k, M_USED] > 0.5:
+            settling = False
+    if settling:
+        active = False
     first = -1
     first_loss = -math.inf
     n_new = 0
@@ -798,6 +833,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         state[S_D_T] = obs[first, C_RANGE]
         state[S_VREL_T] = obs[first, C_VREL]
         out[O_TRIGGERED] = 1.0
+    if settling and not active:
+        active = True                              # no new fire: the settling goes on
     if active and t_s - state[S_T_START] >= q[Q_HOLD_MAX]:
         counters[BK_HOLD_MAX] += 1
         active = False
@@ -807,7 +844,22 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     out[O_THREAT_ID] = -1.0
     if not active:
         return 0
-    # ---- 3. obstacle rows: the threats, then the other risky obstacles
+    # ---- 3. the settling: once no threat is left (each has passed, or gone unseen for
+    # too long) and nothing else is constrained, the manoeuvre's nominal is a brake on the
+    # velocity it added, until the vehicle is at rest where it is (then the daemon holds
+    # there and returns at the cruise speed: not back across the room at once); the
+    # vertical keeps the altitude hold
+    pending = False
+    for k in range(n_mem):
+        if mem[k, M_USED] > 0.5:
+            pending = True
+    for i in range(n_slots):
+        if _other_constrained(obs, i, q[Q_H], mem, n_mem):
+            pending = True
+    hold_x, hold_y = a_nom[0], a_nom[1]
+    if not pending:
+        _brake(v_evasive, q[Q_BRAKE_GAIN], q[Q_A_MAX], a_nom)
+    # ---- 4. obstacle rows: the threats, then the other risky obstacles
     n_c = 0
     for k in range(n_mem):
         if mem[k, M_USED] > 0.5:
@@ -865,14 +917,18 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             out[O_WIDEN] = widen
         m += 1
     out[O_OBSTACLE_ROWS] = m
-    if m == 0 and out[O_THREATS] == 0.0 and t_s - state[S_T_START] >= q[Q_HOLD_MIN]:
+    at_rest = math.sqrt(v_evasive[0] ** 2 + v_evasive[1] ** 2) <= q[Q_REST_SPEED]
+    if (m == 0 and out[O_THREATS] == 0.0 and at_rest
+            and t_s - state[S_T_START] >= q[Q_HOLD_MIN]):
         counters[BK_ENDED] += 1
+        a_nom[0] = hold_x                  # the nominal path's again
+        a_nom[1] = hold_y
         _end_manoeuvre(state, mem)
         return 0
     out[O_ACTIVE] = 1.0
     for j in range(3):
         out[O_ESCAPE + j] = escape[j]
-    # ---- 4. actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
+    # ---- 5. actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
     a_max = q[Q_A_MAX]
     for j in range(d):
         for side in range(2):
@@ -884,7 +940,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             row_slot[m] = ROW_BOX
             row_key[m] = n_slots + 2 * j + side
             m += 1
-    # ---- 5. speed barrier: -v[:d] . u >= v . a_nom - k_v (v_max^2 - |v|^2) / 2
+    # ---- 6. speed barrier: -v[:d] . u >= v . a_nom - k_v (v_max^2 - |v|^2) / 2
     vv = ego_vel[0] ** 2 + ego_vel[1] ** 2 + ego_vel[2] ** 2
     gg = 0.0
     for j in range(d):

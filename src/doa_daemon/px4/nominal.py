@@ -50,31 +50,70 @@ class NominalController:
         self.anchored = False
         self.anchor_t_s = 0.0
         waypoints = np.array(cfg.waypoints_ned_m, dtype=float).reshape(-1, 3)
-        self._vertices = np.zeros((len(waypoints) + 1, 3))
-        self._vertices[1:] = waypoints
-        self._cumulative_m = np.zeros(len(waypoints) + 1)
+        self._waypoints = waypoints
+        # the polyline flown: the anchor, then the waypoints (a resumed path: the rest
+        # point, the point it left the path at, then the waypoints not yet reached)
+        self._vertices = np.zeros((len(waypoints) + 2, 3))
+        self._cumulative_m = np.zeros(len(waypoints) + 2)
+        self._n = len(waypoints) + 1
+        self._vertices[1:self._n] = waypoints
 
     def anchor(self, ego: EgoState, t_s: float) -> None:
         """Start the nominal path from the vehicle's current position and heading."""
+        self._n = len(self._waypoints) + 1
         self._vertices[0] = ego.pos_ned_m
-        if self.cfg.nominal == "hold":
-            self._vertices[1:] = ego.pos_ned_m
-        seg = np.sqrt((np.diff(self._vertices, axis=0) ** 2).sum(axis=1))
-        self._cumulative_m[1:] = np.cumsum(seg)
+        self._vertices[1:self._n] = (ego.pos_ned_m if self.cfg.nominal == "hold"
+                                     else self._waypoints)
+        self._measure()
         self.yaw_sp_rad = yaw_from_quaternion(ego.q_ned_from_body)
         self.anchor_t_s = t_s
         self.anchored = True
 
+    def resume(self, ego: EgoState, t_s: float) -> None:
+        """Back to the path after a manoeuvre, from where the vehicle came to rest.
+
+        The new polyline starts at the rest point, where the setpoint stays for
+        ``px4.resume_hold_s``, then leads at ``cruise_speed_mps`` to the point the
+        path's setpoint had reached at ``t_s`` (the hold point, when holding) and on
+        along the waypoints not yet reached. The position target therefore moves at
+        the cruise speed at most: it never jumps across the room. Heading is kept.
+        """
+        if not self.anchored:
+            self.anchor(ego, t_s)
+            return
+        self.setpoint_at(t_s)
+        s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
+        cum = self._cumulative_m[:self._n]
+        i = int(np.searchsorted(cum, s, side="right"))     # first vertex not yet reached
+        rest = self._vertices[i:self._n].copy()
+        n = 2 + len(rest)
+        self._vertices[0] = ego.pos_ned_m
+        self._vertices[1] = self.pos_sp_ned_m
+        self._vertices[2:n] = rest
+        self._n = n
+        self._measure()
+        self.anchor_t_s = t_s + self.cfg.resume_hold_s
+
+    def _measure(self) -> None:
+        v = self._vertices[:self._n]
+        seg = np.sqrt((np.diff(v, axis=0) ** 2).sum(axis=1))
+        self._cumulative_m[0] = 0.0
+        self._cumulative_m[1:self._n] = np.cumsum(seg)
+
     def setpoint_at(self, t_s: float) -> None:
         """p_sp and v_sp at time ``t_s`` (after :meth:`anchor`)."""
         s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
-        cum = self._cumulative_m
+        cum = self._cumulative_m[:self._n]
         if s >= cum[-1]:
-            self.pos_sp_ned_m[:] = self._vertices[-1]
+            self.pos_sp_ned_m[:] = self._vertices[self._n - 1]
             self.vel_sp_ned_mps[:] = 0.0
             return
         i = int(np.searchsorted(cum, s, side="right")) - 1
         length = cum[i + 1] - cum[i]
+        if length <= 0.0:                   # a zero-length leg (the hold point itself)
+            self.pos_sp_ned_m[:] = self._vertices[i + 1]
+            self.vel_sp_ned_mps[:] = 0.0
+            return
         direction = (self._vertices[i + 1] - self._vertices[i]) / length
         self.pos_sp_ned_m[:] = self._vertices[i] + direction * (s - cum[i])
         self.vel_sp_ned_mps[:] = direction * self.cfg.cruise_speed_mps

@@ -24,7 +24,9 @@ with drag). ``slower`` scales a model by a factor: dead time and tilt time const
 times it, tilt rate and acceleration limit divided by it.
 
 Scenario classes (:data:`SCENARIOS`): head-on throws at given speeds, a throw from
-45 deg to the side, a lob under gravity, two balls together, a throw at a vehicle
+45 deg to the side, a lob under gravity, two balls together (one pair at 5 m/s from
++-25 deg; one from opposite sides at 20-40 deg, each at its own speed of 4-6.5 m/s,
+the second up to 0.3 s later), a throw at a vehicle
 flying forward at 1 m/s, and pass-bys that miss by 2 m and 3 m. Ball sizes:
 tennis (0.1 m, RCS 0.001 m^2), handball (0.2 m, 0.01 m^2), basketball (0.3 m,
 0.03 m^2).
@@ -45,7 +47,9 @@ What is scored, per throw:
   velocity is not yet observed), not to the manoeuvre;
 * triggered, d_t, d_crit (at the first trigger), the lead of the first trigger
   before the closest approach, the excursion (the vehicle's largest horizontal
-  distance from its nominal path until ``tail_s`` after the pass), side flips (the
+  distance from its nominal path in the 3 s after the release, the run ending
+  ``tail_s`` after the pass), the time from the pass until the vehicle is at rest
+  and until it is back on its path (``--tail 4`` or more to see both), side flips (the
   sign of the lateral evasive correction changing during one threat), the ball's
   track ids, and whether the manoeuvre ended before the ball had passed.
 
@@ -166,6 +170,10 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("side-45", (5.0, 5.0), azimuth_deg=45.0, azimuth_jitter_deg=5.0),
     Scenario("lob-7", (7.0, 7.0), start_distance_m=(3.5, 4.5), lob=True),
     Scenario("two-balls", (5.0, 5.0), azimuth_deg=-25.0, azimuth_jitter_deg=5.0, balls=2),
+    # from opposite sides (20-40 deg each), each at its own speed, the second up to 0.3 s
+    # after the first
+    Scenario("two-balls-opposite", (4.0, 6.5), azimuth_deg=-30.0, azimuth_jitter_deg=10.0,
+             balls=2, second_azimuth_deg=30.0, second_delay_s=0.3),
     Scenario("forward-1", (5.0, 5.0), forward_mps=1.0),
     Scenario("pass-by-2", (3.0, 8.4), miss_m=2.0, aim_error_m=0.0),
     Scenario("pass-by-3", (3.0, 8.4), miss_m=3.0, aim_error_m=0.0),
@@ -192,6 +200,10 @@ class SimSettings:
     hover_ned_m: tuple[float, float, float] = (0.0, 0.0, -1.5)
     release_s: float = 0.3           # the vehicle settles in its hold before the throw
     tail_s: float = 0.6              # flown past the last ball's nominal closest approach
+    excursion_window_s: float = 3.0  # the excursion is the largest in this long after release
+    rest_speed_mps: float = 0.1      # at rest: the horizontal speed below this ...
+    rest_dwell_s: float = 0.2        # ... for this long
+    back_radius_m: float = 0.2       # back: within this of the nominal path, to the end
     oracle_directions: int = 16
     truth_period_s: float = 0.005    # ground-truth samples of a recorded throw
     radar: RadarModelParams = field(default_factory=lambda: LETTER_RADAR)
@@ -206,14 +218,16 @@ class SimSettings:
 EGO_PATHS: dict[str, EgoPathParams] = {"px4": PX4_EGO_PATH, "perfect": PERFECT_EGO_PATH}
 
 
-def sim_settings(radar: str = "letter", ego: str = "px4", ego_lag_s: float = 0.0
-                 ) -> SimSettings:
+def sim_settings(radar: str = "letter", ego: str = "px4", ego_lag_s: float = 0.0,
+                 tail_s: float | None = None) -> SimSettings:
     """The settings ``doa-daemon sim`` flies: a radar profile (RADAR_PROFILES), an ego
-    path (EGO_PATHS), lagging the truth by ``ego_lag_s`` for the whole throw."""
+    path (EGO_PATHS), lagging the truth by ``ego_lag_s`` for the whole throw; flown
+    ``tail_s`` past the pass (None: the default)."""
     path = EGO_PATHS[ego]
     if ego_lag_s > 0.0:
         path = path.lagging(ego_lag_s)
-    return SimSettings(radar=RADAR_PROFILES[radar], loop=LoopSettings(ego=path))
+    settings = SimSettings(radar=RADAR_PROFILES[radar], loop=LoopSettings(ego=path))
+    return settings if tail_s is None else dataclasses.replace(settings, tail_s=tail_s)
 
 
 @dataclass
@@ -246,8 +260,15 @@ class ThrowOutcome:
     # was lost to the side choice, not to the manoeuvre
     side_saveable: bool = False
     # the vehicle's largest horizontal distance from its nominal path (the hold point, or
-    # where forward flight would have taken it), until tail_s after the pass [m]
+    # where forward flight would have taken it), in the excursion window after the
+    # first release (or until tail_s after the pass, if that comes first) [m]
     excursion_m: float = 0.0
+    # from the last ball's closest approach: until the vehicle is at rest (its horizontal
+    # speed below rest_speed_mps for rest_dwell_s), and until it is back (within
+    # back_radius_m of its nominal path from then to the end of the run) [s]; NaN: not
+    # within the run (fly a longer tail_s)
+    rest_s: float = math.nan
+    back_s: float = math.nan
     # the letter's safety criterion beside contact: d_s below R_sum (r_ego + r_obstacle)
     inside_r_sum: bool = False
     # confirmed tracks that were never a ball's (static scatterers, ghosts)
@@ -436,7 +457,10 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     out.other_tracks = len(book.track_ids - book.ball_ids)
     out.spurious_trigger = book.spurious
     nominal = pos0 + np.outer(t_grid, vel0)
-    out.excursion_m = float(np.max(np.linalg.norm((traj - nominal)[:, :2], axis=1)))
+    away = np.linalg.norm((traj - nominal)[:, :2], axis=1)
+    window = t_grid <= min(th.t0_s for th in throws) + settings.excursion_window_s
+    out.excursion_m = float(np.max(away[window]))
+    out.rest_s, out.back_s = _settling(traj, away, step, t_pass, settings)
     out.frames = core.frames
     out.model_optimistic = evade and core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
@@ -461,6 +485,25 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     out.ended_before_pass = (out.triggered and not math.isnan(book.manoeuvre_end_s)
                              and book.manoeuvre_end_s < t_pass)
     return out
+
+
+def _settling(traj: np.ndarray, away: np.ndarray, step_s: float, t_pass_s: float,
+              settings: SimSettings) -> tuple[float, float]:
+    """(rest_s, back_s) of :class:`ThrowOutcome` from the trajectory sampled every
+    ``step_s`` and its distance ``away`` from the nominal path."""
+    i_pass = min(int(math.ceil(t_pass_s / step_s)), len(traj) - 1)
+    speed = np.linalg.norm(np.diff(traj[:, :2], axis=0), axis=1) / step_s
+    dwell = max(1, int(round(settings.rest_dwell_s / step_s)))
+    slow = (speed < settings.rest_speed_mps).astype(np.int64)
+    # windows of `dwell` samples that are all slow, by a running sum
+    run = np.convolve(slow, np.ones(dwell, dtype=np.int64), mode="valid")
+    resting = np.flatnonzero(run[i_pass:] == dwell)
+    rest_s = float(resting[0] * step_s) if resting.size else math.nan
+    # from each sample to the end, the largest distance from the path
+    later = np.maximum.accumulate(away[::-1])[::-1]
+    back = np.flatnonzero(later[i_pass:] <= settings.back_radius_m)
+    back_s = float(back[0] * step_s) if back.size else math.nan
+    return rest_s, back_s
 
 
 #: a level vehicle facing north
@@ -500,7 +543,11 @@ class _Bookkeeping:
                 out.d_t_m, out.d_crit_m = cmd.d_t_m, cmd.d_crit_m
                 out.trigger_lead_s = self.t_pass - t_s if len(self.throws) > 1 else (
                     self.throws[0].closest_approach(self.pos0 + self.vel0 * t_s)[0] - t_s)
-        if core.evasive_active and self.evade:
+        if cmd.triggered and cmd.threats == 1 and self.evade:
+            self.side_ref = None           # a manoeuvre of its own (a new one, or after
+            self.side_sign = 0             # a settling): its own side
+        if core.evasive_active and self.evade and t_s < self.t_pass:
+            # (after the pass the manoeuvre brakes: its correction turns by design)
             corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
             corr[2] = 0.0
             norm = np.linalg.norm(corr)
@@ -580,6 +627,13 @@ class CampaignRow:
     inside_r_sum: int = 0          # throws with d_s < R_sum (the letter's criterion)
     other_tracks_per_throw: float = math.nan   # tracks that were never a ball's
     spurious_triggers: int = 0     # throws with a manoeuvre the ball did not cause
+    # after the closest approach, until at rest and until back on the path (ThrowOutcome):
+    # medians, and the 95th percentiles (a throw not at rest, or not back, within the
+    # run counts as never) [s]
+    rest_median_s: float = math.nan
+    rest_p95_s: float = math.nan
+    back_median_s: float = math.nan
+    back_p95_s: float = math.nan
 
     @property
     def collision_rate(self) -> float:
@@ -638,7 +692,17 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
         inside_r_sum=sum(o.inside_r_sum for o in outcomes),
         other_tracks_per_throw=(float(np.mean([o.other_tracks for o in outcomes]))
                                 if outcomes else math.nan),
-        spurious_triggers=sum(o.spurious_trigger for o in outcomes))
+        spurious_triggers=sum(o.spurious_trigger for o in outcomes),
+        rest_median_s=median(o.rest_s for o in outcomes),
+        rest_p95_s=_p95(o.rest_s for o in outcomes),
+        back_median_s=median(o.back_s for o in outcomes),
+        back_p95_s=_p95(o.back_s for o in outcomes))
+
+
+def _p95(values: Iterable[float]) -> float:
+    """The 95th percentile, a NaN (not within the run) counting as infinitely late."""
+    a = np.array([v if math.isfinite(v) else math.inf for v in values])
+    return float(np.quantile(a, 0.95, method="higher")) if a.size else math.nan
 
 
 _WORKER: dict = {}
@@ -696,12 +760,15 @@ def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
 
 
 def format_rows(rows: Sequence[CampaignRow]) -> str:
-    """A Markdown table of the campaign (one row per scenario)."""
+    """A Markdown table of the campaign (one row per scenario); the settling column
+    only when a row flew long enough to show it (``tail_s``)."""
+    settling = any(math.isfinite(r.rest_median_s) for r in rows)
     head = ("| scenario | vehicle | throws | saveable | contact | inside R_sum | "
             "saveable avoided | saveable on the side taken | "
             "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
             "excursion median / max (m) | "
-            "side flips | tracks/ball | other tracks/throw | triggers not by a ball | "
+            + ("at rest / back after the pass, median; p95 (s) | " if settling else "")
+            + "side flips | tracks/ball | other tracks/throw | triggers not by a ball | "
             "ended early | slower-vehicle warnings |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
@@ -719,7 +786,10 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
             f"{pct(r.side_saveable, r.saveable)} | "
             f"{pct(r.triggers, r.n)} | {num(r.d_t_median_m)} | "
             f"{num(r.trigger_lead_median_s)} | {num(r.d_s_median_m)} | "
-            f"{num(r.excursion_median_m, 1)} / {num(r.excursion_max_m, 1)} | {r.side_flips} | "
+            f"{num(r.excursion_median_m, 1)} / {num(r.excursion_max_m, 1)} | "
+            + (f"{num(r.rest_median_s, 1)} / {num(r.back_median_s, 1)}; "
+               f"{num(r.rest_p95_s, 1)} / {num(r.back_p95_s, 1)} | " if settling else "")
+            + f"{r.side_flips} | "
             f"{num(r.tracks_per_ball, 1)} | {num(r.other_tracks_per_throw, 2)} | "
             f"{pct(r.spurious_triggers, r.n)} | {r.ended_before_pass} | {r.model_warnings} |")
     return "\n".join(lines)
@@ -764,6 +834,9 @@ def add_parser(sub) -> object:
     p.add_argument("--ego-lag", type=non_negative_float, default=0.0, metavar="S",
                    help="the ego state lags the truth by S seconds for the whole throw (a "
                         "lagging estimator or relay: the static world seems to move)")
+    p.add_argument("--tail", type=non_negative_float, default=None, metavar="S",
+                   help="fly S seconds past the last ball's closest approach (default 0.6; "
+                        "4 or more to see the vehicle come to rest and return)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="rows (and every throw) as JSON")
@@ -793,7 +866,7 @@ def _cmd_sim(args) -> int:
     vehicles = args.vehicle or ["px4", "ideal"]
     scenarios = [SCENARIOS[n] for n in (args.scenario or list(SCENARIOS))]
     progress = stderr_progress if sys.stderr.isatty() and not args.json else None
-    settings = sim_settings(args.radar, args.ego, args.ego_lag)
+    settings = sim_settings(args.radar, args.ego, args.ego_lag, args.tail)
     all_rows, all_outcomes = [], []
     for vehicle in vehicles:
         rows, outcomes = run_campaign(cfg, scenarios, vehicle, args.throws, args.seed,
