@@ -109,7 +109,7 @@ def bench_scene(k: int, repeats: int) -> dict:
                          tr.pos, tr.vel, tr.cov, a._fired_prev[:n], a._q, a._p, a._state,
                          a._mem, a._mem_cov, a._mem_obs, a._mem_mc, a._g, a._h,
                          a._row_slot, a._row_dir, a._row_key, a._new_threat[:n], a._work3,
-                         a._work66, a._v_evasive, a._bout, a._bcount, True)
+                         a._work66, a._v_evasive, a._bout, a._bcount, a._box, True)
 
     out = np.zeros(3)
 
@@ -117,7 +117,7 @@ def bench_scene(k: int, repeats: int) -> dict:
         project_command(a._a_nom, a._g, a._h, rows, a._dim, a._row_slot, a._row_dir,
                         a._row_key, a._lam_store, cfg.avoidance.projection_iterations,
                         cfg.avoidance.projection_relaxation,
-                        cfg.avoidance.projection_tolerance, cfg.avoidance.a_max_mps2,
+                        cfg.avoidance.projection_tolerance, a._box,
                         a._x0, a._x, a._lam, a._gnorm2, a._stats, out)
 
     cold_store = np.zeros_like(a._lam_store)
@@ -127,7 +127,7 @@ def bench_scene(k: int, repeats: int) -> dict:
         project_command(a._a_nom, a._g, a._h, rows, a._dim, a._row_slot, a._row_dir,
                         a._row_key, cold_store, cfg.avoidance.projection_iterations,
                         cfg.avoidance.projection_relaxation,
-                        cfg.avoidance.projection_tolerance, cfg.avoidance.a_max_mps2,
+                        cfg.avoidance.projection_tolerance, a._box,
                         a._x0, a._x, a._lam, a._gnorm2, a._stats, out)
 
     inner = max(1, repeats // 200)
@@ -141,7 +141,7 @@ def bench_scene(k: int, repeats: int) -> dict:
                         a._row_key, np.zeros_like(cold_store),
                         cfg.avoidance.projection_iterations,
                         cfg.avoidance.projection_relaxation,
-                        cfg.avoidance.projection_tolerance, cfg.avoidance.a_max_mps2,
+                        cfg.avoidance.projection_tolerance, a._box,
                         a._x0, a._x, a._lam, a._gnorm2, a._stats, out))]
     cold_iterations = int(a._stats[0])
     # the peer: OSQP on the same QP

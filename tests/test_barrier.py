@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from doa_daemon.config import Config
 from doa_daemon.pipeline import barrier as B
@@ -643,3 +645,86 @@ def _copy(tr: TrackArrays) -> TrackArrays:
     for name in ("status", "track_id", "pos", "vel", "acc", "cov"):
         getattr(out, name)[:] = getattr(tr, name)
     return out
+
+
+# ----------------------------------------------------------------- the flight volume
+CORRIDOR = dict(volume_min_ned_m=(-1000.0, -2.0, -1000.0),
+                volume_max_ned_m=(1000.0, 2.0, 1000.0))
+
+
+def test_a_face_of_the_volume_bounds_the_acceleration_towards_it() -> None:
+    """h = D - v t_act - v^2 / (2 a_lat), dh/dt >= -gamma h: near the face and moving
+    towards it the command brakes, whatever the escape wants; far from it the actuator
+    box is all there is."""
+    av = _avoider(**CORRIDOR)
+    tr = _tracks()
+    _put(tr, 0, (9.0, -0.1, 0.0), (-7.0, 0.0, 0.0))      # aimed a little left: escape right
+    t, cmd = _trigger(av, tr)
+    assert cmd.escape_ned[1] > 0.0 and not cmd.volume_limited
+    face = 2.0 - CFG.r_ego_m
+    t_act = CFG.actuation_delay_s + CFG.actuation_lag_s
+    for e, v in ((0.5, 1.0), (1.0, 2.5), (1.3, 1.0), (1.45, 0.5)):
+        t += 0.01
+        tr.pos[0, 0] -= 0.07
+        cmd = av.step(t, (0.0, e, 0.0), (0.0, v, 0.0), Z, tr)
+        h_b = (face - e) - v * t_act - v * v / (2.0 * CFG.lateral_accel_mps2)
+        bound = (CFG.volume_gain_per_s * h_b - v) / (t_act + v / CFG.lateral_accel_mps2)
+        bound = max(bound, -CFG.a_max_mps2)
+        assert cmd.accel_ned_mps2[1] <= min(bound, CFG.a_max_mps2) + 1e-9
+        if bound < CFG.a_max_mps2:
+            assert cmd.volume_limited
+    assert cmd.accel_ned_mps2[1] < 0.0                    # braking before the face
+    assert av.counters["steps_bounded_by_the_volume"] >= 1
+
+
+def test_with_no_room_on_its_side_the_escape_takes_the_other() -> None:
+    """0.3 m from the right face, a ball that would send the vehicle right: it goes left."""
+    av = _avoider(**CORRIDOR)
+    tr = _tracks()
+    ego = np.array([0.0, 1.2, 0.0])
+    _put(tr, 0, (9.0, 1.1, 0.0), (-7.0, 0.0, 0.0))       # 0.1 m left of the vehicle
+    free = _avoider()                                      # the same throw, no volume
+    tr_free = _tracks()
+    _put(tr_free, 0, (9.0, 1.1, 0.0), (-7.0, 0.0, 0.0))
+    for a, trk in ((av, tr), (free, tr_free)):
+        start = trk.pos.copy()
+        for k in range(200):
+            trk.pos[:] = start + trk.vel * 0.01 * k
+            if a.step(0.01 * k, ego, Z, Z, trk).triggered:
+                break
+    assert free.command.escape_ned[1] > 0.0                # towards the face
+    assert av.command.escape_ned[1] < 0.0                  # away from it
+    assert av.counters["sides_taken_for_room"] == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(e=st.floats(-1.9, 1.9), v=st.floats(-6.0, 6.0), miss=st.floats(-1.0, 1.0),
+       speed=st.floats(3.0, 9.0), a_nom=st.floats(-5.0, 5.0))
+def test_property_no_command_of_a_manoeuvre_leaves_the_volumes_box(e, v, miss, speed,
+                                                                    a_nom) -> None:
+    """Feasible, unconverged or fallback: the command is finite, within the actuator
+    box, and within the faces' bounds of its own step."""
+    av = _avoider(**CORRIDOR)
+    tr = _tracks()
+    _put(tr, 0, (4.0, e + miss, 0.0), (-speed, 0.0, 0.0))
+    for k in range(5):
+        tr.pos[0, 0] -= speed * 0.01
+        cmd = av.step(0.01 * k, (0.0, e, 0.0), (0.0, v, 0.0), (0.0, a_nom, 0.0), tr)
+        assert np.all(np.isfinite(cmd.accel_ned_mps2))
+        assert np.all(np.abs(cmd.accel_ned_mps2) <= CFG.a_max_mps2 + 1e-9)
+        if cmd.active:
+            lo, hi = av._box
+            assert np.all(cmd.accel_ned_mps2 >= lo - 1e-9)
+            assert np.all(cmd.accel_ned_mps2 <= hi + 1e-9)
+
+
+def test_the_volume_needs_both_corners_and_room_for_the_vehicle() -> None:
+    from doa_daemon.config import ConfigError, config_from_mapping
+
+    with pytest.raises(ConfigError, match="volume_max_ned_m"):
+        config_from_mapping({"avoidance": {"volume_min_ned_m": [-1, -2, -3]}})
+    with pytest.raises(ConfigError, match="E: 2.5"):
+        config_from_mapping({"avoidance": {"volume_min_ned_m": [-10, 2, -10],
+                                           "volume_max_ned_m": [10, 2.5, 10]}})
+    ok = config_from_mapping({"avoidance": CORRIDOR}).avoidance
+    assert ok.volume and not Config().avoidance.volume

@@ -48,6 +48,9 @@ def test_the_top_view_marks_ball_vehicle_and_r_sum() -> None:
     head_on = throw_at(target, target + (5.0, 0.0, 0.0), 8.0, gravity_mps2=9.81, t0_s=0.5)
     assert "X" in "".join(top_view(head_on, hover_truth(target), 0.8)[1:-2])   # a hit
     assert len({len(r) for r in rows[1:-2]}) == 1              # a rectangle
+    walled = top_view(throw, truth, 0.8, walls_e_m=(-2.0, 2.0))
+    assert sum(set(r.strip("|")) == {"#"} for r in walled[1:-2]) == 2
+    assert "walls" in walled[-1] and "walls" not in rows[-1]
 
 
 def test_an_impossible_throw_is_refused_naming_it(capsys) -> None:

@@ -26,6 +26,7 @@ from doa_daemon.pipeline.projection import (
 osqp = pytest.importorskip("osqp")
 
 A_MAX = 15.0
+BOX = np.array([[-A_MAX] * 3, [A_MAX] * 3])   # the actuator box, per axis
 ITERATIONS = 15
 TOL = 1e-9
 
@@ -187,7 +188,7 @@ def test_project_command_falls_back_along_the_most_violated_obstacle() -> None:
     key = np.arange(8)
     store = np.zeros(8)
     status = project_command(a_nom, g, h, m, 2, row_slot, row_dir, key, store, ITERATIONS,
-                             1.0, TOL, A_MAX, np.zeros(3), np.zeros(3), np.zeros(8),
+                             1.0, TOL, BOX, np.zeros(3), np.zeros(3), np.zeros(8),
                              np.zeros(8), stats, out)
     assert status == STATUS_INFEASIBLE and stats[1] > 1.0
     assert np.all(np.isfinite(store)) and np.all(store >= 0.0)
@@ -195,13 +196,13 @@ def test_project_command_falls_back_along_the_most_violated_obstacle() -> None:
     # the guard drops it, and the command stays the fallback
     for _ in range(200):
         status = project_command(a_nom, g, h, m, 2, row_slot, row_dir, key, store,
-                                 ITERATIONS, 1.0, TOL, A_MAX, np.zeros(3), np.zeros(3),
+                                 ITERATIONS, 1.0, TOL, BOX, np.zeros(3), np.zeros(3),
                                  np.zeros(8), np.zeros(8), stats, out)
         assert status == STATUS_INFEASIBLE and np.all(store <= LAMBDA_RESET)
     assert abs(out[1]) == pytest.approx(A_MAX) and out[2] == 1.0 and out[0] == 0.0
     # no rows: the nominal passes through
     status = project_command(a_nom, g, h, 0, 2, row_slot, row_dir, key, store, ITERATIONS,
-                             1.0, TOL, A_MAX, np.zeros(3), np.zeros(3), np.zeros(8),
+                             1.0, TOL, BOX, np.zeros(3), np.zeros(3), np.zeros(8),
                              np.zeros(8), stats, out)
     assert status == -1 and np.array_equal(out, a_nom)
 

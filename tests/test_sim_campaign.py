@@ -25,6 +25,7 @@ from doa_daemon.sim.campaign import (
     SimSettings,
     _make_throws,
     _settling,
+    corridor,
     run_campaign,
     run_throw,
     sim_settings,
@@ -137,6 +138,10 @@ def test_sim_cli_prints_the_table_and_json(capsys) -> None:
 
     data = json.loads(capsys.readouterr().out)
     assert data["rows"][0]["scenario"] == "pass-by-3" and len(data["throws_detail"]) == 1
+    assert main(["sim", "--throws", "1", "--scenario", "head-on-5", "--vehicle", "px4",
+                 "--jobs", "1", "--corridor", "4", "--tail", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "farthest outside the volume (m)" in text and "at rest / back" in text
     with pytest.raises(SystemExit) as info:
         main(["sim", "--throws", "0"])
     assert info.value.code == 2
@@ -254,6 +259,46 @@ def _criterion_params():
 def test_the_acceptance_criteria(acceptance, criterion) -> None:
     v = acceptance[(criterion.vehicle, criterion.scenario, criterion.metric)]
     assert v.passed, (criterion, v.value, v.detail)
+
+
+def test_in_a_corridor_the_vehicle_never_leaves_it() -> None:
+    """A corridor 4 m wide (+-2 m across, open along and up/down), the letter's radar, the
+    px4 vehicle 30 % slower than configured and the ideal one (whose escape otherwise
+    runs to 12 m): no throw takes the vehicle's centre outside it, and a dodge of 3.6 m
+    median without it stays within 2 m."""
+    cfg = corridor(CFG, 4.0)
+    for vehicle, factor, names in (("px4", 1.3, ["head-on-5", "side-45", "two-balls"]),
+                                   ("ideal", 1.0, ["head-on-6.5", "two-balls"])):
+        rows, outcomes = run_campaign(cfg, [SCENARIOS[n] for n in names], vehicle, 8, 2026,
+                                      slower_factor=factor,
+                                      settings=dataclasses.replace(sim_settings(),
+                                                                   tail_s=1.5))
+        for r in rows:
+            assert r.outside_volume_max_m == 0.0, r
+            assert r.triggers == r.n, r
+        assert all(abs(o.outside_volume_m) == 0.0 for o in outcomes)
+    free = _rows("px4", ["head-on-3"], 8, sim_settings())["head-on-3"]
+    held = run_campaign(cfg, [SCENARIOS["head-on-3"]], "px4", 8, 2026,
+                        settings=sim_settings())[0][0]
+    assert math.isnan(free.outside_volume_max_m) and held.outside_volume_max_m == 0.0
+    # across it, at most 1.5 m (the centre r_ego inside the wall); along it the retreat
+    assert held.excursion_median_m <= 2.0 < free.excursion_median_m
+
+
+def test_after_the_pass_the_vehicle_comes_to_rest_and_back() -> None:
+    """Flown 8 s past the pass (px4 vehicle, clean radar): braked to rest within 2 s of
+    the pass (1.6 s measured), then back on its path, no faster than the cruise speed
+    allows: the hold where it stopped, then the ~4 m of the dodge at 1 m/s."""
+    rows, outcomes = run_campaign(CFG, [SCENARIOS["head-on-5"]], "px4", 6, 2026,
+                                  settings=dataclasses.replace(CLEAN, tail_s=8.0))
+    r = rows[0]
+    assert r.collisions == 0 and r.rest_p95_s <= 2.0, r
+    px4 = CFG.px4
+    for o in outcomes:
+        assert math.isfinite(o.back_s) and o.back_s <= 8.0, o
+        shortest = (o.rest_s + px4.resume_hold_s
+                    + (o.excursion_m - 0.2 - 0.3) / px4.cruise_speed_mps)   # 0.3 m: stopping
+        assert o.back_s >= shortest, o
 
 
 def test_pass_bys_are_reported_by_speed_band() -> None:

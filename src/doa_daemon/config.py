@@ -492,6 +492,17 @@ class AvoidanceConfig:
         0.2, "the settling ends once the velocity the manoeuvre added is below this (the "
         "vehicle is at rest), at t_max at the latest; the daemon then holds there and "
         "returns to the nominal path at px4.cruise_speed_mps", unit="m/s", gt=0, le=5.0)
+    volume_min_ned_m: tuple[float, ...] = param(
+        (), "the flight volume's lower corner (N, E, D) in local NED: an axis-aligned box "
+        "that the escape, its braking and the settling never leave (the vehicle's centre "
+        "stays r_ego_m inside each face); empty: no volume. A side that is not to be "
+        "bounded takes a bound far beyond the flight (e.g. -1000)", unit="m")
+    volume_max_ned_m: tuple[float, ...] = param(
+        (), "the flight volume's upper corner (N, E, D); empty: no volume", unit="m")
+    volume_gain_per_s: float = param(
+        4.0, "gamma of each face's barrier h = D - v t_act - v^2 / (2 a_lat) >= 0 (D the "
+        "distance to the face, v the speed towards it): dh/dt >= -gamma h bounds the "
+        "acceleration towards the face", unit="1/s", gt=0, le=100)
     max_frame_wait_s: float = param(
         0.03, "a radar frame that waited longer than this in the receive buffer (the frame "
         "path was behind: doa_daemon.frame_wait) updates the tracks, but never starts nor "
@@ -508,6 +519,21 @@ class AvoidanceConfig:
         if self.prediction_step_s > self.reaction_latency_s:
             yield "prediction_step_s", (f"{self.prediction_step_s} exceeds reaction_latency_s "
                                         f"{self.reaction_latency_s}")
+        lo, hi = self.volume_min_ned_m, self.volume_max_ned_m
+        if len(lo) != len(hi) or len(lo) not in (0, 3):
+            key = "volume_min_ned_m" if len(lo) not in (0, 3) else "volume_max_ned_m"
+            yield key, (f"the volume takes both corners with 3 entries each (N, E, D), or "
+                        f"neither; got {len(lo)} and {len(hi)}")
+        elif lo:
+            for axis, a, b in zip("NED", lo, hi, strict=True):
+                if not b - a > 2.0 * self.r_ego_m:
+                    yield "volume_max_ned_m", (f"{axis}: {b} is not more than 2 r_ego_m "
+                                               f"({2.0 * self.r_ego_m} m) above {a}")
+
+    @property
+    def volume(self) -> bool:
+        """A flight volume is configured."""
+        return len(self.volume_min_ned_m) == 3
 
 
 @dataclass(frozen=True)

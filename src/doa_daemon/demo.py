@@ -38,6 +38,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--spacing", type=positive_float, default=3.0, metavar="S",
                    help="seconds a throw is watched for after its release (default 3); "
                         "the next one waits until the vehicle is back at its hold point")
+    p.add_argument("--corridor", type=positive_float, default=None, metavar="W",
+                   help="fly inside a flight volume: a corridor W m wide across the "
+                        "vehicle's heading, centred on it, open along and up/down "
+                        "(avoidance.volume_*); the top view draws its walls")
     p.add_argument("--seed", type=int, default=1, help="radar noise seed")
     p.add_argument("--plot", metavar="FILE.png", default=None, type=plot_file,
                    help="also draw the dodges with matplotlib (extra 'plots')")
@@ -63,7 +67,11 @@ def run_demo_command(args: argparse.Namespace, cfg: Config) -> int:
     from dataclasses import asdict
 
     from doa_daemon.compile import SERVICE_GROUPS, SIM_GROUPS, compile_kernels
+    from doa_daemon.sim.campaign import corridor
     from doa_daemon.sim.demo import DEFAULT_THROWS, DemoThrow, run_demo
+
+    if args.corridor is not None:
+        cfg = corridor(cfg, args.corridor)
 
     if not 0.0 <= args.miss < 5.0:
         from doa_daemon.errors import InputError

@@ -137,6 +137,7 @@ class AvoidanceLog:
         self._frames = 0
         self._peak_mps2 = 0.0
         self._obstacle = -1
+        self._bounded = 0
 
     def step(self, tracks, cmd, ego, t_ns: int, output: str = "sent") -> None:
         """One frame's decision. ``ego``: the EgoState the frame was placed with;
@@ -152,16 +153,19 @@ class AvoidanceLog:
             a = float(np.linalg.norm(cmd.accel_ned_mps2))
             if not self._active:
                 self._active, self._started_ns = True, t_ns
-                self._frames, self._peak_mps2 = 0, 0.0
+                self._frames, self._peak_mps2, self._bounded = 0, 0.0, 0
                 self._obstacle = int(cmd.obstacle_id)
                 self.log.info("manoeuvre_started", **command_fields(cmd), output=output)
             self._frames += 1
             self._peak_mps2 = max(self._peak_mps2, a)
+            self._bounded += bool(getattr(cmd, "volume_limited", False))
         elif self._active:
             self._active = False
+            # a manoeuvre the flight volume bounded: the best escape that stayed inside
+            extra = {"frames_bounded_by_volume": self._bounded} if self._bounded else {}
             self.log.info("manoeuvre_ended", obstacle_id=self._obstacle,
                           duration_s=_r((t_ns - self._started_ns) / 1e9, 3),
-                          frames=self._frames, peak_accel_mps2=_r(self._peak_mps2))
+                          frames=self._frames, peak_accel_mps2=_r(self._peak_mps2), **extra)
 
     def _tracks(self, tracks, confirmed, ego) -> None:
         ids = {int(tracks.track_id[i]): i for i in confirmed}

@@ -105,12 +105,14 @@ class AvoidanceCommand:
     ``widening_m``, the clearance widening applied to the threat [m];
     ``escape_ned`` (3,), the manoeuvre's escape direction (the side; zero when
     idle); ``threats``, the threats the manoeuvre acts on, of which
-    ``predicted_threats`` are evaded on their last state (their track is lost).
+    ``predicted_threats`` are evaded on their last state (their track is lost);
+    ``volume_limited``, a face of the flight volume (``avoidance.volume_*``) bounded
+    this command: the escape is the best that stays inside.
     """
 
     __slots__ = ("accel_ned_mps2", "active", "d_crit_m", "d_t_m", "escape_ned", "fallback",
                  "obstacle_id", "predicted_threats", "residual", "threats", "triggered",
-                 "widening_m")
+                 "volume_limited", "widening_m")
 
     def __init__(self) -> None:
         self.accel_ned_mps2 = np.zeros(3)
@@ -125,6 +127,7 @@ class AvoidanceCommand:
         self.residual = 0.0
         self.obstacle_id = -1
         self.widening_m = 0.0
+        self.volume_limited = False
 
     def __repr__(self) -> str:
         a = self.accel_ned_mps2
@@ -143,7 +146,8 @@ _TRIGGER_COUNTER_NAMES = ("nonfinite_tracks", "obstacles_considered", "obstacles
 _BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_max_reached",
                           "threats_reidentified", "steps_predicting_a_threat",
                           "duplicate_tracks_of_a_threat", "threat_rows_passing_behind",
-                          "fires_held_distrusted")
+                          "fires_held_distrusted", "steps_bounded_by_the_volume",
+                          "sides_taken_for_room")
 
 
 class Avoider:
@@ -205,6 +209,12 @@ class Avoider:
         q[_b.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
         q[_b.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
         q[_b.Q_REST_SPEED] = cfg.rest_speed_mps
+        if cfg.volume:
+            q[_b.Q_VOLUME] = 1.0
+            q[_b.Q_VOL_MIN:_b.Q_VOL_MIN + 3] = cfg.volume_min_ned_m
+            q[_b.Q_VOL_MAX:_b.Q_VOL_MAX + 3] = cfg.volume_max_ned_m
+        q[_b.Q_VOL_GAIN] = cfg.volume_gain_per_s
+        q[_b.Q_R_EGO] = cfg.r_ego_m
         self._p, self._q = p, q
         self._dim = 2 if cfg.lateral_only else 3
         # trigger stage
@@ -233,6 +243,7 @@ class Avoider:
         self._work3 = np.zeros(3)
         self._bout = np.zeros(_b.N_OUT)
         self._bcount = np.zeros(_b.N_BCOUNTERS, dtype=np.int64)
+        self._box = np.zeros((2, 3))        # the command's per-axis bounds (volume)
         # projection stage
         self._x0 = np.zeros(3)
         self._x = np.zeros(3)
@@ -272,6 +283,7 @@ class Avoider:
         cmd.active = cmd.triggered = cmd.fallback = False
         cmd.d_t_m = cmd.d_crit_m = cmd.residual = cmd.widening_m = 0.0
         cmd.obstacle_id = -1
+        cmd.volume_limited = False
         cmd.escape_ned.fill(0.0)
         cmd.threats = cmd.predicted_threats = 0
 
@@ -346,7 +358,7 @@ class Avoider:
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
-                              self._bout, self._bcount, may_start)
+                              self._bout, self._bcount, self._box, may_start)
         t2 = time.perf_counter_ns()
         if self._bout[_b.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
@@ -354,7 +366,7 @@ class Avoider:
                                  self._row_dir, self._row_key, self._lam_store,
                                  cfg.projection_iterations,
                                  cfg.projection_relaxation, cfg.projection_tolerance,
-                                 a_max, self._x0, self._x, self._lam, self._gnorm2,
+                                 self._box, self._x0, self._x, self._lam, self._gnorm2,
                                  self._stats, cmd.accel_ned_mps2)
         t3 = time.perf_counter_ns()
         if stage_times is not None:
@@ -390,6 +402,7 @@ class Avoider:
         cmd.escape_ned[:] = bout[_b.O_ESCAPE:_b.O_ESCAPE + 3]
         cmd.threats = int(bout[_b.O_THREATS])
         cmd.predicted_threats = int(bout[_b.O_PREDICTED])
+        cmd.volume_limited = bool(bout[_b.O_VOLUME] > 0.5)
         return cmd
 
     # --------------------------------------------------------------- warm-up

@@ -134,6 +134,22 @@ vehicle came to rest and returns to its path at the cruise speed
 idle to the trigger: a new fire starts a new manoeuvre, with a side chosen on its
 own approach.
 
+Flight volume. With ``avoidance.volume_min_ned_m`` / ``volume_max_ned_m`` set, an
+axis-aligned box in local NED that the manoeuvre never leaves (the vehicle's centre
+r_ego inside each face). Each face, at distance D with the vehicle moving towards it
+at v, is a braking barrier h = D - v t_act - v^2 / (2 a_lat) >= 0 (what is left once
+the vehicle has stopped: its actuation delay and lag, then its achievable
+deceleration), and dh/dt >= -gamma h (``volume_gain_per_s``) bounds the acceleration
+towards the face, a_w <= (gamma h - v) / (t_act + v / a_lat) (Ames et al., IEEE TAC
+62(8), 2017, for a velocity-dependent barrier). The faces are axis-aligned, so the
+bounds tighten the actuator box per axis, box[0] <= a <= box[1]: in the projection's
+rows, its final clip and its fallback (full authority along the obstacle normal,
+inside that box), so no command, feasible or not, leaves it: a threat that cannot be
+escaped inside the volume gets the best escape that stays in (``volume_limited``, and
+``frames_bounded_by_volume`` in the log). The side: when the chosen one has less room
+to the volume's faces than R_sum + d_cl and the other more, the manoeuvre takes the
+other (``sides_taken_for_room``); along the approach the retreat still applies.
+
 Rows are written in the coordinates u of the admissible subspace: (Delta a_N,
 Delta a_E) in lateral mode, Delta a in full 3-D mode. So the QP of the
 projection is min 1/2 |u|^2 subject to g . u >= h, with the obstacle rows, the
@@ -198,7 +214,12 @@ Q_RETURN_GAIN = 19   # k_ret of the no-return row n . a >= -k_ret (n . v_ego) [1
 Q_RETREAT_MAX = 20   # largest retreat angle of a threat's escape [rad]
 Q_BRAKE_GAIN = 21    # k_b of the braking nominal a_nom = -k_b v_e once threats passed [1/s]
 Q_REST_SPEED = 22    # a manoeuvre ends only once |v_e| is below this [m/s]
-N_QPARAMS = 23
+Q_VOLUME = 23        # 1: a flight volume bounds the manoeuvre
+Q_VOL_MIN = 24       # the volume's lower corner (N, E, D), 3 entries [m]
+Q_VOL_MAX = 27       # its upper corner, 3 entries [m]
+Q_VOL_GAIN = 30      # gamma of the face barriers [1/s]
+Q_R_EGO = 31         # the vehicle's radius: its centre stays this far inside [m]
+N_QPARAMS = 32
 
 # manoeuvre state
 S_ACTIVE = 0
@@ -235,7 +256,8 @@ O_VREL_T = 7
 O_THREATS = 8      # threats in memory
 O_PREDICTED = 9    # of which predicted without a track
 O_ESCAPE = 10      # escape direction, 3 entries (zero when idle)
-N_OUT = 13
+O_VOLUME = 13      # 1: a face of the volume bounds this step's command
+N_OUT = 14
 
 # row kinds in row_slot (>= 0: an obstacle's track slot, or T + k for threat k)
 ROW_BOX = -1
@@ -251,7 +273,9 @@ BK_PREDICTED = 5      # calls with a threat predicted without a track
 BK_DUPLICATES = 6     # firing tracks recognised as an existing threat
 BK_PASSING_BEHIND = 7  # threat rows left out: it passes beyond R_sum behind the escape
 BK_HELD = 8           # fires held back: the frame's static world disagreed with the ego
-N_BCOUNTERS = 9
+BK_VOLUME_BOUND = 9   # manoeuvre steps whose command a face of the volume bounded
+BK_VOLUME_SIDE = 10   # manoeuvres that took the other side: no room on the first
+N_BCOUNTERS = 11
 
 _TINY = 1e-12
 #: a re-identified track's velocity may differ from the threat's by this at least [m/s]
@@ -652,6 +676,71 @@ def _row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.n
 
 
 @numba.njit(cache=True)
+def _volume_box(ego_pos: np.ndarray, ego_vel: np.ndarray, q: np.ndarray, d: int,
+                box: np.ndarray) -> bool:
+    """The command's per-axis bounds box[0, j] <= a_j <= box[1, j]: the actuator box,
+    tightened on the d free axes by the flight volume's faces (module docstring,
+    "Flight volume"); returns whether a face tightened it."""
+    a_max = q[Q_A_MAX]
+    for j in range(3):
+        box[0, j] = -a_max
+        box[1, j] = a_max
+    if q[Q_VOLUME] < 0.5:
+        return False
+    t_act = q[Q_T_ACT]
+    a_b = q[Q_A_LAT]
+    tightened = False
+    for j in range(d):
+        for side in range(2):
+            sgn = 1.0 if side == 1 else -1.0            # side 1: the upper face
+            if side == 1:
+                face = q[Q_VOL_MAX + j] - q[Q_R_EGO]
+            else:
+                face = q[Q_VOL_MIN + j] + q[Q_R_EGO]
+            dist = sgn * (face - ego_pos[j])            # inside: positive
+            v_w = sgn * ego_vel[j]                      # towards the face: positive
+            v_in = v_w if v_w > 0.0 else 0.0
+            h_b = dist - v_in * t_act - v_in * v_in / (2.0 * a_b)
+            c_w = t_act + v_in / a_b
+            if c_w <= _TINY:
+                continue
+            bound = (q[Q_VOL_GAIN] * h_b - v_w) / c_w  # sgn a_j <= bound
+            if bound < -a_max:
+                bound = -a_max                          # full braking at most
+            if side == 1 and bound < box[1, j]:
+                box[1, j] = bound
+                tightened = True
+            elif side == 0 and -bound > box[0, j]:
+                box[0, j] = -bound
+                tightened = True
+        if box[0, j] > box[1, j]:                       # both faces near: the middle
+            mid = 0.5 * (box[0, j] + box[1, j])
+            box[0, j] = mid
+            box[1, j] = mid
+    return tightened
+
+
+@numba.njit(cache=True)
+def _room(ego_pos: np.ndarray, ex: float, ey: float, q: np.ndarray) -> float:
+    """How far the vehicle can go along the horizontal unit (ex, ey) inside the volume
+    (its radius kept from each face); inf without a volume."""
+    if q[Q_VOLUME] < 0.5:
+        return math.inf
+    room = math.inf
+    for j in range(2):
+        e = ex if j == 0 else ey
+        if e > _TINY:
+            r = (q[Q_VOL_MAX + j] - q[Q_R_EGO] - ego_pos[j]) / e
+        elif e < -_TINY:
+            r = (q[Q_VOL_MIN + j] + q[Q_R_EGO] - ego_pos[j]) / e
+        else:
+            continue
+        if r < room:
+            room = r
+    return room
+
+
+@numba.njit(cache=True)
 def _brake(v_evasive: np.ndarray, gain: float, a_max: float, a_nom: np.ndarray) -> None:
     """The braking nominal: a_nom,h = -k_b v_e,h, |a_nom,h| <= a_max (horizontal)."""
     bx = -gain * v_evasive[0]
@@ -688,7 +777,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
                    v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
-                   may_start: bool = True) -> int:
+                   box: np.ndarray, may_start: bool = True) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
@@ -703,7 +792,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     array: a threat predicted without a track uses all of work66). ``may_start``
     False: this frame makes no new threat and starts no manoeuvre (its static world
     disagreed with the ego state); a fire then counts as a rising edge in the next
-    frame that may.
+    frame that may. box (2, 3): out, the command's per-axis bounds (the actuator box
+    |a_j| <= a_max, tightened by the flight volume's faces while a manoeuvre is in force).
     """
     n_slots = obs.shape[0]
     n_mem = mem.shape[0]
@@ -716,6 +806,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         v_evasive[j] = ego_vel[j] - state[S_V_START + j] if active else 0.0
     for k in range(N_OUT):
         out[k] = 0.0
+    _volume_box(ego_pos, ego_vel, q, 0, box)       # the actuator box (idle)
     # ---- 1. the threats of a manoeuvre in progress: refresh, re-identify, predict
     if active:
         for k in range(n_mem):
@@ -798,6 +889,14 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             for j in range(3):
                 work3[j] = 0.0
             _choose_escape(obs, first, d, mem, mem_obs, work66[0], work3, escape)
+            # no room on that side inside the volume for the clearance: the other side,
+            # if it has more
+            need = q[Q_R_SUM] + q[Q_D_CL]
+            here = _room(ego_pos, escape[0], escape[1], q)
+            if here < need and _room(ego_pos, -escape[0], -escape[1], q) > here:
+                for j in range(3):
+                    escape[j] = -escape[j]
+                counters[BK_VOLUME_SIDE] += 1
             for j in range(3):
                 state[S_V_START + j] = ego_vel[j]
                 v_evasive[j] = 0.0
@@ -928,15 +1027,18 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     out[O_ACTIVE] = 1.0
     for j in range(3):
         out[O_ESCAPE + j] = escape[j]
-    # ---- 5. actuator box, two rows per free axis: -a_max <= a_nom_j + u_j <= a_max
-    a_max = q[Q_A_MAX]
+    # ---- 5. actuator box, tightened by the volume's faces, two rows per free axis:
+    # box[0, j] <= a_nom_j + u_j <= box[1, j]
+    if _volume_box(ego_pos, ego_vel, q, d, box):
+        counters[BK_VOLUME_BOUND] += 1
+        out[O_VOLUME] = 1.0
     for j in range(d):
         for side in range(2):
             sgn = 1.0 if side == 0 else -1.0
             for k in range(3):
                 g[m, k] = sgn if k == j else 0.0
                 row_dir[m, k] = 0.0
-            h[m] = -a_max - sgn * a_nom[j]
+            h[m] = box[0, j] - a_nom[j] if side == 0 else a_nom[j] - box[1, j]
             row_slot[m] = ROW_BOX
             row_key[m] = n_slots + 2 * j + side
             m += 1

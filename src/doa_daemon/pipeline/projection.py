@@ -51,6 +51,7 @@ __all__ = [
     "STATUS_FEASIBLE",
     "STATUS_INFEASIBLE",
     "fallback_along",
+    "fallback_within",
     "gauss_southwell",
     "project_command",
 ]
@@ -66,11 +67,6 @@ _TINY_NORM2 = 1e-300   # rows with ||g||^2 below this carry no direction (skippe
 #: warm-start guard: on an infeasible QP the multipliers grow frame after frame
 #: (the dual is unbounded); past this they are dropped (a cold start)
 LAMBDA_RESET = 1e9
-
-
-@numba.njit(cache=True)
-def _clip(v: float, a_max: float) -> float:
-    return a_max if v > a_max else (-a_max if v < -a_max else v)
 
 
 @numba.njit(cache=True)
@@ -161,23 +157,38 @@ def fallback_along(a_nom: np.ndarray, direction: np.ndarray, a_max: float,
     largest step that keeps every component within [-a_max, a_max]: the box's
     farthest reachable point along u from the clipped nominal. Returns s [m/s^2].
     A zero direction gives the clipped nominal (s = 0). Never NaN for finite input.
+    (:func:`fallback_within` with the symmetric box; it allocates that box, so the
+    frame path calls :func:`fallback_within` itself.)
     """
+    box = np.empty((2, 3))
+    for i in range(3):
+        box[0, i] = -a_max
+        box[1, i] = a_max
+    return fallback_within(a_nom, direction, box, out)
+
+
+@numba.njit(cache=True)
+def fallback_within(a_nom: np.ndarray, direction: np.ndarray, box: np.ndarray,
+                    out: np.ndarray) -> float:
+    """:func:`fallback_along` inside the per-axis box box[0, i] <= a_i <= box[1, i] (the
+    actuator box tightened by a flight volume): the clipped nominal plus the largest
+    step s >= 0 along the unit ``direction`` that stays inside. Returns s [m/s^2]."""
     d = a_nom.shape[0]
     norm = 0.0
     for i in range(d):
         norm += direction[i] * direction[i]
     norm = math.sqrt(norm)
     for i in range(d):
-        out[i] = _clip(a_nom[i], a_max)
+        out[i] = _within(a_nom[i], box[0, i], box[1, i])
     if not (norm > 0.0) or not math.isfinite(norm):
         return 0.0
     s = math.inf
     for i in range(d):
         u = direction[i] / norm
         if u > 0.0:
-            lim = (a_max - out[i]) / u
+            lim = (box[1, i] - out[i]) / u
         elif u < 0.0:
-            lim = (-a_max - out[i]) / u
+            lim = (box[0, i] - out[i]) / u
         else:
             continue
         if lim < s:
@@ -185,16 +196,20 @@ def fallback_along(a_nom: np.ndarray, direction: np.ndarray, a_max: float,
     if not math.isfinite(s) or s < 0.0:
         s = 0.0
     for i in range(d):
-        # rounding can overshoot by one ulp: keep the box exact
-        out[i] = _clip(out[i] + s * direction[i] / norm, a_max)
+        out[i] = _within(out[i] + s * direction[i] / norm, box[0, i], box[1, i])
     return s
+
+
+@numba.njit(cache=True)
+def _within(v: float, lo: float, hi: float) -> float:
+    return hi if v > hi else (lo if v < lo else v)
 
 
 @numba.njit(cache=True)
 def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: int,
                     row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                     lam_store: np.ndarray, iterations: int, omega: float, tol: float,
-                    a_max: float, x0: np.ndarray, x: np.ndarray, lam: np.ndarray,
+                    box: np.ndarray, x0: np.ndarray, x: np.ndarray, lam: np.ndarray,
                     gnorm2: np.ndarray, stats: np.ndarray, a_out: np.ndarray) -> int:
     """The command: a_nom + B u* when the projection succeeds, else the fallback.
 
@@ -210,9 +225,10 @@ def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: 
     STATUS_* of :func:`gauss_southwell`, or -1 when there are no rows (then
     a_out = a_nom). On STATUS_INFEASIBLE the command is
     :func:`fallback_along` the a-space direction of the most violated obstacle
-    row (``row_slot >= 0``). If no obstacle row is violated, the first obstacle
-    row's direction is used. a_out always lies in the box |a_i| <= a_max and
-    is finite.
+    row (``row_slot >= 0``), inside the box. If no obstacle row is violated, the
+    first obstacle row's direction is used. ``box`` (2, 3): the per-axis bounds
+    box[0, i] <= a_i <= box[1, i] (the actuator box |a_i| <= a_max, tightened by a
+    flight volume); a_out always lies in it and is finite.
     """
     if m == 0:
         for i in range(3):
@@ -235,7 +251,7 @@ def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: 
         lam_store[row_key[j]] = lam[j]
     if status != STATUS_INFEASIBLE:
         for i in range(3):
-            a_out[i] = _clip(a_nom[i] + (x[i] if i < d else 0.0), a_max)
+            a_out[i] = _within(a_nom[i] + (x[i] if i < d else 0.0), box[0, i], box[1, i])
         return status
     jbest = -1
     worst = 0.0
@@ -257,7 +273,7 @@ def project_command(a_nom: np.ndarray, g: np.ndarray, h: np.ndarray, m: int, d: 
         jbest = first
     if jbest < 0:                    # no obstacle row: the clipped nominal
         for i in range(3):
-            a_out[i] = _clip(a_nom[i], a_max)
+            a_out[i] = _within(a_nom[i], box[0, i], box[1, i])
     else:
-        fallback_along(a_nom, row_dir[jbest], a_max, a_out)
+        fallback_within(a_nom, row_dir[jbest], box, a_out)
     return status

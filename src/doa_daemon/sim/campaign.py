@@ -70,7 +70,12 @@ from pathlib import Path
 
 import numpy as np
 
-from doa_daemon.argtypes import factor_at_least_one, non_negative_float, positive_int
+from doa_daemon.argtypes import (
+    factor_at_least_one,
+    non_negative_float,
+    positive_float,
+    positive_int,
+)
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
@@ -102,6 +107,7 @@ __all__ = [
     "Scenario",
     "SimSettings",
     "ThrowOutcome",
+    "corridor",
     "format_rows",
     "run_campaign",
     "run_throw",
@@ -178,6 +184,17 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("pass-by-2", (3.0, 8.4), miss_m=2.0, aim_error_m=0.0),
     Scenario("pass-by-3", (3.0, 8.4), miss_m=3.0, aim_error_m=0.0),
 )}
+
+
+def corridor(cfg: Config, width_m: float, settings: SimSettings | None = None) -> Config:
+    """``cfg`` with a flight volume: a corridor ``width_m`` wide across the hover's
+    heading (east), centred on the hover point, open along it and up and down."""
+    hover = (settings or SimSettings()).hover_ned_m
+    open_m = cfg.px4.position_limit_m
+    av = dataclasses.replace(cfg.avoidance,
+                             volume_min_ned_m=(-open_m, hover[1] - 0.5 * width_m, -open_m),
+                             volume_max_ned_m=(open_m, hover[1] + 0.5 * width_m, open_m))
+    return dataclasses.replace(cfg, avoidance=av)
 
 
 def slower(params: VehicleParams, factor: float) -> VehicleParams:
@@ -269,6 +286,9 @@ class ThrowOutcome:
     # within the run (fly a longer tail_s)
     rest_s: float = math.nan
     back_s: float = math.nan
+    # with a flight volume (avoidance.volume_*): how far the vehicle's centre went
+    # beyond it (0: never) [m]; NaN without one
+    outside_volume_m: float = math.nan
     # the letter's safety criterion beside contact: d_s below R_sum (r_ego + r_obstacle)
     inside_r_sum: bool = False
     # confirmed tracks that were never a ball's (static scatterers, ghosts)
@@ -461,6 +481,11 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     window = t_grid <= min(th.t0_s for th in throws) + settings.excursion_window_s
     out.excursion_m = float(np.max(away[window]))
     out.rest_s, out.back_s = _settling(traj, away, step, t_pass, settings)
+    if cfg.avoidance.volume:
+        lo = np.asarray(cfg.avoidance.volume_min_ned_m)
+        hi = np.asarray(cfg.avoidance.volume_max_ned_m)
+        out.outside_volume_m = float(np.max(np.maximum(np.maximum(lo - traj, traj - hi),
+                                                       0.0)))
     out.frames = core.frames
     out.model_optimistic = evade and core.response.optimistic
     out.fallbacks = core.chain.avoider.counters["fallbacks"]
@@ -634,6 +659,7 @@ class CampaignRow:
     rest_p95_s: float = math.nan
     back_median_s: float = math.nan
     back_p95_s: float = math.nan
+    outside_volume_max_m: float = math.nan   # the farthest beyond the flight volume [m]
 
     @property
     def collision_rate(self) -> float:
@@ -696,7 +722,8 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
         rest_median_s=median(o.rest_s for o in outcomes),
         rest_p95_s=_p95(o.rest_s for o in outcomes),
         back_median_s=median(o.back_s for o in outcomes),
-        back_p95_s=_p95(o.back_s for o in outcomes))
+        back_p95_s=_p95(o.back_s for o in outcomes),
+        outside_volume_max_m=max((o.outside_volume_m for o in outcomes), default=math.nan))
 
 
 def _p95(values: Iterable[float]) -> float:
@@ -763,11 +790,13 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
     """A Markdown table of the campaign (one row per scenario); the settling column
     only when a row flew long enough to show it (``tail_s``)."""
     settling = any(math.isfinite(r.rest_median_s) for r in rows)
+    volume = any(math.isfinite(r.outside_volume_max_m) for r in rows)
     head = ("| scenario | vehicle | throws | saveable | contact | inside R_sum | "
             "saveable avoided | saveable on the side taken | "
             "triggers | d_t median (m) | trigger lead median (s) | d_s median (m) | "
             "excursion median / max (m) | "
             + ("at rest / back after the pass, median; p95 (s) | " if settling else "")
+            + ("farthest outside the volume (m) | " if volume else "")
             + "side flips | tracks/ball | other tracks/throw | triggers not by a ball | "
             "ended early | slower-vehicle warnings |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -789,6 +818,7 @@ def format_rows(rows: Sequence[CampaignRow]) -> str:
             f"{num(r.excursion_median_m, 1)} / {num(r.excursion_max_m, 1)} | "
             + (f"{num(r.rest_median_s, 1)} / {num(r.back_median_s, 1)}; "
                f"{num(r.rest_p95_s, 1)} / {num(r.back_p95_s, 1)} | " if settling else "")
+            + (f"{num(r.outside_volume_max_m)} | " if volume else "")
             + f"{r.side_flips} | "
             f"{num(r.tracks_per_ball, 1)} | {num(r.other_tracks_per_throw, 2)} | "
             f"{pct(r.spurious_triggers, r.n)} | {r.ended_before_pass} | {r.model_warnings} |")
@@ -834,6 +864,10 @@ def add_parser(sub) -> object:
     p.add_argument("--ego-lag", type=non_negative_float, default=0.0, metavar="S",
                    help="the ego state lags the truth by S seconds for the whole throw (a "
                         "lagging estimator or relay: the static world seems to move)")
+    p.add_argument("--corridor", type=positive_float, default=None, metavar="W",
+                   help="fly inside a flight volume: a corridor W m wide across the "
+                        "vehicle's heading, centred on it, open along and up/down "
+                        "(avoidance.volume_*); the table says how far the vehicle left it")
     p.add_argument("--tail", type=non_negative_float, default=None, metavar="S",
                    help="fly S seconds past the last ball's closest approach (default 0.6; "
                         "4 or more to see the vehicle come to rest and return)")
@@ -861,6 +895,8 @@ def _cmd_sim(args) -> int:
     from doa_daemon.config import load_config
 
     cfg = load_config(args.config)
+    if args.corridor is not None:
+        cfg = corridor(cfg, args.corridor)
     if args.acceptance:
         return _cmd_acceptance(args, cfg)
     vehicles = args.vehicle or ["px4", "ideal"]

@@ -112,6 +112,8 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
     out = out or sys.stdout
     say = _Printer(out)
     av = cfg.avoidance
+    # a flight volume's East faces, drawn in the top view (a corridor along North)
+    walls_e_m = ((av.volume_min_ned_m[1], av.volume_max_ned_m[1]) if av.volume else ())
     workdir = tempfile.mkdtemp(prefix="doa-demo-")
     link = os.path.join(workdir, "radar-data")
     px4 = radar = daemon = None
@@ -150,7 +152,8 @@ def run_demo(cfg: Config, throws=DEFAULT_THROWS, *, spacing_s: float = 3.0,
             _settle(outcome, throw, px4, daemon, clock, spacing_s)
             outcomes.append(outcome)
             shown = len(daemon.lines)
-            _print_throw(say, outcome, throw, px4.truth(), len(throws), spec)
+            _print_throw(say, outcome, throw, px4.truth(), len(throws), spec,
+                         walls_e_m=walls_e_m)
         _stop(daemon, px4, say, clock)
         daemon = None
         _print_summary(say, outcomes)
@@ -327,7 +330,7 @@ def _describe(record: dict) -> str | None:
 
 
 def _print_throw(say: _Printer, o: ThrowOutcome, throw, truth: np.ndarray, total: int,
-                 spec: DemoThrow) -> None:
+                 spec: DemoThrow, walls_e_m: tuple[float, ...] = ()) -> None:
     say.line()
     side = "west" if spec.miss_angle_rad == 0.0 else f"at {spec.miss_angle_rad:.2f} rad"
     aim = ("aimed at the vehicle's centre" if spec.miss_m == 0.0 else
@@ -344,7 +347,7 @@ def _print_throw(say: _Printer, o: ThrowOutcome, throw, truth: np.ndarray, total
         say.line("  no ground truth over the throw")
         return
     say.line(f"  => {verdict_text(o)}")
-    for row in top_view(throw, truth, o.r_sum_m):
+    for row in top_view(throw, truth, o.r_sum_m, walls_e_m=walls_e_m):
         say.line("  " + row)
 
 
@@ -440,13 +443,14 @@ def _fmt(x) -> str:
 
 
 def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
-             height: int = 13) -> list[str]:
+             height: int = 13, walls_e_m: tuple[float, ...] = ()) -> list[str]:
     """An ASCII top view of one throw: North to the right, East downwards.
 
     ``.`` the ball's path, ``o`` the vehicle's (from the release to just after the
     closest approach), ``B``/``V`` both at the closest approach (``X`` when they
     share a cell), ``+`` the circle of radius R_sum around ``V``, ``H`` the vehicle
-    at the release.
+    at the release, ``#`` the flight volume's walls at the East coordinates
+    ``walls_e_m`` (a corridor along North).
     """
     from doa_daemon.sim.sitl import closest_approach
 
@@ -457,7 +461,8 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
     if not len(path):
         return ["(no ground truth over this throw)"]
     n0, e0 = path[0, 1], path[0, 2]
-    half = min(3.0, max(1.2, float(np.abs(path[:, 2] - e0).max()) + 0.4))
+    half = min(3.0, max(1.2, float(np.abs(path[:, 2] - e0).max()) + 0.4,
+                        *(abs(w - e0) + 0.3 for w in walls_e_m)))
     n_range = (n0 - 2.0, float(throw.start_ned_m[0]) + 0.5)
     e_range = (e0 - half, e0 + half)
     grid = [[" "] * width for _ in range(height)]
@@ -470,6 +475,10 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
         if 0 <= c < width and 0 <= r < height and (grid[r][c] == " " or grid[r][c] in over):
             grid[r][c] = ch
 
+    for wall in walls_e_m:
+        r = int(round((wall - e_range[0]) / de))
+        if 0 <= r < height:
+            grid[r] = ["#"] * width
     if approach is not None:
         v = approach.vehicle_ned_m
         for c in range(width):
@@ -493,7 +502,8 @@ def top_view(throw, truth: np.ndarray, r_sum_m: float, *, width: int = 64,
              f"{de:.2f} m a row:"]
             + rows + [" " + left + " " * (width - len(left) - len(right)) + right,
                       ". ball  o vehicle  H at the release  B, V at the closest approach "
-                      f"(X: both)  + R_sum ({r_sum_m:.2f} m) around V"])
+                      f"(X: both)  + R_sum ({r_sum_m:.2f} m) around V"
+                      + ("  # the flight volume's walls" if walls_e_m else "")])
 
 
 def _plot(path: str, throws, truth: np.ndarray, outcomes) -> None:
