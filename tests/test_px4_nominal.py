@@ -141,3 +141,27 @@ def test_property_a_resumed_target_moves_at_most_at_cruise_speed(rest, t, hold, 
     assert np.all(np.isfinite(path))
     np.testing.assert_allclose(path[0], (*rest, -1.5))
     assert np.linalg.norm(np.diff(path, axis=0), axis=1).max() <= speed * 0.05 + 1e-9
+
+
+@given(times=st.lists(st.floats(0.0, 3.0), min_size=1, max_size=12),
+       spots=st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4)), min_size=12,
+                      max_size=12),
+       waypoints=st.sampled_from([(), ((3.0, 1.0, -2.0),),
+                                  ((3.0, 1.0, -2.0), (-1.0, 4.0, -1.0))]))
+def test_property_resumes_upon_resumes_keep_to_the_path(times, spots, waypoints) -> None:
+    """A dodge during the way back from a dodge, and again: the path never grows beyond
+    its buffer, the target never moves faster than the cruise speed, and it ends where
+    the path ends."""
+    cfg = dataclasses.replace(Px4Config(), nominal="waypoints" if waypoints else "hold",
+                              waypoints_ned_m=waypoints, cruise_speed_mps=1.0)
+    nc = NominalController(cfg)
+    nc.anchor(_ego(), 0.0)
+    t = 0.0
+    for dt, (n, e) in zip(times, spots, strict=False):
+        t += dt
+        nc.resume(_ego(pos=(n, e, -1.5)), t)
+        path = _path(nc, t, t + dt + 0.05, 0.05)
+        assert np.linalg.norm(np.diff(path, axis=0), axis=1).max(initial=0.0) <= 0.05 + 1e-9
+    nc.setpoint_at(t + 100.0)
+    end = waypoints[-1] if waypoints else (0.0, 0.0, -1.5)
+    np.testing.assert_allclose(nc.pos_sp_ned_m, end, atol=1e-9)

@@ -57,6 +57,7 @@ class NominalController:
         self._cumulative_m = np.zeros(len(waypoints) + 2)
         self._n = len(waypoints) + 1
         self._vertices[1:self._n] = waypoints
+        self._resumed = False       # the first leg is a return from a rest point
 
     def anchor(self, ego: EgoState, t_s: float) -> None:
         """Start the nominal path from the vehicle's current position and heading."""
@@ -68,6 +69,7 @@ class NominalController:
         self.yaw_sp_rad = yaw_from_quaternion(ego.q_ned_from_body)
         self.anchor_t_s = t_s
         self.anchored = True
+        self._resumed = False
 
     def resume(self, ego: EgoState, t_s: float) -> None:
         """Back to the path after a manoeuvre, from where the vehicle came to rest.
@@ -85,14 +87,18 @@ class NominalController:
         s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
         cum = self._cumulative_m[:self._n]
         i = int(np.searchsorted(cum, s, side="right"))     # first vertex not yet reached
-        rest = self._vertices[i:self._n].copy()
-        n = 2 + len(rest)
+        if self._resumed and i <= 1:
+            # still on the way back from an earlier rest: rejoin where the path was left
+            ahead = self._vertices[1:self._n].copy()
+        else:
+            ahead = np.vstack((self.pos_sp_ned_m, self._vertices[i:self._n]))
+        n = 1 + len(ahead)                   # at most the waypoints and two more
         self._vertices[0] = ego.pos_ned_m
-        self._vertices[1] = self.pos_sp_ned_m
-        self._vertices[2:n] = rest
+        self._vertices[1:n] = ahead
         self._n = n
         self._measure()
         self.anchor_t_s = t_s + self.cfg.resume_hold_s
+        self._resumed = True
 
     def _measure(self) -> None:
         v = self._vertices[:self._n]
