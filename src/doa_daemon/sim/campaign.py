@@ -653,8 +653,8 @@ class CampaignRow:
     other_tracks_per_throw: float = math.nan   # tracks that were never a ball's
     spurious_triggers: int = 0     # throws with a manoeuvre the ball did not cause
     # after the closest approach, until at rest and until back on the path (ThrowOutcome):
-    # medians, and the 95th percentiles (a throw not at rest, or not back, within the
-    # run counts as never) [s]
+    # medians and 95th percentiles, a throw not at rest, or not back, within the run
+    # counting as never (inf) [s]
     rest_median_s: float = math.nan
     rest_p95_s: float = math.nan
     back_median_s: float = math.nan
@@ -719,17 +719,17 @@ def summarise(scenario: str, vehicle: str, outcomes: Sequence[ThrowOutcome]) -> 
         other_tracks_per_throw=(float(np.mean([o.other_tracks for o in outcomes]))
                                 if outcomes else math.nan),
         spurious_triggers=sum(o.spurious_trigger for o in outcomes),
-        rest_median_s=median(o.rest_s for o in outcomes),
-        rest_p95_s=_p95(o.rest_s for o in outcomes),
-        back_median_s=median(o.back_s for o in outcomes),
-        back_p95_s=_p95(o.back_s for o in outcomes),
+        rest_median_s=_late_quantile((o.rest_s for o in outcomes), 0.5),
+        rest_p95_s=_late_quantile((o.rest_s for o in outcomes), 0.95),
+        back_median_s=_late_quantile((o.back_s for o in outcomes), 0.5),
+        back_p95_s=_late_quantile((o.back_s for o in outcomes), 0.95),
         outside_volume_max_m=max((o.outside_volume_m for o in outcomes), default=math.nan))
 
 
-def _p95(values: Iterable[float]) -> float:
-    """The 95th percentile, a NaN (not within the run) counting as infinitely late."""
+def _late_quantile(values: Iterable[float], q: float) -> float:
+    """The q-quantile of times, a NaN (not within the run) counting as infinitely late."""
     a = np.array([v if math.isfinite(v) else math.inf for v in values])
-    return float(np.quantile(a, 0.95, method="higher")) if a.size else math.nan
+    return float(np.quantile(a, q, method="higher")) if a.size else math.nan
 
 
 _WORKER: dict = {}
@@ -789,7 +789,8 @@ def run_campaign(cfg: Config, scenarios: Sequence[Scenario], vehicle: str,
 def format_rows(rows: Sequence[CampaignRow]) -> str:
     """A Markdown table of the campaign (one row per scenario); the settling column
     only when a row flew long enough to show it (``tail_s``)."""
-    settling = any(math.isfinite(r.rest_median_s) for r in rows)
+    settling = any(math.isfinite(r.rest_p95_s) or math.isfinite(r.rest_median_s)
+                   for r in rows)
     volume = any(math.isfinite(r.outside_volume_max_m) for r in rows)
     head = ("| scenario | vehicle | throws | saveable | contact | inside R_sum | "
             "saveable avoided | saveable on the side taken | "
