@@ -239,7 +239,7 @@ def _criterion_params():
               "off: from its first detection {saveable} of 100 throws were saveable by any "
               "controller at all, and {lost} of those were lost")
     open_ = {
-        ("px4 letter", "head-on-3"): letter.format(saveable=100, lost=2),
+        ("px4 letter", "head-on-3"): letter.format(saveable=100, lost=3),
         ("px4 letter", "head-on-5"): letter.format(saveable=94, lost=1),
         ("px4 letter", "side-45"): letter.format(saveable=92, lost=2),
         ("px4 clean", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be "

@@ -571,8 +571,9 @@ class _Bookkeeping:
         if cmd.triggered and cmd.threats == 1 and self.evade:
             self.side_ref = None           # a manoeuvre of its own (a new one, or after
             self.side_sign = 0             # a settling): its own side
-        if core.evasive_active and self.evade and t_s < self.t_pass:
-            # (after the pass the manoeuvre brakes: its correction turns by design)
+        if core.evasive_active and self.evade and t_s < self.t_pass and cmd.threats:
+            # (a settling manoeuvre, with no threat left, brakes: its correction turns
+            # by design)
             corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
             corr[2] = 0.0
             norm = np.linalg.norm(corr)
