@@ -103,6 +103,18 @@ class FaultRig:
             time.sleep(0.005)
         raise AssertionError(f"no setpoint with type_mask {mask} within {timeout_s} s")
 
+    def wait_frames(self, n: int, timeout_s: float = EVENT_WAIT_S) -> None:
+        """Until the daemon's once-a-second latency line counts ``n`` frames processed: the
+        writer having written the last byte is not the daemon having read it (on a
+        loaded machine it may be a frame behind)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            lines = self.daemon.events("latency")
+            if lines and lines[-1].get("frames", 0) >= n:
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"the daemon did not count {n} frames within {timeout_s} s")
+
     def stop(self, sig: int = signal.SIGTERM) -> int:
         if self.daemon.proc.poll() is None:
             self.daemon.proc.send_signal(sig)
@@ -592,6 +604,7 @@ def test_a_full_recording_disk_never_stops_the_stream(rig, tmp_path, gap_limit_s
         (failed,) = r.daemon.events("recording_failed")
         assert ("No space left" if mounted else "File too large") in failed["reason"]
         assert r.setpoints(ACCEL, t0), "no evasion with the disk full"
+        r.wait_frames(600)
         stopped = r.check(gap_limit_s)
     assert stopped["frames"] == 600
 
