@@ -947,18 +947,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     # too long) and nothing else is constrained, the manoeuvre's nominal is a brake on the
     # velocity it added, until the vehicle is at rest where it is (then the daemon holds
     # there and returns at the cruise speed: not back across the room at once); the
-    # vertical keeps the altitude hold
-    pending = False
-    for k in range(n_mem):
-        if mem[k, M_USED] > 0.5:
-            pending = True
-    for i in range(n_slots):
-        if _other_constrained(obs, i, q[Q_H], mem, n_mem):
-            pending = True
-    hold_x, hold_y = a_nom[0], a_nom[1]
-    if not pending:
-        _brake(v_evasive, q[Q_BRAKE_GAIN], q[Q_A_MAX], a_nom)
-    # ---- 4. obstacle rows: the threats, then the other risky obstacles
+    # vertical keeps the altitude hold. N_c, the constrained obstacles (the threats and
+    # the other risky ones), also splits the risk of the rows below
     n_c = 0
     for k in range(n_mem):
         if mem[k, M_USED] > 0.5:
@@ -966,6 +956,10 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for i in range(n_slots):
         if _other_constrained(obs, i, q[Q_H], mem, n_mem):
             n_c += 1
+    hold_x, hold_y = a_nom[0], a_nom[1]
+    if n_c == 0:
+        _brake(v_evasive, q[Q_BRAKE_GAIN], q[Q_A_MAX], a_nom)
+    # ---- 4. obstacle rows: the threats, then the other risky obstacles
     eps = q[Q_ALPHA_TOTAL] / (n_c if n_c > 0 else 1)
     kappa_c = math.sqrt((1.0 - eps) / eps)
     m = 0

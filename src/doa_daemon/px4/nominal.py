@@ -84,9 +84,8 @@ class NominalController:
             self.anchor(ego, t_s)
             return
         self.setpoint_at(t_s)
-        s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
-        cum = self._cumulative_m[:self._n]
-        i = int(np.searchsorted(cum, s, side="right"))     # first vertex not yet reached
+        i = int(np.searchsorted(self._cumulative_m[:self._n], self._arc_m(t_s),
+                                side="right"))              # first vertex not yet reached
         if self._resumed and i <= 1:
             # still on the way back from an earlier rest: rejoin where the path was left
             ahead = self._vertices[1:self._n].copy()
@@ -106,9 +105,13 @@ class NominalController:
         self._cumulative_m[0] = 0.0
         self._cumulative_m[1:self._n] = np.cumsum(seg)
 
+    def _arc_m(self, t_s: float) -> float:
+        """s = v_cruise (t - t_a): how far along the polyline the setpoint is at t_s."""
+        return self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
+
     def setpoint_at(self, t_s: float) -> None:
         """p_sp and v_sp at time ``t_s`` (after :meth:`anchor`)."""
-        s = self.cfg.cruise_speed_mps * max(0.0, t_s - self.anchor_t_s)
+        s = self._arc_m(t_s)
         cum = self._cumulative_m[:self._n]
         if s >= cum[-1]:
             self.pos_sp_ned_m[:] = self._vertices[self._n - 1]
