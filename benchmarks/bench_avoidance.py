@@ -31,11 +31,12 @@ import scipy.sparse as sp
 
 from benchmarks._harness import time_call, write_result
 from doa_daemon.config import Config
-from doa_daemon.pipeline import barrier as B
-from doa_daemon.pipeline import trigger as T
+from doa_daemon.pipeline.avoidance import barrier as B
+from doa_daemon.pipeline.avoidance import layout as L
+from doa_daemon.pipeline.avoidance import trigger as T
 from doa_daemon.pipeline.avoidance import Avoider, TrackArrays
 from doa_daemon.pipeline.latency import StageTimes
-from doa_daemon.pipeline.projection import project_command
+from doa_daemon.pipeline.avoidance.projection import project_command
 
 STAGES = ("trigger", "acbf", "projection")
 
@@ -92,8 +93,8 @@ def bench_scene(k: int, repeats: int) -> dict:
         total.append((time.perf_counter_ns() - t0) / 1e3)
         for s in STAGES:
             owner[s].append(st.get(s) / 1e3)
-    rows = int(av._bout[B.O_ROWS])
-    obstacle_rows = int(av._bout[B.O_OBSTACLE_ROWS])
+    rows = int(av._bout[L.O_ROWS])
+    obstacle_rows = int(av._bout[L.O_OBSTACLE_ROWS])
     status = av.last_status
     # kernels alone, on the avoider's own arrays
     a = av

@@ -30,7 +30,7 @@ import time
 from benchmarks._harness import write_result
 from doa_daemon.bench import PAPER_TABLE_IV_MS, chain_frames, run_chain_bench
 from doa_daemon.config import Config
-from doa_daemon.pipeline import barrier as B
+from doa_daemon.pipeline.avoidance import layout as L
 
 
 class _Cands:
@@ -76,7 +76,7 @@ def main(argv: list[str]) -> None:
         fp.step(t_s, cands)
         peer["tracker"].append((time.perf_counter_ns() - t0) / 1e3)
         ours_same["tracker"].append(st.get("tracker") / 1e3)
-        rows = int(av._bout[B.O_ROWS])
+        rows = int(av._bout[L.O_ROWS])
         if av.command.active and rows:
             g, h, d = av._g[:rows].copy(), av._h[:rows].copy(), av._dim
             t0 = time.perf_counter_ns()

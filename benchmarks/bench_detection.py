@@ -39,7 +39,7 @@ import numpy as np
 
 from benchmarks._harness import time_call, write_result
 from doa_daemon.config import Config
-from doa_daemon.pipeline.dbscan import DbscanWorkspace
+from doa_daemon.pipeline.detection.dbscan import DbscanWorkspace
 from doa_daemon.pipeline.detection import Detector
 from doa_daemon.pipeline.latency import StageTimes
 

@@ -22,7 +22,7 @@ import numpy as np
 from benchmarks._harness import time_call, write_result
 from doa_daemon.config import TrackerConfig
 from doa_daemon.pipeline.chi2 import chi2_quantile
-from doa_daemon.pipeline.kalman import (
+from doa_daemon.pipeline.tracking.kalman import (
     MODEL_CA,
     MODEL_CV,
     N_MEAS,

@@ -26,7 +26,7 @@ hits. Per throw and ball:
   the truth at the measurement time;
 * the miss-distance estimate at 0.1, 0.2 and 0.3 s after the ball's first detection: the
   zero-effort miss m = r + v t_ca, t_ca = max(0, -r.v / |v|^2), r and v the relative
-  position and velocity (vehicle minus ball), as ``pipeline/trigger.py`` computes it, from
+  position and velocity (vehicle minus ball), as ``pipeline/avoidance/trigger.py`` computes it, from
   the primary track and from the truth (both at the frame's stamp, the ball's truth
   extrapolated over the latency). Its error |m_est - m_true|, the error of |m|, and the
   consistency NEES_2 = e^T C^+ e in the plane normal to v (2 dof), with
@@ -115,7 +115,7 @@ def _install() -> None:
 
 
 def miss_vector(r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
-    """m = r + v t_ca with t_ca = max(0, -r.v / |v|^2) (pipeline/trigger.py, untruncated)."""
+    """m = r + v t_ca with t_ca = max(0, -r.v / |v|^2) (pipeline/avoidance/trigger.py, untruncated)."""
     vv = float(v @ v)
     t_ca = max(0.0, -float(r @ v) / vv) if vv > 1e-12 else 0.0
     return r + v * t_ca, t_ca

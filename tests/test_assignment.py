@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from doa_daemon.pipeline.assignment import AssignmentWork, solve_assignment
+from doa_daemon.pipeline.tracking.assignment import AssignmentWork, solve_assignment
 
 
 def _solve(cost: np.ndarray) -> tuple[bool, np.ndarray]:

@@ -14,10 +14,10 @@ import pytest
 import scipy.sparse as sp
 
 from doa_daemon.config import Config
-from doa_daemon.pipeline import barrier as B
+from doa_daemon.pipeline.avoidance import layout as L
 from doa_daemon.pipeline.avoidance import AvoidanceCommand, Avoider, TrackArrays
 from doa_daemon.pipeline.latency import StageTimes
-from doa_daemon.pipeline.projection import STATUS_CONVERGED
+from doa_daemon.pipeline.avoidance.projection import STATUS_CONVERGED
 
 osqp = pytest.importorskip("osqp")
 
@@ -180,7 +180,7 @@ def test_avoider_command_equals_osqp_on_random_scenes(lateral: bool) -> None:
         if not cmd.active:
             continue
         runs += 1
-        m = int(av._bout[B.O_ROWS])
+        m = int(av._bout[L.O_ROWS])
         ref, status = _osqp_a_space(a_nom, av._g[:m], av._h[:m], v_e, lateral)
         assert np.all(np.abs(cmd.accel_ned_mps2) <= CFG.a_max_mps2)
         if status == "primal infeasible":

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from doa_daemon.config import Config
-from doa_daemon.pipeline import barrier as B
-from doa_daemon.pipeline import trigger as T
+from doa_daemon.pipeline.avoidance import escape as E
+from doa_daemon.pipeline.avoidance import layout as L
+from doa_daemon.pipeline.avoidance import trigger as T
 from doa_daemon.pipeline.avoidance import Avoider, TrackArrays
 
 CFG = Config().avoidance
@@ -38,7 +39,7 @@ def _put(tr: TrackArrays, i: int, pos, vel) -> None:
 
 
 def _rows(av: Avoider):
-    m = int(av._bout[B.O_ROWS])
+    m = int(av._bout[L.O_ROWS])
     return av._g[:m], av._h[:m], av._row_slot[:m], av._row_dir[:m]
 
 
@@ -161,7 +162,7 @@ def test_the_retreat_angle_maximises_the_miss() -> None:
     phi_max = math.radians(45.0)
     for range_m, closing, t_act, a_lat in ((4.5, 6.5, 0.09, 5.0), (3.0, 8.4, 0.09, 5.0),
                                            (5.0, 3.0, 0.09, 5.0), (4.0, 6.5, 0.06, 8.0)):
-        got = B._retreat_angle_rad(range_m, closing, t_act, a_lat, phi_max)
+        got = E.retreat_angle_rad(range_m, closing, t_act, a_lat, phi_max)
         r_go = range_m - closing * t_act
 
         def miss(phi):
@@ -175,17 +176,17 @@ def test_the_retreat_angle_maximises_the_miss() -> None:
 
         grid = np.linspace(0.0, phi_max, 901)
         best = max(grid, key=miss)
-        step = phi_max / B._RETREAT_STEPS
+        step = phi_max / E.RETREAT_STEPS
         assert abs(got - best) <= step / 2 + 1e-9, (range_m, closing, got, best)
         assert miss(got) >= miss(0.0)                 # never worse than sideways
     # an ideal vehicle could outrun the ball by retreating at 25 deg and more (the ball
     # would never arrive): the angle stops short of that, it does not run away
-    got = B._retreat_angle_rad(4.0, 6.5, 0.06, 15.0, phi_max)
+    got = E.retreat_angle_rad(4.0, 6.5, 0.06, 15.0, phi_max)
     r_go = 4.0 - 6.5 * 0.06
     assert 6.5 ** 2 - 2 * 15.0 * math.sin(got) * r_go > 0.0
-    assert 6.5 ** 2 - 2 * 15.0 * math.sin(got + phi_max / B._RETREAT_STEPS) * r_go <= 0.0
-    assert B._retreat_angle_rad(4.5, -1.0, 0.09, 5.0, phi_max) == 0.0   # receding
-    assert B._retreat_angle_rad(4.5, 6.5, 0.09, 5.0, 0.0) == 0.0        # disabled
+    assert 6.5 ** 2 - 2 * 15.0 * math.sin(got + phi_max / E.RETREAT_STEPS) * r_go <= 0.0
+    assert E.retreat_angle_rad(4.5, -1.0, 0.09, 5.0, phi_max) == 0.0   # receding
+    assert E.retreat_angle_rad(4.5, 6.5, 0.09, 5.0, 0.0) == 0.0        # disabled
 
 
 def test_the_escape_turns_back_from_a_fast_threat() -> None:
@@ -201,8 +202,8 @@ def test_the_escape_turns_back_from_a_fast_threat() -> None:
     assert corr[2] == 0.0
     angle = math.atan2(-corr[0], abs(corr[1]))          # back from the perpendicular
     row = av._mem_obs[0]
-    expected = B._retreat_angle_rad(row[T.C_RANGE], -row[T.C_RANGE_RATE],
-                                    av._q[B.Q_T_ACT], av._q[B.Q_A_LAT],
+    expected = E.retreat_angle_rad(row[T.C_RANGE], -row[T.C_RANGE_RATE],
+                                    av._q[L.Q_T_ACT], av._q[L.Q_A_LAT],
                                     math.radians(CFG.max_retreat_deg))
     assert expected > math.radians(10.0)
     assert angle == pytest.approx(expected, abs=0.02)
@@ -214,7 +215,7 @@ def test_full_mode_uses_all_three_axes() -> None:
     _put(tr, 0, (4.0, 0.0, -0.3), (-6.0, 0.0, 0.0))       # slightly above
     _, cmd = _trigger(av, tr)
     g, h, slot, _ = _rows(av)
-    assert g.shape[1] == 3 and np.count_nonzero(slot == B.ROW_BOX) == 6
+    assert g.shape[1] == 3 and np.count_nonzero(slot == L.ROW_BOX) == 6
     assert cmd.accel_ned_mps2[2] > 1.0                      # dodges downwards
 
 
@@ -510,7 +511,7 @@ def test_speed_barrier_row_and_its_priority() -> None:
     cmd = av.step(0.0, Z, v_e, a_nom, tr)
     assert cmd.active
     g, h, slot, _ = _rows(av)
-    k = int(np.flatnonzero(slot == B.ROW_SPEED)[0])
+    k = int(np.flatnonzero(slot == L.ROW_SPEED)[0])
     bound = 0.5 * CFG.speed_barrier_gain * (CFG.v_max_mps ** 2 - v_e @ v_e)
     assert g[k, :2] == pytest.approx(-v_e[:2]) and h[k] == pytest.approx(v_e @ a_nom - bound)
     # the dodge needs more than the speed barrier allows: collision avoidance wins,
@@ -630,14 +631,14 @@ def test_a_decision_that_may_not_start_takes_no_threat_and_starts_nothing() -> N
         cmd = av.step(t, Z, Z, Z, tr, may_start=False)
         assert not cmd.triggered and cmd.threats <= 1
     assert av.counters["triggers"] == 1
-    assert av._state[B.S_T_START] == t_start             # the hold was not restarted
+    assert av._state[L.S_T_START] == t_start             # the hold was not restarted
     firing = av.obstacles[1, T.C_FIRE] > 0.5
     t += 0.01
     tr.pos[:] = start + tr.vel * t
     tr.pos[1] = second + tr.vel[1] * (t - t_start)
     cmd = av.step(t, Z, Z, Z, tr)                        # fresh again: it becomes a threat
     assert firing and av.obstacles[1, T.C_FIRE] > 0.5
-    assert cmd.triggered and cmd.threats == 2 and av._state[B.S_T_START] == t
+    assert cmd.triggered and cmd.threats == 2 and av._state[L.S_T_START] == t
 
 
 def _copy(tr: TrackArrays) -> TrackArrays:

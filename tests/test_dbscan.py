@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN
 
-from doa_daemon.pipeline.dbscan import NOISE, DbscanWorkspace, dbscan_labels
+from doa_daemon.pipeline.detection.dbscan import NOISE, DbscanWorkspace, dbscan_labels
 
 METHODS = {"brute": 1 << 30, "grid": 0}
 

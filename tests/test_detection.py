@@ -279,14 +279,15 @@ def test_float64_input_gives_the_float32_result() -> None:
 
 def test_inputs_of_other_layouts_never_compile_a_kernel() -> None:
     """Strided, Fortran-ordered and read-only arrays are copied, not compiled for."""
-    from doa_daemon.pipeline import detection
+    from doa_daemon.pipeline.detection.candidates import boxes_stage, candidates_stage
+    from doa_daemon.pipeline.detection.window import window_stage
 
     scene, pts = ball_frame()
     ref = detector()
     scene.run(ref, pts)
     det = detector()
     det.warm_up()
-    kernels = (detection.window_stage, detection.candidates_stage, detection.boxes_stage)
+    kernels = (window_stage, candidates_stage, boxes_stage)
     compiled = [len(k.signatures) for k in kernels]
     wide = np.zeros((3, 6), dtype=np.float32)
     wide[:, :4] = pts
@@ -440,13 +441,12 @@ def test_the_kernels_allocate_nothing_per_frame() -> None:
 
     from numba.core.runtime import _nrt_python, rtsys
 
-    from doa_daemon.pipeline import detection
-
-    from doa_daemon.pipeline.dbscan import dbscan
+    from doa_daemon.pipeline.detection.candidates import boxes_stage, candidates_stage
+    from doa_daemon.pipeline.detection.dbscan import dbscan
+    from doa_daemon.pipeline.detection.window import window_stage
 
     wrapped = sum(p.annotation == "np.ndarray"
-                  for k in (detection.window_stage, dbscan, detection.candidates_stage,
-                            detection.boxes_stage)
+                  for k in (window_stage, dbscan, candidates_stage, boxes_stage)
                   for p in inspect.signature(k.py_func).parameters.values())
     rng = np.random.default_rng(2)
     det = detector(window_frames=2)

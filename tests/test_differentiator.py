@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from doa_daemon.config import Config
-from doa_daemon.pipeline.differentiator import smd_envelope, smd_reset, smd_step
+from doa_daemon.pipeline.avoidance.differentiator import smd_envelope, smd_reset, smd_step
 
 CFG = Config().avoidance
 GAMMA = CFG.smd_lipschitz

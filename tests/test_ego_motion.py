@@ -1,4 +1,4 @@
-"""The static world's Doppler against the ego velocity (pipeline/ego_motion.py)."""
+"""The static world's Doppler against the ego velocity (pipeline/detection/ego_motion.py)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from doa_daemon.config import DetectionConfig, EgoCheckConfig, MountingConfig
-from doa_daemon.pipeline import ego_motion as em
-from doa_daemon.pipeline.detection import Detector, _ego_check_params
+from doa_daemon.pipeline.detection import ego_motion as em
+from doa_daemon.pipeline.detection import Detector
+from doa_daemon.pipeline.detection.detector import _ego_check_params
 from doa_daemon.pipeline.latency import StageTimes
 
 DET = DetectionConfig()

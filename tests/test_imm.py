@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from doa_daemon.pipeline.imm import (
+from doa_daemon.pipeline.tracking.imm import (
     mix,
     mixture_mean,
     mode_posterior,
@@ -17,7 +17,7 @@ from doa_daemon.pipeline.imm import (
     second_moment,
     winner,
 )
-from doa_daemon.pipeline.kalman import (
+from doa_daemon.pipeline.tracking.kalman import (
     CA_DIM,
     CV_DIM,
     MODEL_CA,

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from doa_daemon.pipeline.kalman import (
+from doa_daemon.pipeline.tracking.kalman import (
     CA_DIM,
     CV_DIM,
     LOG_2PI,

@@ -13,7 +13,7 @@ import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from doa_daemon.pipeline.projection import (
+from doa_daemon.pipeline.avoidance.projection import (
     LAMBDA_RESET,
     STATUS_CONVERGED,
     STATUS_FEASIBLE,

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from doa_daemon.config import Config, DetectionConfig, TrackerConfig, config_from_mapping
 from doa_daemon.pipeline.chi2 import chi2_quantile
-from doa_daemon.pipeline.kalman import MODEL_CA, MODEL_CV, process_noise, transition_matrix
+from doa_daemon.pipeline.tracking.kalman import MODEL_CA, MODEL_CV, process_noise, transition_matrix
 from doa_daemon.pipeline.latency import StageTimes
 from doa_daemon.pipeline.tracking import (
     COUNTER_NAMES,
@@ -886,8 +886,8 @@ def test_no_nan_ever_leaves_the_tracker_soak(frame_list) -> None:
 
 def test_a_model_beyond_its_gate_keeps_its_prediction(warm) -> None:
     """The per-model gate: CA, pushed far off, coasts; CV (the most probable) updates."""
-    from doa_daemon.pipeline.imm import mix
-    from doa_daemon.pipeline.kalman import predict
+    from doa_daemon.pipeline.tracking.imm import mix
+    from doa_daemon.pipeline.tracking.kalman import predict
 
     tracker = Tracker(TrackerConfig())
     cands = Candidates()

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from doa_daemon.config import Config
-from doa_daemon.pipeline import trigger as T
+from doa_daemon.pipeline.avoidance import trigger as T
 from doa_daemon.pipeline.avoidance import Avoider, TrackArrays
 
 CFG = Config().avoidance

@@ -242,7 +242,7 @@ class EgoCheckConfig:
 
     Each frame, a robust fit of the points' ego-compensated radial velocities
     (Kellner et al., ITSC 2013) measures how far the ego velocity PX4 reports is
-    from the radar's; the equations and verdicts are in ``pipeline/ego_motion.py``.
+    from the radar's; the equations and verdicts are in ``pipeline/detection/ego_motion.py``.
     """
 
     enabled: bool = param(True, "check every frame's ego velocity against its static "
@@ -304,8 +304,8 @@ class TrackerConfig:
     """SAFE-IMM with CV/CA models and GNN association (paper IV-C; SAFE-IMM's code).
 
     Models, Q and the initial values follow the authors' public SAFE-IMM code
-    (notes/algorithms.md); the equations are in ``pipeline/kalman.py`` and
-    ``pipeline/imm.py``. A new track's position/velocity covariance is its first
+    (notes/algorithms.md); the equations are in ``pipeline/tracking/kalman.py`` and
+    ``pipeline/tracking/imm.py``. A new track's position/velocity covariance is its first
     candidate's R (the initial estimate is that measurement).
     """
 

@@ -2,7 +2,7 @@
 
 The trigger and the barrier plan with the vehicle's response as configured
 (``avoidance.actuation_delay_s``, ``actuation_lag_s``, ``lateral_accel_mps2``; see
-:mod:`doa_daemon.pipeline.trigger`). A vehicle slower than that is late on every
+:mod:`doa_daemon.pipeline.avoidance.trigger`). A vehicle slower than that is late on every
 dodge, so each manoeuvre is checked against the promise, and the service says
 (once) when the configuration is optimistic; ``doa-daemon identify``
 (:mod:`doa_daemon.identify`) then measures the right values from a recording.

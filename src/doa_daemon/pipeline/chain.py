@@ -53,7 +53,7 @@ class Chain:
                   n_points: int | None = None, *, may_start: bool = True) -> AvoidanceCommand:
         """Run every stage on one frame's points (radar frame, rows ``[:n_points]``).
 
-        The frame's static returns check the ego velocity (``pipeline.ego_motion``):
+        The frame's static returns check the ego velocity (``pipeline.detection.ego_motion``):
         detection compensates with the velocity the check settles on (PX4's, or the
         radar's own when it corrects PX4's), and the avoidance takes the same as the
         vehicle's velocity, so that the obstacles' velocities and the vehicle's are

@@ -3,7 +3,7 @@
 Notation: M models (here CV and CA), mode probabilities mu (M,), Markov
 transition matrix Pi with Pi[i, j] = P(mode j at k | mode i at k-1), model-
 conditioned means x_i and covariances P_i in the common 9-D layout of
-:mod:`doa_daemon.pipeline.kalman`.
+:mod:`doa_daemon.pipeline.tracking.kalman`.
 
 Interaction (Blom and Bar-Shalom, IEEE TAC 33(8), 1988; Bar-Shalom et al. 2001,
 section 11.6.6)::
@@ -42,7 +42,7 @@ import math
 import numba
 import numpy as np
 
-from doa_daemon.pipeline.kalman import cholesky
+from doa_daemon.pipeline.tracking.kalman import cholesky
 
 __all__ = [
     "mix",

@@ -84,7 +84,7 @@ from statistics import NormalDist
 import numba
 import numpy as np
 
-from doa_daemon.pipeline.differentiator import smd_envelope, smd_reset, smd_step
+from doa_daemon.pipeline.avoidance.differentiator import smd_envelope, smd_reset, smd_step
 
 __all__ = [
     "C_ENV", "C_FIRE", "C_ID", "C_LOSS", "C_MISS", "C_RANGE", "C_RANGE_RATE", "C_SIGMA",

@@ -67,11 +67,12 @@ import numba
 import numpy as np
 
 from doa_daemon.config import AvoidanceConfig, Config
-from doa_daemon.pipeline import barrier as _b
-from doa_daemon.pipeline import trigger as _t
-from doa_daemon.pipeline.bounds import d_crit_m, t_evade_s
+from doa_daemon.pipeline.avoidance import barrier as _b
+from doa_daemon.pipeline.avoidance import layout as _layout
+from doa_daemon.pipeline.avoidance import trigger as _t
+from doa_daemon.pipeline.avoidance.bounds import d_crit_m, t_evade_s
 from doa_daemon.pipeline.latency import StageTimes
-from doa_daemon.pipeline.projection import (
+from doa_daemon.pipeline.avoidance.projection import (
     STATUS_CONVERGED,
     STATUS_FEASIBLE,
     STATUS_INFEASIBLE,
@@ -185,36 +186,36 @@ class Avoider:
         p[_t.P_MARGIN] = cfg.timing_margin
         p[_t.P_D_MAX] = cfg.r_sum_m
         p[_t.P_MIN_SPEED] = cfg.min_obstacle_speed_mps
-        q = np.zeros(_b.N_QPARAMS)
-        q[_b.Q_R_SUM] = cfg.r_sum_m
-        q[_b.Q_D_CL] = cfg.clearance_offset_m
-        q[_b.Q_A_MAX] = cfg.a_max_mps2
-        q[_b.Q_V_MAX] = cfg.v_max_mps
-        q[_b.Q_ALPHA_TOTAL] = cfg.alpha_total
-        q[_b.Q_C_ALPHA] = c_alpha
-        q[_b.Q_W_THETA] = w_theta
-        q[_b.Q_H] = cfg.horizon_s
-        q[_b.Q_T_ACT] = t_act
-        q[_b.Q_HOLD_MIN] = cfg.hold_min_s
-        q[_b.Q_HOLD_MAX] = cfg.hold_max_s
-        q[_b.Q_LATERAL] = 1.0 if cfg.lateral_only else 0.0
-        q[_b.Q_SPEED_GAIN] = cfg.speed_barrier_gain
-        q[_b.Q_AUTHORITY] = cfg.barrier_authority
-        q[_b.Q_A_LAT] = min(cfg.lateral_accel_mps2, cfg.a_max_mps2)
-        q[_b.Q_MARGIN] = cfg.timing_margin
-        q[_b.Q_PASS_MARGIN] = cfg.pass_margin_s
-        q[_b.Q_MAX_COAST] = cfg.max_prediction_s
-        q[_b.Q_REID_GATE] = cfg.reidentify_gate_m
-        q[_b.Q_RETURN_GAIN] = cfg.no_return_gain_per_s
-        q[_b.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
-        q[_b.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
-        q[_b.Q_REST_SPEED] = cfg.rest_speed_mps
+        q = np.zeros(_layout.N_QPARAMS)
+        q[_layout.Q_R_SUM] = cfg.r_sum_m
+        q[_layout.Q_D_CL] = cfg.clearance_offset_m
+        q[_layout.Q_A_MAX] = cfg.a_max_mps2
+        q[_layout.Q_V_MAX] = cfg.v_max_mps
+        q[_layout.Q_ALPHA_TOTAL] = cfg.alpha_total
+        q[_layout.Q_C_ALPHA] = c_alpha
+        q[_layout.Q_W_THETA] = w_theta
+        q[_layout.Q_H] = cfg.horizon_s
+        q[_layout.Q_T_ACT] = t_act
+        q[_layout.Q_HOLD_MIN] = cfg.hold_min_s
+        q[_layout.Q_HOLD_MAX] = cfg.hold_max_s
+        q[_layout.Q_LATERAL] = 1.0 if cfg.lateral_only else 0.0
+        q[_layout.Q_SPEED_GAIN] = cfg.speed_barrier_gain
+        q[_layout.Q_AUTHORITY] = cfg.barrier_authority
+        q[_layout.Q_A_LAT] = min(cfg.lateral_accel_mps2, cfg.a_max_mps2)
+        q[_layout.Q_MARGIN] = cfg.timing_margin
+        q[_layout.Q_PASS_MARGIN] = cfg.pass_margin_s
+        q[_layout.Q_MAX_COAST] = cfg.max_prediction_s
+        q[_layout.Q_REID_GATE] = cfg.reidentify_gate_m
+        q[_layout.Q_RETURN_GAIN] = cfg.no_return_gain_per_s
+        q[_layout.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
+        q[_layout.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
+        q[_layout.Q_REST_SPEED] = cfg.rest_speed_mps
         if cfg.volume:
-            q[_b.Q_VOLUME] = 1.0
-            q[_b.Q_VOL_MIN:_b.Q_VOL_MIN + 3] = cfg.volume_min_ned_m
-            q[_b.Q_VOL_MAX:_b.Q_VOL_MAX + 3] = cfg.volume_max_ned_m
-        q[_b.Q_VOL_GAIN] = cfg.volume_gain_per_s
-        q[_b.Q_R_EGO] = cfg.r_ego_m
+            q[_layout.Q_VOLUME] = 1.0
+            q[_layout.Q_VOL_MIN:_layout.Q_VOL_MIN + 3] = cfg.volume_min_ned_m
+            q[_layout.Q_VOL_MAX:_layout.Q_VOL_MAX + 3] = cfg.volume_max_ned_m
+        q[_layout.Q_VOL_GAIN] = cfg.volume_gain_per_s
+        q[_layout.Q_R_EGO] = cfg.r_ego_m
         self._p, self._q = p, q
         self._dim = 2 if cfg.lateral_only else 3
         # trigger stage
@@ -227,8 +228,8 @@ class Avoider:
         # barrier stage: rows for the track slots, the threats, the box and the speed
         k = cfg.max_threats
         rows = t + k + 2 * 3 + 1
-        self._state = np.zeros(_b.N_STATE)
-        self._mem = np.zeros((k, _b.M_COLS))
+        self._state = np.zeros(_layout.N_STATE)
+        self._mem = np.zeros((k, _layout.M_COLS))
         self._mem_cov = np.zeros((k, 6, 6))
         self._mem_obs = np.zeros((k, _t.N_COLS))
         self._mem_mc = np.zeros((k, 3, 3))
@@ -241,8 +242,8 @@ class Avoider:
         self._row_dir = np.zeros((rows, 3))
         self._row_key = np.zeros(rows, dtype=np.int64)
         self._work3 = np.zeros(3)
-        self._bout = np.zeros(_b.N_OUT)
-        self._bcount = np.zeros(_b.N_BCOUNTERS, dtype=np.int64)
+        self._bout = np.zeros(_layout.N_OUT)
+        self._bcount = np.zeros(_layout.N_BCOUNTERS, dtype=np.int64)
         self._box = np.zeros((2, 3))        # the command's per-axis bounds (volume)
         # projection stage
         self._x0 = np.zeros(3)
@@ -360,7 +361,7 @@ class Avoider:
                               new_threat, self._work3, self._work66, self._v_evasive,
                               self._bout, self._bcount, self._box, may_start)
         t2 = time.perf_counter_ns()
-        if self._bout[_b.O_TRIGGERED] > 0.5:
+        if self._bout[_layout.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
         status = project_command(a_nom, self._g, self._h, m, self._dim, self._row_slot,
                                  self._row_dir, self._row_key, self._lam_store,
@@ -385,8 +386,8 @@ class Avoider:
         if cmd.fallback:
             count[7] += 1
         cmd.residual = float(self._stats[1])
-        cmd.active = bool(bout[_b.O_ACTIVE] > 0.5)
-        cmd.triggered = bool(bout[_b.O_TRIGGERED] > 0.5)
+        cmd.active = bool(bout[_layout.O_ACTIVE] > 0.5)
+        cmd.triggered = bool(bout[_layout.O_TRIGGERED] > 0.5)
         if cmd.triggered:
             # d_crit = v_rel (t_end + t_evade) at this trigger, t_end the larger of the
             # assumed one and the measured t_det + t_avoid of this frame (eq. 2)
@@ -394,15 +395,15 @@ class Avoider:
             if stage_times is not None:
                 measured = (stage_times.t_det_ns + (t3 - t0)) * 1e-9
                 t_end = max(t_end, measured)
-            cmd.d_t_m = float(bout[_b.O_D_T])
-            cmd.d_crit_m = d_crit_m(float(bout[_b.O_VREL_T]), t_end,
+            cmd.d_t_m = float(bout[_layout.O_D_T])
+            cmd.d_crit_m = d_crit_m(float(bout[_layout.O_VREL_T]), t_end,
                                     t_evade_s(cfg.r_sum_m, a_max))
-        cmd.obstacle_id = int(bout[_b.O_THREAT_ID]) if cmd.active else -1
-        cmd.widening_m = float(bout[_b.O_WIDEN]) if cmd.active else 0.0
-        cmd.escape_ned[:] = bout[_b.O_ESCAPE:_b.O_ESCAPE + 3]
-        cmd.threats = int(bout[_b.O_THREATS])
-        cmd.predicted_threats = int(bout[_b.O_PREDICTED])
-        cmd.volume_limited = bool(bout[_b.O_VOLUME] > 0.5)
+        cmd.obstacle_id = int(bout[_layout.O_THREAT_ID]) if cmd.active else -1
+        cmd.widening_m = float(bout[_layout.O_WIDEN]) if cmd.active else 0.0
+        cmd.escape_ned[:] = bout[_layout.O_ESCAPE:_layout.O_ESCAPE + 3]
+        cmd.threats = int(bout[_layout.O_THREATS])
+        cmd.predicted_threats = int(bout[_layout.O_PREDICTED])
+        cmd.volume_limited = bool(bout[_layout.O_VOLUME] > 0.5)
         return cmd
 
     # --------------------------------------------------------------- warm-up
