@@ -11,7 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from doa_daemon.config import Config, config_from_mapping
-from doa_daemon.pipeline import bounds
+from doa_daemon.commands import bounds as bounds_command
+from doa_daemon.pipeline.avoidance import bounds
 
 # The letter's Table I: {R: [(v_max, d_crit) for a = 10, 25, 50, 200]}
 TABLE_I = {
@@ -24,7 +25,7 @@ TABLE_I = {
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="doa-daemon")
-    bounds.add_parser(p.add_subparsers(dest="command"))
+    bounds_command.add_parser(p.add_subparsers(dest="command"))
     return p
 
 
@@ -102,7 +103,7 @@ def test_cli_defaults_come_from_the_config(capsys) -> None:
     cfg = config_from_mapping({"bounds": {"ranges_m": [3.0], "accelerations_mps2": [20.0],
                                           "t_end_s": 0.02, "r_sum_m": 1.0}})
     args = _parser().parse_args(["bounds", "--json"])
-    assert bounds.run_bounds(args, cfg) == 0
+    assert bounds_command.run_bounds(args, cfg) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["t_end_s"] == 0.02 and data["r_sum_m"] == 1.0
     assert data["rows"][0]["range_m"] == 3.0

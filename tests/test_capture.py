@@ -9,7 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from doa_daemon.capture import add_parser, summarise
+from doa_daemon.capture import summarise
+from doa_daemon.commands.inspect import add_parser
 from doa_daemon.errors import InputError
 from doa_daemon.radar_tlv import encode_frame
 

@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from doa_daemon import radar_cli as rc
+from doa_daemon.commands import radar as radar_command
 from doa_daemon.sim.hil import FakeRadarCli as FakeRadar
 from doa_daemon.sim.hil import cli_done as done
 from doa_daemon.config import Config
@@ -62,7 +63,7 @@ def test_paper_profile_reproduces_section_iv_a() -> None:
 
 def _run(argv: list[str], config: Config | None = None) -> int:
     parser = argparse.ArgumentParser(prog="doa-daemon")
-    rc.add_parser(parser.add_subparsers())
+    radar_command.add_parser(parser.add_subparsers())
     args = parser.parse_args(argv)
     return args.handler(args, config or Config())
 

@@ -17,8 +17,9 @@ import math
 import os
 from pathlib import Path
 
-__all__ = ["factor_at_least_one", "mcap_file", "non_negative_float", "output_dir",
-           "output_file", "plot_dir", "plot_file", "positive_float", "positive_int"]
+__all__ = ["LazyChoices", "factor_at_least_one", "mcap_file", "non_negative_float",
+           "output_dir", "output_file", "plot_dir", "plot_file", "positive_float",
+           "positive_int"]
 
 
 def _number(text: str) -> float:
@@ -138,3 +139,28 @@ def mcap_file(text: str) -> str:
     if Path(text).suffix.lower() != ".mcap":
         raise argparse.ArgumentTypeError(f"{text}: an MCAP file is named *.mcap")
     return output_file(text)
+
+
+class LazyChoices:
+    """The keys of a mapping that lives in a module imported only when argparse needs
+    them (the option is given, or help is shown), so that building the command line
+    imports no numpy. Give the option a ``metavar``: argparse formats the choices of
+    an option without one when the option is added."""
+
+    def __init__(self, module: str, mapping: str, *, sort: bool = False) -> None:
+        self._module, self._mapping, self._sort = module, mapping, sort
+
+    def _keys(self) -> list[str]:
+        import importlib
+
+        keys = list(getattr(importlib.import_module(self._module), self._mapping))
+        return sorted(keys) if self._sort else keys
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._keys()
+
+    def __iter__(self):
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())

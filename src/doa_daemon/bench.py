@@ -1,34 +1,23 @@
 """``doa-daemon bench``: the sensing-to-command compute, t_det and t_avoid, per stage.
 
-Runs the chain exactly as the service does (parser -> detection -> tracker ->
-trigger -> ACBF -> projection) on simulated throws at a hovering vehicle
-(:class:`~doa_daemon.sim.scene.ThrowScene`, different seeds), or on a capture
-given with ``--capture``, and reports every stage of the letter's Table IV with
-t_det = clustering + candidates + boxes + tracker and t_avoid = trigger + ACBF +
-projection. The letter's own figures (7.63 ms on an i7 laptop, 13.65 ms on a
-Pi 4B) are printed beside ours for scale; they are published numbers, not a run
-on this machine (``benchmarks/bench_chain.py`` runs the library peers in the
-same process for a same-run ratio).
-"""
+What it runs and reports is the command's description (:mod:`doa_daemon.commands.bench`):
+the chain exactly as the service runs it, on simulated throws or a capture, every
+stage of the letter's Table IV beside the letter's own published figures."""
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from doa_daemon.argtypes import positive_float, positive_int
 from doa_daemon.config import Config
 from doa_daemon.errors import InputError
 
 # The pipeline (numpy, Numba) is imported inside the functions: registering the
 # command must not slow down `doa-daemon config`.
 
-__all__ = ["PAPER_TABLE_IV_MS", "add_parser", "chain_frames", "run_chain_bench"]
+__all__ = ["PAPER_TABLE_IV_MS", "chain_frames", "run_chain_bench"]
 
 #: The letter's Table IV: mean latency per stage [ms], laptop (N = 390) and Pi 4B (N = 20).
 PAPER_TABLE_IV_MS = {
@@ -147,43 +136,3 @@ def check_capture_result(capture: str, result: dict[str, Any]) -> None:
                          f"{seen}): a latency measured on empty frames would say nothing")
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "bench", help="t_det and t_avoid per stage on simulated throws (or a capture)",
-        description=__doc__.split("\n\n")[1])
-    p.add_argument("--throws", type=positive_int, default=5,
-                   help="simulated throws (2 s each)")
-    p.add_argument("--capture", metavar="FILE", help="use a raw TLV capture instead")
-    p.add_argument("--frame-period", type=positive_float, default=None, metavar="S",
-                   help="the capture's frame period (default: from its timeCpuCycles, "
-                        "else radar.frame_period_s)")
-    p.add_argument("--repeats", type=positive_int, default=3, help="passes over the frames")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="TOML configuration (default: the paper's values)")
-    p.set_defaults(handler=run_bench_command)
-    return p
-
-
-def run_bench_command(args: argparse.Namespace, cfg: Config) -> int:
-    """``bench``; a capture that yields no frame, or frames without points, is an
-    InputError naming it (a latency of empty frames would measure nothing)."""
-    period = args.frame_period if args.frame_period else cfg.radar.frame_period_s
-    how = "--frame-period" if args.frame_period else "radar.frame_period_s"
-    if args.capture is not None:
-        from doa_daemon.replay import capture_period
-
-        if not Path(args.capture).is_file():
-            chain_frames(1, args.capture)  # raises the InputError naming the file
-        period, how = capture_period(cfg, args.capture, args.frame_period)
-    frames = chain_frames(args.throws, args.capture, period)
-    result = run_chain_bench(cfg, frames, repeats=args.repeats)
-    if args.capture is not None:
-        result["frame_period_s"], result["frame_period_source"] = period, how
-        check_capture_result(args.capture, result)
-    if args.json:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(format_report(result))
-    return 0

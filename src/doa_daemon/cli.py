@@ -159,22 +159,25 @@ def build_parser() -> argparse.ArgumentParser:
                                            "(64 hex digits) for px4.signing_key_file")
     p.set_defaults(func=_cmd_signing_key)
 
-    from doa_daemon import capture, compile, demo, radar_cli
-    from doa_daemon.bench import add_parser as bench_add_parser
-    from doa_daemon.pipeline import bounds
-    from doa_daemon import identify
-    from doa_daemon.sim import campaign
+    from doa_daemon.commands import (
+        bench,
+        bounds,
+        compile,
+        demo,
+        evaluate,
+        identify,
+        inspect,
+        radar,
+        sim,
+    )
 
-    capture.add_parser(sub)
-    from doa_daemon.evaluation import command as evaluation_command
-
-    evaluation_command.add_parser(sub)
-    bounds.add_parser(sub)
-    campaign.add_parser(sub)
-    identify.add_parser(sub)
-    p = bench_add_parser(sub)
+    # commands with a handler(args): they read --config themselves, if at all
+    for module in (inspect, evaluate, bounds, sim, identify):
+        module.add_parser(sub)
+    # commands with a handler(args, config): the configuration is loaded for them
+    p = bench.add_parser(sub)
     p.set_defaults(func=_with_config)
-    for p in radar_cli.add_parser(sub):
+    for p in radar.add_parser(sub):
         _config_option(p)
         p.set_defaults(func=_with_config)
     for module in (compile, demo):

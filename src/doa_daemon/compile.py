@@ -30,7 +30,6 @@ stdin; it prints one JSON line (a :class:`GroupResult`) per group as it is done.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -43,11 +42,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from doa_daemon.argtypes import positive_int
 from doa_daemon.config import Config, config_from_mapping, to_toml
 
-__all__ = ["SERVICE_GROUPS", "SIM_GROUPS", "CompileReport", "GroupResult", "add_parser",
-           "cached_groups", "compile_events", "compile_kernels", "partition", "warm_group"]
+__all__ = ["SERVICE_GROUPS", "SIM_GROUPS", "CompileReport", "GroupResult", "cached_groups",
+           "compile_events", "compile_kernels", "partition", "run_compile", "warm_group"]
 
 #: Groups the service needs, longest compile first (the order workers start in).
 SERVICE_GROUPS = ("tracking", "parser", "detection", "avoidance", "statistics")
@@ -408,28 +406,12 @@ def _worker_main(groups: list[str]) -> int:
     return 0
 
 
-# ------------------------------------------------------------------- the command
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "compile", help="compile every Numba kernel into the cache (run once after install)",
-        description="Compile the service's Numba kernels into the on-disk cache "
-                    "($NUMBA_CACHE_DIR, keyed by the kernel sources), in parallel, with "
-                    "progress on stderr; then load them as the service will and report "
-                    "how long that took. Run it after installing or upgrading (the "
-                    "systemd unit runs it before the service starts).")
-    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
-                   help="processes compiling at once (default: the usable CPUs)")
-    p.add_argument("--force", action="store_true",
-                   help="warm every group again even if marked cached")
-    p.add_argument("--with-sim", action="store_true",
-                   help="also compile the simulated vehicle of `doa-daemon demo`")
-    p.set_defaults(handler=run_compile_command)
-    return p
-
-
-def run_compile_command(args: argparse.Namespace, cfg: Config) -> int:
-    groups = SERVICE_GROUPS + (SIM_GROUPS if args.with_sim else ())
-    report = compile_kernels(cfg, jobs=args.jobs, groups=groups, force=args.force)
+def run_compile(cfg: Config, *, jobs: int | None = None, force: bool = False,
+                with_sim: bool = False) -> int:
+    """``doa-daemon compile``: every group into the cache, then load the kernels as the
+    service will and say how long that took; 1 when a group failed."""
+    groups = SERVICE_GROUPS + (SIM_GROUPS if with_sim else ())
+    report = compile_kernels(cfg, jobs=jobs, groups=groups, force=force)
     # Load everything as the service will: this is the warm start it will see.
     from doa_daemon.core import Core
 

@@ -37,12 +37,9 @@ when the model is optimistic.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +50,6 @@ __all__ = [
     "AvoidanceKeys",
     "IdentifyResult",
     "ManoeuvreWindow",
-    "add_parser",
     "avoidance_keys",
     "fit_response",
     "manoeuvre_windows",
@@ -315,34 +311,6 @@ def avoidance_keys(params) -> AvoidanceKeys:
     a_lat = 1.0 / inv_sqrt_a ** 2
     return AvoidanceKeys(round(delay, 3), round(max(0.0, t_act - delay), 3),
                          round(float(a_lat), 2))
-
-
-# -------------------------------------------------------------------------- CLI
-def add_parser(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "identify", help="fit the vehicle's lateral response from recordings",
-        description="Fit dead time, tilt lag and achievable lateral acceleration to the "
-                    "evasive manoeuvres of one or more recordings (--record), and print "
-                    "the avoidance.* keys to set.")
-    p.add_argument("recordings", nargs="+", metavar="RECORDING")
-    p.add_argument("--json", action="store_true", help="the fit as JSON")
-    p.set_defaults(func=_cmd_identify)
-    return p
-
-
-def _cmd_identify(args: argparse.Namespace) -> int:
-    windows: list[ManoeuvreWindow] = []
-    for path in args.recordings:
-        if not Path(path).is_file():
-            raise InputError(path, "no such file" if not Path(path).exists() else "not a file")
-        windows += manoeuvre_windows(path)
-    result = fit_response(windows)
-    if args.json:
-        json.dump(asdict(result), sys.stdout, indent=1)
-        sys.stdout.write("\n")
-        return 0
-    print(format_result(result, args.recordings))
-    return 0
 
 
 def format_result(result: IdentifyResult, sources: Iterable[str]) -> str:

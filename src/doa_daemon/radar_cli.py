@@ -21,8 +21,8 @@ One concept, the radar's ``.cfg`` file, seen three ways:
   each line's ``Done`` and stops at the first refusal or silence with a
   :class:`~doa_daemon.errors.DoaError` naming the file, the line and the answer.
 
-``doa-daemon radar-profile FILE`` and ``doa-daemon configure-radar FILE`` are
-registered by :func:`add_parser`.
+``doa-daemon radar-profile FILE`` and ``doa-daemon configure-radar FILE`` are command
+lines of their own (:mod:`doa_daemon.commands.radar`).
 
 Sources for the wire facts: TI MMWAVE-SDK 3.x ``mmw_output.h`` / demo documentation
 and MMWAVE-MCUPLUS-SDK 04.07 ``cli_mmwave.c`` / ``mmw_cli.c`` (command fields),
@@ -32,21 +32,15 @@ xWR18xx capture in ``../shared/captures`` (see the tests).
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
 import math
 import re
-import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import serial
 
-from doa_daemon.argtypes import positive_float, positive_int
 from doa_daemon.config import Config, RadarConfig
 from doa_daemon.errors import DoaError, InputError
 
@@ -57,18 +51,17 @@ __all__ = [
     "RadarCfg",
     "RadarProfile",
     "UartBudget",
-    "add_parser",
     "avoidance_limits",
     "configure_radar",
-    "configure_radar_command",
     "data_baud_note",
     "derive_profile",
     "frame_bytes",
+    "limits_text",
     "load_profile",
     "parse_cfg",
     "parse_cfg_text",
     "profile_overrides",
-    "radar_profile_command",
+    "profile_text",
     "uart_budget",
 ]
 
@@ -467,26 +460,47 @@ def _cfar(cfg: RadarCfg, notes: list[str], problems: list[str]) -> tuple[float |
     return thresholds.get(0), thresholds.get(1)
 
 
-def derive_profile(cfg: RadarCfg) -> RadarProfile:
-    """The physical profile of a parsed ``.cfg``.
+@dataclass(frozen=True)
+class _FrameChirps:
+    """What frameCfg selects: its chirps (the last chirpCfg covering an index wins, as on
+    the radar), their one profileCfg, the loops and the frame period."""
 
-    Equations of the letter, section IV-A (Mandaokar and Rinner), with T_c = idle time +
-    ramp end time, N_D = chirps per TX channel and f_c the profile's start frequency::
+    frame: CfgCommand
+    channel: CfgCommand
+    profile: CfgCommand
+    chirps: tuple[CfgCommand, ...]
+    first: int                 # chirp indices first..last
+    num_loops: int
+    frame_period_s: float
+    dialect: str               # the CLI dialect the frameCfg's fields tell
 
-        dR    = c f_s / (2 S N)          R = c f_s / (2 S)
-        dv    = c / (2 f_c T_c N_D N_tx)  v_rad = dv N_D / 2
 
-    For a TDM frame N_tx is the number of chirps per loop (one TX each) and N_D the
-    number of loops. For a DDM frame (ddmPhaseShiftAntOrder present) all TX chirp at
-    once and TI's chain splits the Doppler spectrum into N_tx + empty sub-bands
-    (:data:`DDM_EMPTY_SUBBANDS`); those sub-bands take N_tx's place. Raises
-    :class:`InputError` when a required line is missing or a value makes the maths
-    meaningless; softer inconsistencies go to ``problems`` and ``notes``.
-    """
+@dataclass(frozen=True)
+class _Chirp:
+    """The profile's chirp: carrier, slope, sampling, timing."""
+
+    f_c: float                 # start frequency [Hz]
+    slope: float               # [Hz/s]
+    f_s: float                 # ADC sample rate [samples/s]
+    n_samples: int
+    idle_s: float
+    adc_start_s: float
+    ramp_s: float
+
+
+@dataclass(frozen=True)
+class _Antennas:
+    """Receivers and transmitters, and how the TX share the Doppler spectrum."""
+
+    n_rx: int
+    n_tx: int
+    mimo: str                  # "tdm" or "ddm"
+    slots: int                 # Doppler slots: chirps per loop (TDM), N_tx + empty (DDM)
+    n_d: int                   # chirps per slot and frame: the Doppler FFT's input
+
+
+def _frame_chirps(cfg: RadarCfg) -> _FrameChirps:
     src = cfg.source
-    problems: list[str] = []
-    notes: list[str] = []
-
     mode = _last(cfg, "dfeDataOutputMode", required=False)
     if mode is not None and mode.values["modeType"] != 1:
         raise InputError(src, f"dfeDataOutputMode {mode.values['modeType']}: only frame mode "
@@ -495,7 +509,6 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
     if advanced is not None:
         raise InputError(src, "advFrameCfg: advanced (sub-)frames are not supported by the "
                          "profile maths, use frameCfg", line=advanced.line)
-
     frame = _last(cfg, "frameCfg", required=True)
     channel = _last(cfg, "channelCfg", required=True)
     assert frame is not None and channel is not None
@@ -506,9 +519,6 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
                          f"0..{MAX_CHIRP_INDEX}", line=frame.line)
     num_loops = int(_positive(frame, "numLoops", src))
     frame_period_s = _positive(frame, "framePeriodicity", src) * _MS
-    dialect = "mcuplus" if "numAdcSamples" in fv else "sdk3"
-
-    # The frame's chirps: the last chirpCfg covering an index wins, as on the radar.
     chirps: list[CfgCommand] = []
     for idx in range(first, last + 1):
         covering = [c for c in cfg.named("chirpCfg")
@@ -526,23 +536,37 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
     if not profiles:
         raise InputError(src, f"chirpCfg uses profile {profile_ids[0]}, which no profileCfg "
                          "defines", line=chirps[0].line)
-    prof = profiles[-1]
-    f_c = _positive(prof, "startFreq", src) * _GHZ
-    slope = _positive(prof, "freqSlopeConst", src) * _MHZ_PER_US
-    f_s = _positive(prof, "digOutSampleRate", src) * _KSPS
-    n_samples = int(_positive(prof, "numAdcSamples", src))
-    idle_s = _nonnegative(prof, "idleTime", src) * _US
-    adc_start_s = _nonnegative(prof, "adcStartTime", src) * _US
-    ramp_s = _positive(prof, "rampEndTime", src) * _US
+    return _FrameChirps(frame=frame, channel=channel, profile=profiles[-1], chirps=tuple(chirps), first=first,
+                        num_loops=num_loops, frame_period_s=frame_period_s,
+                        dialect="mcuplus" if "numAdcSamples" in fv else "sdk3")
 
-    # Antennas.
+
+def _chirp(prof: CfgCommand, src: str) -> _Chirp:
+    return _Chirp(f_c=_positive(prof, "startFreq", src) * _GHZ,
+                  slope=_positive(prof, "freqSlopeConst", src) * _MHZ_PER_US,
+                  f_s=_positive(prof, "digOutSampleRate", src) * _KSPS,
+                  n_samples=int(_positive(prof, "numAdcSamples", src)),
+                  idle_s=_nonnegative(prof, "idleTime", src) * _US,
+                  adc_start_s=_nonnegative(prof, "adcStartTime", src) * _US,
+                  ramp_s=_positive(prof, "rampEndTime", src) * _US)
+
+
+def _antennas(cfg: RadarCfg, fc: _FrameChirps, problems: list[str],
+              notes: list[str]) -> _Antennas:
+    """N_rx from channelCfg; N_tx the TX the frame's chirps use; the Doppler slots: TDM
+    (one TX a chirp, N_tx = chirps per loop in the letter's dv) or DDM
+    (ddmPhaseShiftAntOrder: all TX at once, the spectrum split into N_tx + empty
+    sub-bands, :data:`DDM_EMPTY_SUBBANDS`)."""
+    src = cfg.source
+    channel = fc.channel
     cv = channel.values
     rx_mask, tx_mask = int(cv["rxChannelEn"]), int(cv["txChannelEn"])
     n_rx = rx_mask.bit_count()
     if n_rx == 0:
         raise InputError(src, "channelCfg enables no receiver", line=channel.line)
+    indexed = list(zip(range(fc.first, fc.first + len(fc.chirps)), fc.chirps, strict=True))
     used = 0
-    for idx, chirp in zip(range(first, last + 1), chirps, strict=True):
+    for idx, chirp in indexed:
         mask = int(chirp.values["txEnable"])
         if mask & ~tx_mask:
             problems.append(f"line {chirp.line}: chirp {idx} transmits on TX mask "
@@ -552,15 +576,13 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
     n_tx = used.bit_count()
     if n_tx == 0:
         raise InputError(src, "the frame's chirps transmit on no TX that channelCfg enables",
-                         line=frame.line)
-
-    chirps_per_loop = last - first + 1
-    chirps_per_frame = chirps_per_loop * num_loops
+                         line=fc.frame.line)
+    chirps_per_loop = len(fc.chirps)
+    chirps_per_frame = chirps_per_loop * fc.num_loops
     ddm = _last(cfg, "ddmPhaseShiftAntOrder", required=False)
     if ddm is None:
         mimo, slots = "tdm", chirps_per_loop
-        multi = [f"{i} ({int(c.values['txEnable']):#06b})"
-                 for i, c in zip(range(first, last + 1), chirps, strict=True)
+        multi = [f"{i} ({int(c.values['txEnable']):#06b})" for i, c in indexed
                  if int(c.values["txEnable"]).bit_count() > 1]
         if multi:
             problems.append(f"chirps {', '.join(multi)} transmit on several TX at once "
@@ -577,52 +599,103 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
         slots = n_tx + empty
         if chirps_per_frame < slots:
             raise InputError(src, f"DDM: {chirps_per_frame} chirps per frame are fewer than "
-                             f"the {slots} Doppler sub-bands", line=frame.line)
+                             f"the {slots} Doppler sub-bands", line=fc.frame.line)
         notes.append(f"DDM (line {ddm.line}): {n_tx} TX share the Doppler spectrum with "
                      f"{empty} empty sub-band(s); dv and v_rad use {slots} sub-bands where "
                      "the letter's TDM equation has N_tx")
         if chirps_per_frame % slots:
             problems.append(f"DDM: {chirps_per_frame} chirps per frame do not split into "
                             f"{slots} Doppler sub-bands")
-    n_d = chirps_per_frame // slots
+    return _Antennas(n_rx=n_rx, n_tx=n_tx, mimo=mimo, slots=slots,
+                     n_d=chirps_per_frame // slots)
 
-    # Chirp timing (per-chirp variations of chirpCfg averaged over the loop).
-    idle_var_s = [float(c.values["idleTimeVar"]) * _US for c in chirps]
-    chirp_period_s = idle_s + ramp_s + sum(idle_var_s) / len(idle_var_s)
+
+def _chirp_period_s(fc: _FrameChirps, ch: _Chirp, notes: list[str], src: str) -> float:
+    """T_c = idle time + ramp end time, the chirps' idleTimeVar averaged over the loop."""
+    idle_var_s = [float(c.values["idleTimeVar"]) * _US for c in fc.chirps]
+    chirp_period_s = ch.idle_s + ch.ramp_s + sum(idle_var_s) / len(idle_var_s)
     if not chirp_period_s > 0:
         raise InputError(src, f"the chirps' idleTimeVar make T_c {chirp_period_s / _US:g} us, "
-                         "not positive", line=chirps[0].line)
+                         "not positive", line=fc.chirps[0].line)
     if any(v != idle_var_s[0] for v in idle_var_s):
         notes.append("the chirps' idleTimeVar differ: T_c is their mean and the slow-time "
                      "sampling is not uniform")
-    adc_window_s = n_samples / f_s
-    chirping_s = chirps_per_frame * chirp_period_s
+    return chirp_period_s
 
-    # Sanity: ADC window inside the ramp, chirps inside the frame, RF inside the band.
-    for chirp in chirps:
-        start = adc_start_s + float(chirp.values["adcStartTimeVar"]) * _US
-        if start + adc_window_s > ramp_s:
+
+def _sweep_hz(fc: _FrameChirps, ch: _Chirp) -> tuple[float, float]:
+    """The lowest and highest frequency the frame's chirps sweep [Hz]."""
+    top = max((ch.f_c + float(c.values["startFreqVar"]))
+              + (ch.slope + float(c.values["freqSlopeVar"]) * _KHZ_PER_US) * ch.ramp_s
+              for c in fc.chirps)
+    bottom = min(ch.f_c + float(c.values["startFreqVar"]) for c in fc.chirps)
+    return bottom, top
+
+
+def _sanity(fc: _FrameChirps, ch: _Chirp, chirping_s: float, chirps_per_frame: int,
+            chirp_period_s: float, sweep_hz: tuple[float, float], problems: list[str],
+            notes: list[str]) -> None:
+    """The ADC window inside the ramp, the chirps inside the frame, the RF in the band."""
+    prof, frame = fc.profile, fc.frame
+    adc_window_s = ch.n_samples / ch.f_s
+    for chirp in fc.chirps:
+        start = ch.adc_start_s + float(chirp.values["adcStartTimeVar"]) * _US
+        if start + adc_window_s > ch.ramp_s:
             problems.append(f"line {prof.line}: ADC samples {start / _US:.2f} us + "
-                            f"{n_samples}/{f_s / _KSPS:g} ksps = "
+                            f"{ch.n_samples}/{ch.f_s / _KSPS:g} ksps = "
                             f"{(start + adc_window_s) / _US:.2f} us, past the ramp end "
-                            f"{ramp_s / _US:g} us (chirp line {chirp.line})")
+                            f"{ch.ramp_s / _US:g} us (chirp line {chirp.line})")
             break
-    if chirping_s > frame_period_s:
+    if chirping_s > fc.frame_period_s:
         problems.append(f"line {frame.line}: {chirps_per_frame} chirps x T_c "
                         f"{chirp_period_s / _US:g} us = {chirping_s / _MS:.3f} ms exceed the "
-                        f"frame period {frame_period_s / _MS:g} ms")
-    top = max((f_c + float(c.values["startFreqVar"]))
-              + (slope + float(c.values["freqSlopeVar"]) * _KHZ_PER_US) * ramp_s
-              for c in chirps)
-    bottom = min(f_c + float(c.values["startFreqVar"]) for c in chirps)
+                        f"frame period {fc.frame_period_s / _MS:g} ms")
+    bottom, top = sweep_hz
     if bottom < BAND_MIN_HZ or top > BAND_MAX_HZ:
         problems.append(f"line {prof.line}: the chirps sweep {bottom / _GHZ:.3f}-"
                         f"{top / _GHZ:.3f} GHz, outside {BAND_MIN_HZ / _GHZ:g}-"
                         f"{BAND_MAX_HZ / _GHZ:g} GHz")
-    if dialect == "mcuplus" and int(fv["numAdcSamples"]) not in (n_samples, n_samples // 2):
+    fv = frame.values
+    if fc.dialect == "mcuplus" and int(fv["numAdcSamples"]) not in (ch.n_samples,
+                                                                      ch.n_samples // 2):
         notes.append(f"line {frame.line}: frameCfg numAdcSamples {int(fv['numAdcSamples'])} "
-                     f"is neither N = {n_samples} nor N/2 (TI's tools write N/2 for real "
+                     f"is neither N = {ch.n_samples} nor N/2 (TI's tools write N/2 for real "
                      "sampling)")
+
+
+def derive_profile(cfg: RadarCfg) -> RadarProfile:
+    """The physical profile of a parsed ``.cfg``.
+
+    Equations of the letter, section IV-A (Mandaokar and Rinner), with T_c = idle time +
+    ramp end time, N_D = chirps per TX channel and f_c the profile's start frequency::
+
+        dR    = c f_s / (2 S N)          R = c f_s / (2 S)
+        dv    = c / (2 f_c T_c N_D N_tx)  v_rad = dv N_D / 2
+
+    For a TDM frame N_tx is the number of chirps per loop (one TX each) and N_D the
+    number of loops. For a DDM frame (ddmPhaseShiftAntOrder present) all TX chirp at
+    once and TI's chain splits the Doppler spectrum into N_tx + empty sub-bands
+    (:data:`DDM_EMPTY_SUBBANDS`); those sub-bands take N_tx's place. Raises
+    :class:`InputError` when a required line is missing or a value makes the maths
+    meaningless; softer inconsistencies go to ``problems`` and ``notes``. The
+    quantities come one concept at a time: the frame's chirps (:func:`_frame_chirps`),
+    the chirp (:func:`_chirp`), the antennas and Doppler slots (:func:`_antennas`),
+    the chirp period (:func:`_chirp_period_s`), the sanity checks (:func:`_sanity`),
+    the sampling, then the letter's equations.
+    """
+    src = cfg.source
+    problems: list[str] = []
+    notes: list[str] = []
+    fc = _frame_chirps(cfg)
+    ch = _chirp(fc.profile, src)
+    ant = _antennas(cfg, fc, problems, notes)
+    chirps_per_loop = len(fc.chirps)
+    chirps_per_frame = chirps_per_loop * fc.num_loops
+    chirp_period_s = _chirp_period_s(fc, ch, notes, src)
+    adc_window_s = ch.n_samples / ch.f_s
+    chirping_s = chirps_per_frame * chirp_period_s
+    sweep = _sweep_hz(fc, ch)
+    _sanity(fc, ch, chirping_s, chirps_per_frame, chirp_period_s, sweep, problems, notes)
 
     adc = _last(cfg, "adcCfg", required=False)
     if adc is None:
@@ -633,6 +706,8 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
 
     # The letter's equations.
     c = SPEED_OF_LIGHT_MPS
+    f_c, slope, f_s, n_samples = ch.f_c, ch.slope, ch.f_s, ch.n_samples
+    n_d, slots = ant.n_d, ant.slots
     range_res = c * f_s / (2.0 * slope * n_samples)
     max_range = c * f_s / (2.0 * slope)
     if_max_range = max_range / 2.0 if real else max_range
@@ -649,14 +724,14 @@ def derive_profile(cfg: RadarCfg) -> RadarProfile:
     gui = _gui(cfg, problems)
     cfar_range, cfar_doppler = _cfar(cfg, notes, problems)
     return RadarProfile(
-        source=src, cli_dialect=dialect, mimo=mimo, carrier_frequency_hz=f_c,
+        source=src, cli_dialect=fc.dialect, mimo=ant.mimo, carrier_frequency_hz=f_c,
         slope_hz_per_s=slope, sample_rate_hz=f_s, num_adc_samples=n_samples,
-        real_sampling=real, idle_time_s=idle_s, adc_start_time_s=adc_start_s,
-        ramp_end_time_s=ramp_s, chirp_period_s=chirp_period_s, adc_window_s=adc_window_s,
-        sampled_bandwidth_hz=slope * adc_window_s, ramp_top_frequency_hz=top, n_tx=n_tx,
-        n_rx=n_rx, chirps_per_loop=chirps_per_loop, num_loops=num_loops,
-        chirps_per_frame=chirps_per_frame, doppler_slots=slots, n_d=n_d,
-        frame_period_s=frame_period_s, chirping_time_s=chirping_s,
+        real_sampling=real, idle_time_s=ch.idle_s, adc_start_time_s=ch.adc_start_s,
+        ramp_end_time_s=ch.ramp_s, chirp_period_s=chirp_period_s, adc_window_s=adc_window_s,
+        sampled_bandwidth_hz=slope * adc_window_s, ramp_top_frequency_hz=sweep[1],
+        n_tx=ant.n_tx, n_rx=ant.n_rx, chirps_per_loop=chirps_per_loop,
+        num_loops=fc.num_loops, chirps_per_frame=chirps_per_frame, doppler_slots=slots,
+        n_d=n_d, frame_period_s=fc.frame_period_s, chirping_time_s=chirping_s,
         range_resolution_m=range_res, max_range_m=max_range, if_max_range_m=if_max_range,
         range_bins=range_bins, velocity_resolution_mps=vel_res,
         max_radial_velocity_mps=v_rad, doppler_fft_bins=doppler_bins,
@@ -882,42 +957,6 @@ def configure_radar(port: str, cfg_path: str | Path,
         link.close()
 
 
-# -------------------------------------------------------------------------- CLI
-def add_parser(subparsers: Any) -> list[argparse.ArgumentParser]:
-    """Register ``radar-profile`` and ``configure-radar``; return their parsers.
-
-    Each parser's default ``handler`` is a function ``(args, config) -> exit status``
-    taking the loaded :class:`~doa_daemon.config.Config` for its defaults.
-    """
-    prof = subparsers.add_parser(
-        "radar-profile", help="what a radar .cfg means: resolutions, limits, UART budget",
-        description="Derive from a TI mmWave .cfg the range resolution, maximum range, "
-        "velocity resolution, maximum radial velocity and frame period (letter IV-A), "
-        "check its physical sanity, and price one frame on the data UART. Exit status 1 "
-        "when the profile has physical problems.")
-    prof.add_argument("file", metavar="FILE", help="the radar's .cfg")
-    prof.add_argument("--points", type=positive_int, metavar="N",
-                      help="points per frame to price (default: radar.max_points)")
-    prof.add_argument("--baud", type=positive_int, metavar="B",
-                      help="data port baud rate (default: radar.data_baud)")
-    prof.add_argument("--json", action="store_true", help="print the figures as JSON")
-    prof.set_defaults(handler=radar_profile_command)
-
-    conf = subparsers.add_parser(
-        "configure-radar", help="send a .cfg to the radar's CLI port",
-        description="Send a TI mmWave .cfg to the radar's configuration UART line by line, "
-        "waiting for each line's Done; stop at the first refusal or silence.")
-    conf.add_argument("file", metavar="FILE", help="the radar's .cfg")
-    conf.add_argument("--port", metavar="P", help="CLI UART device (default: radar.cli_port)")
-    conf.add_argument("--baud", type=positive_int, metavar="B",
-                      help="CLI baud rate (default: radar.cli_baud)")
-    conf.add_argument("--timeout", type=positive_float, metavar="S",
-                      help="longest wait for a line's answer (default: "
-                      "radar.command_timeout_s)")
-    conf.set_defaults(handler=configure_radar_command)
-    return [prof, conf]
-
-
 _PLATFORM_NAMES = {"sdk3": "an mmWave SDK 1.x-3.x radar (xWR14xx/16xx/18xx/68xx)",
                    "mcuplus": "an MCU+ SDK radar (AWR294x/AWR2x44P)"}
 _DIALECT_NAMES = {"sdk3": "TI mmWave SDK 1.x-3.x demo CLI",
@@ -928,7 +967,7 @@ def _fmt_si(value: float, unit: str, digits: int) -> str:
     return f"{value:.{digits}f} {unit}"
 
 
-def _profile_text(p: RadarProfile, b: UartBudget) -> str:
+def profile_text(p: RadarProfile, b: UartBudget) -> str:
     what = {1: "points + side info", 2: "points", 0: "no points"}.get(
         p.gui.detected_objects, f"detectedObjects={p.gui.detected_objects}")
     extras = [name for name, on in (("range profile", p.gui.log_mag_range),
@@ -1076,49 +1115,13 @@ def profile_overrides(profile: RadarProfile) -> dict[str, dict[str, float]]:
                           "velocity_resolution_mps": profile.velocity_resolution_mps}}
 
 
-def _limits_text(limits: AvoidanceLimits) -> list[str]:
+def limits_text(limits: AvoidanceLimits) -> list[str]:
     served = ("" if limits.served_speed_mps is None else
               f"serves obstacles closing at up to {limits.served_speed_mps:.1f} m/s; ")
     out = [f"avoidance: {served}one at {limits.obstacle_speed_mps:g} m/s must be tracked "
            f"from {limits.track_from_m:.1f} m, the pipeline sees to {limits.seen_to_m:.1f} m"]
     out += [f"  CANNOT SERVE THE AVOIDANCE: {text}" for text in limits.problems]
     return out
-
-
-def radar_profile_command(args: argparse.Namespace, config: Config) -> int:
-    """``doa-daemon radar-profile FILE [--points N] [--baud B] [--json]``."""
-    profile = load_profile(args.file)
-    points = args.points if args.points is not None else config.radar.max_points
-    baud, baud_note = data_baud_note(profile, args.baud if args.baud is not None
-                                     else config.radar.data_baud, args.baud is not None)
-    budget = uart_budget(profile, points, baud)
-    limits = avoidance_limits(config, profile.frame_period_s,
-                              profile.max_radial_velocity_mps, profile.if_max_range_m)
-    if args.json:
-        payload = {"profile": dataclasses.asdict(profile), "uart": dataclasses.asdict(budget),
-                   "baud_note": baud_note, "avoidance": dataclasses.asdict(limits)}
-        sys.stdout.write(json.dumps(payload, indent=2) + "\n")
-    else:
-        text = _profile_text(profile, budget)
-        if baud_note:
-            text += f"  note: {baud_note}\n"
-        sys.stdout.write(text + "\n".join(_limits_text(limits)) + "\n")
-    return 1 if profile.problems else 0
-
-
-def configure_radar_command(args: argparse.Namespace, config: Config) -> int:
-    """``doa-daemon configure-radar FILE [--port P] [--baud B] [--timeout S]``."""
-    port = args.port or config.radar.cli_port
-    baud = args.baud or config.radar.cli_baud
-    timeout_s = args.timeout or config.radar.command_timeout_s
-
-    def show(cmd: CfgCommand, answer: Sequence[str]) -> None:
-        sys.stdout.write(f"{cmd.line:4d}  {cmd.text}\n")
-        sys.stdout.flush()
-
-    count = configure_radar(port, args.file, timeout_s, baud=baud, progress=show)
-    sys.stdout.write(f"radar configured: {count} commands acknowledged on {port}\n")
-    return 0
 
 
 # ------------------------------------------------------- profile vs configuration
