@@ -9,7 +9,7 @@
 #   make test-timing   the timing thresholds (200 Hz period, latency, stream gaps under
 #                      faults): an idle machine
 #   make fuzz          the long fuzzing campaign (10^6 inputs per parser)
-#   make acceptance    issue 9's closed-loop acceptance, 100 throws a row, as a result
+#   make acceptance    the avoidance's closed-loop acceptance, 100 throws a row, as a result
 #                      file (benchmarks/results/sim_acceptance.md)
 #   make test-campaign the same criteria as tests (-m campaign)
 PYTHON ?= python3
@@ -70,7 +70,7 @@ fuzz: $(VENV)/.installed-test
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m benchmarks
 
-# issue 9's acceptance in closed loop (100 throws a row): benchmarks/results/sim_acceptance.*
+# the avoidance's acceptance in closed loop (100 throws a row): benchmarks/results/sim_acceptance.*
 acceptance: $(VENV)/.installed-test
 	$(BIN)/doa-daemon compile --with-sim
 	$(BIN)/python -m benchmarks.sim_acceptance

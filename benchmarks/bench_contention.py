@@ -2,7 +2,7 @@
 
 Command: ``python -m benchmarks.bench_contention [--quick] [--spinners-per-core N]``
 
-A companion computer runs other things (video, logging, mapping); issue 19 measured,
+A companion computer runs other things (video, logging, mapping); we measured,
 on a machine whose cores other processes kept busy, 81 % of the 200 Hz ticks more
 than 0.5 ms late and 31 % of the frames lost to a full serial buffer. Here the real
 service (``python -m doa_daemon``) runs against a pty radar paced at 3.125 Mbaud and
@@ -24,7 +24,7 @@ the process: the 200 Hz period (kernel receive times of the nominal setpoints wh
 no ball flies: deviation from 5 ms), t_cm (a frame's last byte written into the pty
 to the kernel receive time of the first setpoint carrying its stamp), and frames lost
 (written minus processed by the daemon, from its ``stopped`` line; pty overruns and
-parser drops apart). The issue's criteria for ``unit``: period deviation p99 <= 2 ms,
+parser drops apart). The targets for ``unit``: period deviation p99 <= 2 ms,
 t_cm p99 <= 2 ms, no frame lost. The machine's background load (other sessions share
 it) is measured before the run, idle, from ``/proc/stat`` (busy and steal share) and
 the load average, and again during each configuration.
@@ -50,7 +50,7 @@ from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
 
 HARNESS_PRIORITY = 60         # the hardware stand-ins: above the daemon's 50
 UNIT_PRIORITY = 50            # systemd/doa-daemon.service, CPUSchedulingPriority
-PERIOD_P99_LIMIT_MS = 2.0     # the issue's criteria
+PERIOD_P99_LIMIT_MS = 2.0     # the targets
 T_CM_P99_LIMIT_MS = 2.0
 BACKGROUND_NOTE_SHARE = 0.3   # background busier than this gets a note in the results
 CONFIGS = {
@@ -210,7 +210,7 @@ def main(argv: list[str]) -> None:
                   f"work: load average {before['load_avg'][0]}): the spinners came on top "
                   f"of that, so the contention here was heavier than the {count} "
                   f"spinners alone, and the figures are this machine's at that moment."]
-    table += ["", "The issue's criteria, for the unit's way: " + ", ".join(
+    table += ["", "The targets, for the unit's way: " + ", ".join(
         f"{k} {'met' if v else 'NOT met'}" for k, v in verdicts.items())
         + f" (period deviation p99 <= {PERIOD_P99_LIMIT_MS} ms, t_cm p99 <= "
           f"{T_CM_P99_LIMIT_MS} ms, no frame lost)."]

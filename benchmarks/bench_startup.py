@@ -20,7 +20,7 @@ Cold figures are medians over ``--rounds`` rounds, the variants' order rotated
 from one round to the next (other jobs on the machine come and go); each run
 records the load average. Warm figures are medians over ``--repeats`` runs with
 the cache filled. CPU is the user + system time of every process involved. The
-first output line is any line on stdout or stderr. The issue's targets: first
+first output line is any line on stdout or stderr. The targets: first
 line <= 3 s and replay <= 20 s cold, READY <= 2 s warm.
 """
 
@@ -223,7 +223,7 @@ def _table(r: dict) -> str:
     else:
         checks = []
     checks.append(("READY warm", w["service_ready_s"], TARGETS["warm_ready_s"]))
-    notes.append("targets (issue 12): " + "; ".join(
+    notes.append("targets: " + "; ".join(
         f"{name} {value:.2f} s <= {limit:g} s: {'yes' if value <= limit else 'NO'}"
         for name, value, limit in checks))
     return "\n".join(rows + notes)

@@ -196,7 +196,9 @@ def test_radar_port_lost_and_replugged(rig, gap_limit_s) -> None:
     r.daemon.wait_for("radar_port_open", EVENT_WAIT_S, count=2)
     t0 = time.time_ns()
     r.radar.play(_throws(1)).result()
-    assert r.setpoints(ACCEL, t0), "no evasion after the radar came back"
+    # the last byte written is not the daemon having read it (a loaded machine: frames
+    # behind): wait for the evasion rather than look for it at once
+    r.wait_for_setpoint(ACCEL, since_ns=t0)
     r.check(gap_limit_s)
 
 
@@ -319,7 +321,7 @@ def test_px4_silent_then_back(rig, gap_limit_s) -> None:
     r.daemon.wait_for("vehicle_link_up", EVENT_WAIT_S, count=2)
     t1 = time.time_ns()
     r.radar.play(_throws(1)).result()
-    assert r.setpoints(ACCEL, t1)
+    r.wait_for_setpoint(ACCEL, since_ns=t1)
     r.check(gap_limit_s)
 
 
@@ -558,7 +560,7 @@ def test_a_cpu_hog_on_the_daemon_s_core(rig, gap_limit_s) -> None:
     try:
         t0 = time.time_ns()
         r.radar.play(_throws(2)).result()
-        assert r.setpoints(ACCEL, t0), "no evasion with a busy core"
+        r.wait_for_setpoint(ACCEL, since_ns=t0)   # evasion despite the busy core
     finally:
         hog.wait(10)
     r.check(gap_limit_s)
@@ -603,7 +605,7 @@ def test_a_full_recording_disk_never_stops_the_stream(rig, tmp_path, gap_limit_s
         r.radar.play(_throws(3)).result()     # ~0.5 MB of records: the disk fills
         (failed,) = r.daemon.events("recording_failed")
         assert ("No space left" if mounted else "File too large") in failed["reason"]
-        assert r.setpoints(ACCEL, t0), "no evasion with the disk full"
+        r.wait_for_setpoint(ACCEL, since_ns=t0)   # evasion despite the full disk
         r.wait_frames(600)
         stopped = r.check(gap_limit_s)
     assert stopped["frames"] == 600

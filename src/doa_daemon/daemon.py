@@ -19,7 +19,7 @@ backoff; a silent radar makes the tracks coast and expire and raises one warning
 a vehicle whose heartbeat stops (``px4.heartbeat_timeout_s``) gets no evasive
 output until it is back; each such transition is logged once.
 
-Safety (issue 10): what the stream carries when PX4 is not in OFFBOARD, not
+Safety: what the stream carries when PX4 is not in OFFBOARD, not
 armed, or a manoeuvre's decisions go stale is decided by
 :class:`~doa_daemon.px4.offboard.OffboardPolicy`; every outgoing setpoint passes
 the :class:`~doa_daemon.px4.guard.SetpointGuard`; recording failures disable the
@@ -294,7 +294,7 @@ class Daemon:
     def evasive_stale(self) -> int:
         return self.stream.evasive_stale
 
-    # -- safety wiring (issue 10) -------------------------------------------------------
+    # -- safety wiring ----------------------------------------------------------------
     def _open_recorder(self, record_dir: str) -> Recorder | None:
         """The recording, or None (logged) where it cannot be opened: recording is
         optional and never keeps the service from flying."""

@@ -1,7 +1,7 @@
 """How long a radar frame waited in the receive buffer before the frame path read it.
 
 A frame that waited is old news: evasive setpoints driven by frames that had sat in
-a full serial buffer went on 1.1 s into a radar silence (issue 19). The frame path
+a full serial buffer went on 1.1 s into a radar silence. The frame path
 sees when it *read* a frame's bytes, not when they reached the kernel's buffer, so
 :class:`FrameWait` gives a lower bound of the wait from two facts:
 

@@ -100,7 +100,7 @@ Synchronisation rules (no length field is ever trusted):
    was damaged on the wire. TI's SDK frames carry no CRC, so a flipped bit that leaves
    the values plausible cannot be detected; lost bytes always can (rule 3).
 6. ``dialect = "auto"`` detects the dialect on the first frame that tells it, then
-   judges every later frame exactly as that dialect configured would (issue 19: judged
+   judges every later frame exactly as that dialect configured would (found in review: judged
    per frame, auto accepted damaged frames that another header size happened to
    explain). Detection: a valid 48- or 52-byte checksum proposes those dialects (and
    when that frame's TLV chain fails, the SDK headers are tried before it is dropped);

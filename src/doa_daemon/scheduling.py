@@ -3,7 +3,7 @@
 A companion computer runs other things (video, logging, mapping). Against processes
 keeping every core busy, under the default policy, 81 % of the 200 Hz ticks came more
 than 0.5 ms late and 31 % of the radar frames were lost to a full serial buffer
-(issue 19). The unit (``systemd/doa-daemon.service``) starts the daemon under
+(measured with `bench_contention`). The unit (``systemd/doa-daemon.service``) starts the daemon under
 ``SCHED_FIFO`` with ``LimitMEMLOCK=infinity``; outside systemd the daemon can set the
 same itself (``daemon.realtime_priority``, ``daemon.cpu_affinity``,
 ``daemon.lock_memory``). :func:`apply` does what the configuration asks and the

@@ -318,7 +318,7 @@ class MavlinkEndpoint:
     becomes the peer, reported once by ``on_peer(addr)``, and stays the peer for
     the life of the endpoint, whatever its silences: a vehicle that comes back
     from the same address is heard again, and no other source ever takes its
-    place (issue 19: one unsigned HEARTBEAT of system 1 from any local socket,
+    place (found in review: one unsigned HEARTBEAT of system 1 from any local socket,
     sent while the vehicle was silent for the heartbeat timeout, took the
     setpoint stream). Everything from other sources is counted
     (``foreign_datagrams``) and ignored: it can neither redirect the setpoint
