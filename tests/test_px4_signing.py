@@ -145,7 +145,7 @@ def test_a_weak_key_is_refused_with_how_to_make_one(tmp_path, weak, why) -> None
     path.write_text(weak[:32].hex() + "\n")
     os.chmod(path, 0o600)
     with pytest.raises(ConfigError, match=f"px4.signing_key_file.*weak signing key "
-                       f"\\({why}.*doa-daemon signing-key"):
+                       f"\\({why}.*doa-daemon keygen FILE"):
         load_signing_key(str(path))
     # eight distinct byte values are enough (the threshold, not a different rule)
     path.write_text((bytes(range(MIN_DISTINCT_KEY_BYTES)) * 4).hex())

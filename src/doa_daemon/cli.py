@@ -17,6 +17,7 @@ Ctrl-C prints ``interrupted`` and exits 130.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
@@ -55,6 +56,21 @@ def _cmd_signing_key(args: argparse.Namespace) -> int:
     from doa_daemon.px4.signing import new_key_hex
 
     print(new_key_hex())
+    return 0
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from doa_daemon.px4.signing import (load_passphrase_key, new_key_hex,
+                                        write_key_file)
+
+    if args.passphrase_file is None:
+        key_hex, how = new_key_hex(), "a random signing key"
+    else:
+        secret = load_passphrase_key(args.passphrase_file, args.kdf, key="--passphrase-file")
+        key_hex, how = secret.hex(), f"the signing key of {args.passphrase_file} ({args.kdf})"
+    write_key_file(args.path, key_hex, force=args.force)
+    print(f"wrote {how} to {args.path} (mode 0600); use it with "
+          f"px4.signing_key_file = {json.dumps(str(args.path))}")
     return 0
 
 
@@ -146,9 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="replay of a raw capture: the .cfg of the radar that made it; "
                              "its resolutions and limits are used, and checked against the "
                              "avoidance")
-    parser.add_argument("--log-format", choices=("auto", "console", "json"), default=None,
-                        help="the service's log lines: JSON, readable text, or auto "
-                             "(text on a terminal; default: daemon.log_format)")
+    parser.add_argument("--log-format", choices=("auto", "console", "json", "journal"),
+                        default=None,
+                        help="the service's log lines: journal entries, JSON, readable text, "
+                             "or auto (the journal under systemd, text on a terminal; "
+                             "default: daemon.log_format)")
     parser.set_defaults(func=_cmd_run)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -158,6 +176,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("signing-key", help="print a fresh random MAVLink signing key "
                                            "(64 hex digits) for px4.signing_key_file")
     p.set_defaults(func=_cmd_signing_key)
+    p = sub.add_parser("keygen", help="write a new MAVLink signing key file (64 hex digits, "
+                                      "mode 0600) for px4.signing_key_file")
+    p.add_argument("path", metavar="PATH", help="the key file to create")
+    p.add_argument("--force", action="store_true", help="replace PATH if it exists")
+    p.add_argument("--passphrase-file", metavar="FILE", default=None,
+                   help="derive the key from the passphrase in FILE (one line, mode 600) "
+                        "as the ground station does, instead of a random one")
+    p.add_argument("--kdf", choices=("sha256", "pbkdf2-qgc"), default="sha256",
+                   help="with --passphrase-file: sha256 (QGroundControl 4.x-5.x, MAVProxy; "
+                        "default) or pbkdf2-qgc (QGroundControl's newer key store)")
+    p.set_defaults(func=_cmd_keygen)
 
     from doa_daemon import capture, compile, demo, radar_cli
     from doa_daemon.bench import add_parser as bench_add_parser

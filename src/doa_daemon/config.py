@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from doa_daemon.connection import ACCEPTED_FORMS, ConnectionSpec, parse_connection
 from doa_daemon.errors import ConfigError
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "DetectionConfig",
     "EgoCheckConfig",
     "MountingConfig",
+    "RADAR_FORWARD_UPRIGHT",
     "Px4Config",
     "RadarConfig",
     "ConnectionSpec",
@@ -44,6 +46,8 @@ __all__ = [
     "config_from_mapping",
     "load_config",
     "parse_connection",
+    "rotation_from_rpy_deg",
+    "rpy_deg_from_rotation",
     "to_toml",
 ]
 
@@ -127,22 +131,137 @@ class RadarConfig:
         "velocity (the letter's AWR2944 profile: 16.2 m/s)", unit="m/s", gt=0)
 
 
+#: R_br of a radar facing forward, upright (roll = pitch = yaw = 0): its columns are the
+#: radar's axes in the body frame, x (right) along body y, y (boresight) along body x,
+#: z (up) along -z (body z is down)
+RADAR_FORWARD_UPRIGHT = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+#: the mounting keys that give the rotation as angles instead of a matrix
+RPY_KEYS = ("roll_deg", "pitch_deg", "yaw_deg")
+_RPY_LIMITS_DEG = {"roll_deg": 180.0, "pitch_deg": 90.0, "yaw_deg": 180.0}
+#: below this cos(pitch) the pitch is +-90 deg (gimbal lock): roll and yaw turn about
+#: the same axis, roll is taken as 0 and yaw carries both. sqrt of the float64 epsilon:
+#: the angles' rounding and the lock's approximation then both stay near 1e-8
+GIMBAL_LOCK_COS = 1e-8
+
+
+def _matmul(a, b) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3))
+                 for i in range(3))
+
+
+def rotation_from_rpy_deg(roll_deg: float, pitch_deg: float,
+                          yaw_deg: float) -> tuple[tuple[float, ...], ...]:
+    """R_br of a radar whose attitude in the body frame is (roll, pitch, yaw) degrees.
+
+    R_br = Rz(yaw) Ry(pitch) Rx(roll) C, C = :data:`RADAR_FORWARD_UPRIGHT`: the
+    angles are intrinsic Z-Y-X (aerospace 3-2-1: yaw about body z, down; then pitch
+    about the new y; then roll about the new x, the boresight), the rotation PX4's
+    ``matrix::Dcm(Euler)`` builds and SENS_BOARD_ROT / SENS_BOARD_{X,Y,Z}_OFF use for
+    a sensor's orientation, taking the radar's vectors to the body frame as
+    frames.py's R_br does (p_B = R_br p_R + t_b). Positive yaw turns the boresight
+    right, positive pitch tilts it up, positive roll lowers the radar's right side.
+    """
+    phi, theta, psi = (math.radians(a) for a in (roll_deg, pitch_deg, yaw_deg))
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta),
+                              math.sin(theta), math.cos(psi), math.sin(psi))
+    dcm = ((ct * cp, -cf * sp + sf * st * cp, sf * sp + cf * st * cp),
+           (ct * sp, cf * cp + sf * st * sp, -sf * cp + cf * st * sp),
+           (-st, sf * ct, cf * ct))
+    rot = _matmul(dcm, RADAR_FORWARD_UPRIGHT)
+    return tuple(tuple(min(1.0, max(-1.0, v)) for v in row) for row in rot)
+
+
+def rpy_deg_from_rotation(rot) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) degrees of R_br: the inverse of :func:`rotation_from_rpy_deg`.
+
+    Roll and yaw in [-180, 180], pitch in [-90, 90]; at pitch +-90 deg (gimbal lock,
+    :data:`GIMBAL_LOCK_COS`) roll is 0. M = R_br C^T (C is its own inverse); pitch =
+    atan2(-M31, hypot(M11, M21)), roll = atan2(M32, M33), yaw = atan2(M21, M11).
+    """
+    m = _matmul(rot, RADAR_FORWARD_UPRIGHT)
+    cos_pitch = math.hypot(m[0][0], m[1][0])
+    pitch = math.atan2(-m[2][0], cos_pitch)
+    if cos_pitch < GIMBAL_LOCK_COS:
+        roll, yaw = 0.0, math.atan2(-m[0][1], m[1][1])
+    else:
+        roll, yaw = math.atan2(m[2][1], m[2][2]), math.atan2(m[1][0], m[0][0])
+    return tuple(math.degrees(a) + 0.0 for a in (roll, pitch, yaw))
+
+
 @dataclass(frozen=True)
 class MountingConfig:
     """Where the radar sits on the vehicle.
 
     Radar frame (TI): x across (azimuth, right), y along boresight, z up.
     Body frame: FRD (x forward, y right, z down), as PX4. A point p_r in the radar
-    frame is p_b = R_br p_r + t_b in the body frame.
+    frame is p_b = R_br p_r + t_b in the body frame (pipeline/frames.py).
+
+    The rotation is given either as the matrix ``rotation_body_from_radar`` or as the
+    radar's attitude ``roll_deg``, ``pitch_deg``, ``yaw_deg`` (intrinsic Z-Y-X, as
+    PX4 orients a sensor; 0, 0, 0 is facing forward, upright:
+    :func:`rotation_from_rpy_deg`), never both. The angles are read into the matrix,
+    which is what the configuration holds; :attr:`rpy_deg` gives them back.
     """
 
     rotation_body_from_radar: tuple[tuple[float, ...], ...] = param(
-        ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0)),
+        RADAR_FORWARD_UPRIGHT,
         "R_br, rows of the 3x3 rotation taking radar-frame vectors to the body frame "
-        "(default: facing forward, upright)", ge=-1.0, le=1.0, length=3)
+        "(default: facing forward, upright). Or give the radar's roll_deg, pitch_deg, "
+        "yaw_deg in the body frame (intrinsic Z-Y-X, as PX4's SENS_BOARD_ROT; not both)",
+        ge=-1.0, le=1.0, length=3)
     offset_body_m: tuple[float, ...] = param(
         (0.0, 0.0, 0.0), "t_b, the radar's origin in the body frame", unit="m", length=3,
         ge=-10.0, le=10.0)
+
+    #: keys read by :meth:`normalise_input` besides the fields
+    input_keys = RPY_KEYS
+
+    @classmethod
+    def from_rpy_deg(cls, roll_deg: float, pitch_deg: float, yaw_deg: float,
+                     **kwargs: Any) -> MountingConfig:
+        """The mounting of a radar with this attitude in the body frame."""
+        return cls(rotation_body_from_radar=rotation_from_rpy_deg(roll_deg, pitch_deg,
+                                                                  yaw_deg), **kwargs)
+
+    @property
+    def rpy_deg(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) of the radar in the body frame, degrees."""
+        return rpy_deg_from_rotation(self.rotation_body_from_radar)
+
+    @classmethod
+    def normalise_input(cls, data: Mapping[str, Any], prefix: str,
+                        source: str) -> Mapping[str, Any]:
+        """roll_deg / pitch_deg / yaw_deg (each 0 when left out) become the matrix;
+        given with the matrix, they are an error naming both keys."""
+        given = [k for k in RPY_KEYS if k in data]
+        if not given:
+            return data
+        matrix_key = f"{prefix}.rotation_body_from_radar"
+        if "rotation_body_from_radar" in data:
+            raise ConfigError(source, matrix_key, "is given together with "
+                              f"{', '.join(f'{prefix}.{k}' for k in given)}: give the "
+                              "rotation as the matrix or as roll_deg, pitch_deg, yaw_deg, "
+                              "not both")
+        angles = {}
+        for name in RPY_KEYS:
+            key = f"{prefix}.{name}"
+            value = _coerce(data.get(name, 0.0), float, key, source)
+            limit = _RPY_LIMITS_DEG[name]
+            _check_field(value, {"ge": -limit, "le": limit}, key, source)
+            angles[name] = value
+        out = {k: v for k, v in data.items() if k not in RPY_KEYS}
+        out["rotation_body_from_radar"] = rotation_from_rpy_deg(
+            angles["roll_deg"], angles["pitch_deg"], angles["yaw_deg"])
+        return out
+
+    def toml_comments(self) -> list[str]:
+        """The rotation as angles, for ``doa-daemon config`` (comments: the file gives
+        the matrix, and both together are an error)."""
+        lines = ["# the same rotation as the radar's attitude in the body frame, degrees "
+                 "(intrinsic Z-Y-X; give these instead of rotation_body_from_radar):"]
+        for name, value in zip(RPY_KEYS, self.rpy_deg, strict=True):
+            lines.append(f"# {name} = {round(value, 9) + 0.0!r}")
+        return lines
 
     def check(self) -> Iterator[tuple[str, str]]:
         rot = self.rotation_body_from_radar
@@ -556,39 +675,12 @@ class BoundsConfig:
 
 # ----------------------------------------------------------------------------- px4
 @dataclass(frozen=True)
-class ConnectionSpec:
-    """A parsed MAVLink connection string (see :func:`parse_connection`)."""
-
-    kind: str            # "serial" | "udpin" | "udpout"
-    where: str           # device path or host
-    number: int          # baud rate or UDP port
-
-
-def parse_connection(text: str, key: str = "px4.connection",
-                     source: str = "<config>") -> ConnectionSpec:
-    """Parse ``serial:DEVICE:BAUD``, ``udpin:HOST:PORT`` (listen; port 0 picks one) or
-    ``udpout:HOST:PORT`` (send to)."""
-    kind, sep, rest = text.partition(":")
-    where, sep2, number = rest.rpartition(":")
-    if not sep or not sep2 or kind not in ("serial", "udpin", "udpout") or not where:
-        raise ConfigError(source, key, f"{text!r} is not serial:DEVICE:BAUD, "
-                          "udpin:HOST:PORT or udpout:HOST:PORT")
-    try:
-        value = int(number)
-    except ValueError:
-        raise ConfigError(source, key, f"{number!r} is not a number") from None
-    low = 0 if kind == "udpin" else 1
-    if value < low or (kind != "serial" and value > 65535):
-        raise ConfigError(source, key, f"{value} is out of range")
-    return ConnectionSpec(kind, where, value)
-
-
-@dataclass(frozen=True)
 class Px4Config:
     """The MAVLink link to PX4 and the setpoint stream (paper Fig. 3: 200 Hz)."""
 
-    connection: str = param("serial:/dev/serial0:921600", "MAVLink link: 'serial:DEVICE:BAUD', "
-                            "'udpin:HOST:PORT' (listen) or 'udpout:HOST:PORT' (send to)")
+    connection: str = param("serial:/dev/serial0:921600", "MAVLink link, as pymavlink, MAVSDK "
+                            "or MAVROS write it: " + ACCEPTED_FORMS
+                            + " (doa_daemon.connection)")
     source_system: int = param(1, "our MAVLink system id (the vehicle's)", ge=1, le=255)
     source_component: int = param(191, "our component id (MAV_COMP_ID_ONBOARD_COMPUTER)",
                                   ge=1, le=255)
@@ -644,7 +736,18 @@ class Px4Config:
                          "unsigned and wrongly signed input)",
                          choices=("off", "sign", "require"))
     signing_key_file: str = param("", "the 32-byte signing secret as 64 hex digits, in a "
-                                  "file nobody but its owner may read (mode 600 or 400)")
+                                  "file nobody but its owner may read (mode 600 or 400; "
+                                  "`doa-daemon keygen FILE` writes one)")
+    signing_passphrase_file: str = param(
+        "", "instead of signing_key_file: a file (mode 600 or 400) whose one line is the "
+        "passphrase the ground station derives its key from (signing_passphrase_kdf). "
+        "Never the passphrase itself here: this configuration is no secret, `doa-daemon "
+        "config` prints it and every recording keeps a copy")
+    signing_passphrase_kdf: str = param(
+        "sha256", "how the passphrase becomes the key: 'sha256' (SHA-256 of its UTF-8 "
+        "bytes: QGroundControl 4.x-5.x, MAVProxy) or 'pbkdf2-qgc' (QGroundControl's "
+        "newer key store: PBKDF2-HMAC-SHA256, its salt, 600,000 iterations)",
+        choices=("sha256", "pbkdf2-qgc"))
     signing_state_dir: str = param("/var/lib/doa-daemon", "where the signing timestamp is "
                                    "kept across restarts (the unit's StateDirectory)")
     signing_link_id: int = param(0, "our MAVLink signing link id", ge=0, le=255)
@@ -666,8 +769,13 @@ class Px4Config:
             if any(abs(c) > self.position_limit_m for c in wp):
                 yield "waypoints_ned_m", (f"waypoint {i} lies beyond position_limit_m "
                                           f"{self.position_limit_m}")
-        if self.signing != "off" and not self.signing_key_file:
-            yield "signing_key_file", f"signing = {self.signing!r} needs a key file"
+        if self.signing_key_file and self.signing_passphrase_file:
+            yield "signing_passphrase_file", ("is given together with px4.signing_key_file: "
+                                              "one key, from one of them")
+        elif self.signing != "off" and not (self.signing_key_file
+                                            or self.signing_passphrase_file):
+            yield "signing_key_file", (f"signing = {self.signing!r} needs a key file (or "
+                                       "px4.signing_passphrase_file)")
         if self.peer_address:
             host, sep, port = self.peer_address.rpartition(":")
             if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
@@ -714,10 +822,11 @@ class DaemonConfig:
         "paper V-D: ~1.5 m)", unit="m", length=3)
     replay_hover_yaw_deg: float = param(0.0, "ego heading assumed when replaying raw TLV "
                                         "captures", unit="deg", ge=-180, le=180)
-    log_format: str = param("auto", "log lines as 'json' (for journald and pipes), "
-                            "'console' (readable text) or 'auto' (console on a terminal, "
-                            "JSON otherwise; --log-format overrides)",
-                            choices=("auto", "console", "json"))
+    log_format: str = param("auto", "log lines as 'journal' (systemd's native protocol, "
+                            "with fields), 'json' (for pipes), 'console' (readable text) or "
+                            "'auto' (journal when systemd connected stderr to it, console "
+                            "on a terminal, JSON otherwise; --log-format overrides)",
+                            choices=("auto", "console", "json", "journal"))
 
     def check(self) -> Iterator[tuple[str, str]]:
         if self.reopen_backoff_min_s > self.reopen_backoff_max_s:
@@ -819,10 +928,14 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, source: str) -> Any:
         raise ConfigError(source, prefix, f"expected a table, got {data!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    known = set(fields) | set(getattr(cls, "input_keys", ()))
+    unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(source, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
-                          f"unknown key (known: {', '.join(sorted(fields))})")
+                          f"unknown key (known: {', '.join(sorted(known))})")
+    normalise = getattr(cls, "normalise_input", None)
+    if normalise is not None:   # keys that stand for a field (mounting's angles)
+        data = normalise(data, prefix, source)
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         f = fields[name]
@@ -895,5 +1008,8 @@ def to_toml(cfg: Config) -> str:
             unit = f.metadata.get("unit", "")
             lines.append(f"# {doc}" + (f" [{unit}]" if unit else ""))
             lines.append(f"{f.name} = {_toml_value(getattr(obj, f.name))}")
+        comments = getattr(obj, "toml_comments", None)
+        if comments is not None:
+            lines.extend(comments())
         lines.append("")
     return "\n".join(lines)

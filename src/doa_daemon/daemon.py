@@ -56,7 +56,7 @@ from doa_daemon.px4.link import (
     parse_connection,
 )
 from doa_daemon.px4.offboard import REANCHOR, OffboardPolicy
-from doa_daemon.px4.signing import SigningClock, load_signing_key
+from doa_daemon.px4.signing import SigningClock, configured_secret
 from doa_daemon.px4.vehicle import VehicleMonitor
 from doa_daemon.radar_tlv import point_tlv_warning
 from doa_daemon.recording import Recorder
@@ -316,7 +316,7 @@ class Daemon:
         px4 = cfg.px4
         if px4.signing == "off":
             return MavlinkCodec(px4.source_system, px4.source_component)
-        secret = load_signing_key(px4.signing_key_file)   # ConfigError: start-up fails
+        secret = configured_secret(px4)   # ConfigError: start-up fails
         clock = SigningClock(Path(px4.signing_state_dir) / "mavlink-signing-timestamp",
                              on_error=lambda reason: self.log.warning(
                                  "signing_state_unavailable", reason=reason))

@@ -1,11 +1,14 @@
-"""The service's log: JSON lines for the journal and pipes, readable lines on a terminal.
+"""The service's log: journal entries under systemd, JSON in a pipe, text on a terminal.
 
 :func:`configure_logging` sets structlog up once per process. ``fmt`` picks the
-renderer: ``"json"`` (one JSON object a line: what journald keeps and tools
-parse), ``"console"`` (``12:00:01.234 [warning] trigger  obstacle_id=3 ...``), or
-``"auto"``, console when the stream is a terminal and JSON otherwise
+renderer: ``"journal"`` (systemd's native protocol: one entry per event with its
+fields, ``PRIORITY`` from the level; :mod:`doa_daemon.journal`), ``"json"`` (one
+JSON object a line: what tools parse), ``"console"`` (``12:00:01.234 [warning]
+trigger  obstacle_id=3 ...``), or ``"auto"``: journal when systemd connected stderr
+or the log stream to the journal (``$JOURNAL_STREAM`` matches it, as systemd
+documents), else console when the stream is a terminal and JSON otherwise
 (``daemon.log_format`` in the configuration, ``--log-format`` on the command
-line). Both carry the same events and fields.
+line). All carry the same events and fields.
 
 :class:`AvoidanceLog` is the one place that decides what the avoidance lines say
 (``track_confirmed``, ``track_lost``, ``trigger``, ``manoeuvre_started``,
@@ -24,20 +27,33 @@ from typing import TextIO
 import numpy as np
 import structlog
 
+from doa_daemon.journal import (JOURNAL_SOCKET, JournalLoggerFactory, JournalWriter,
+                                connected_to_journal, pass_event_dict)
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 
 __all__ = ["LOG_FORMATS", "AvoidanceLog", "command_fields", "configure_logging",
            "resolve_format"]
 
-LOG_FORMATS = ("auto", "console", "json")
+LOG_FORMATS = ("auto", "console", "json", "journal")
+
+
+def _fileno(stream: TextIO) -> int | None:
+    try:
+        return stream.fileno()
+    except (AttributeError, OSError, ValueError):   # io.StringIO, a closed stream
+        return None
 
 
 def resolve_format(fmt: str, stream: TextIO) -> str:
-    """``"auto"`` becomes ``"console"`` on a terminal and ``"json"`` anywhere else."""
+    """``"auto"`` becomes ``"journal"`` when stderr or ``stream`` is systemd's journal
+    stream, else ``"console"`` on a terminal and ``"json"`` anywhere else."""
     if fmt not in LOG_FORMATS:
         raise ValueError(f"log format {fmt!r} is not one of {', '.join(LOG_FORMATS)}")
     if fmt != "auto":
         return fmt
+    fd = _fileno(stream)
+    if connected_to_journal((2,) if fd is None else (2, fd)):
+        return "journal"
     isatty = getattr(stream, "isatty", None)
     return "console" if isatty is not None and isatty() else "json"
 
@@ -65,24 +81,35 @@ def _milliseconds(_logger, _name, event: dict) -> dict:
 
 
 def configure_logging(level: str = "info", json: bool | None = None, stream=None,
-                      fmt: str = "auto") -> str:
-    """structlog to ``stream`` (stdout) as JSON lines or console text; returns the format.
+                      fmt: str = "auto", journal_socket: str = JOURNAL_SOCKET) -> str:
+    """structlog to the journal, or to ``stream`` (stdout) as JSON lines or console
+    text; returns the format.
 
     ``json`` (True/False) is the older way to force a format; it wins over ``fmt``.
+    ``journal_socket`` is the journal's socket (a test's stand-in); when an entry
+    cannot go there it goes to stderr (:class:`~doa_daemon.journal.JournalWriter`).
     """
     stream = stream or sys.stdout
     if json is not None:
         fmt = "json" if json else "console"
     fmt = resolve_format(fmt, stream)
-    if fmt == "json":
+    factory = structlog.PrintLoggerFactory(stream)
+    if fmt == "journal":
+        processors = [structlog.processors.add_log_level,
+                      structlog.processors.format_exc_info, pass_event_dict]
+        factory = JournalLoggerFactory(JournalWriter(journal_socket))
+    elif fmt == "json":
         processors = _json_processors()
     else:
         isatty = getattr(stream, "isatty", None)
         processors = _console_processors(colors=bool(isatty and isatty()))
+    previous = structlog.get_config().get("logger_factory")
+    if isinstance(previous, JournalLoggerFactory):
+        previous.writer.close()
     structlog.configure(
         processors=processors,
         wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(stream),
+        logger_factory=factory,
         cache_logger_on_first_use=False,
     )
     return fmt

@@ -19,6 +19,11 @@ restart, or a Pi whose clock starts in the past (no RTC), still continues
 above every timestamp sent before. Signing outgoing frames is pymavlink's
 (``MAVLink.signing``); the check of incoming ones is here, because the framing
 is ours (:mod:`doa_daemon.px4.link`).
+
+The key comes from a file of 64 hex digits (``px4.signing_key_file``, written by
+``doa-daemon keygen``) or is derived from a passphrase held in a file
+(``px4.signing_passphrase_file``), the way the ground stations derive theirs, so
+that the passphrase typed into them signs here too (:func:`key_from_passphrase`).
 """
 
 from __future__ import annotations
@@ -32,11 +37,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from doa_daemon.errors import ConfigError
+from doa_daemon.errors import ConfigError, InputError
 
-__all__ = ["EPOCH_2015_UNIX_S", "SIGNATURE_BLOCK_LEN", "SignatureChecker", "SigningClock",
-           "key_weakness", "load_signing_key", "new_key_hex", "signature_of",
-           "timestamp_from_unix"]
+__all__ = ["EPOCH_2015_UNIX_S", "PASSPHRASE_KDFS", "SIGNATURE_BLOCK_LEN", "SignatureChecker",
+           "SigningClock", "configured_secret", "key_from_passphrase", "key_weakness",
+           "load_passphrase_key", "load_signing_key", "new_key_hex", "signature_of",
+           "timestamp_from_unix", "write_key_file"]
 
 EPOCH_2015_UNIX_S = 1_420_070_400          # 2015-01-01T00:00:00Z
 TIMESTAMP_UNITS_PER_S = 100_000             # 10 us units
@@ -51,6 +57,23 @@ def timestamp_from_unix(unix_s: float) -> int:
     return max(0, int((unix_s - EPOCH_2015_UNIX_S) * TIMESTAMP_UNITS_PER_S))
 
 
+def _read_secret_file(path: str, key: str, what: str) -> str:
+    """The text of a file holding a secret, refused (naming ``key`` and the file)
+    when it cannot be read or when its group or others may read or write it: a
+    secret others can read is none."""
+    try:
+        info = os.stat(path)
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(path, key, f"cannot read the {what}: "
+                          f"{getattr(exc, 'strerror', None) or exc}") from None
+    mode = stat.S_IMODE(info.st_mode)
+    if mode & 0o077:
+        raise ConfigError(path, key, f"mode {mode:04o} lets group or others at the {what}: "
+                          "chmod 600 it")
+    return text
+
+
 def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
     """The 32-byte secret from ``path`` (64 hex digits, whitespace ignored).
 
@@ -59,19 +82,10 @@ def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
     when the key is weak (:func:`key_weakness`): a key anyone can guess is none
     either. Both messages say how to make a good one.
     """
-    try:
-        info = os.stat(path)
-        text = Path(path).read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(path, key, f"cannot read the signing key: "
-                          f"{getattr(exc, 'strerror', None) or exc}") from None
-    mode = stat.S_IMODE(info.st_mode)
-    if mode & 0o077:
-        raise ConfigError(path, key, f"mode {mode:04o} lets group or others at the signing "
-                          "key: chmod 600 it")
+    text = _read_secret_file(path, key, "signing key")
     digits = "".join(text.split())
     try:
-        secret = bytes.fromhex(digits)
+        secret = bytes.fromhex(digits) if digits.isascii() else b""
     except ValueError:
         secret = b""
     if len(secret) != 32:
@@ -84,9 +98,94 @@ def load_signing_key(path: str, key: str = "px4.signing_key_file") -> bytes:
     return secret
 
 
+#: how a passphrase becomes the key: "sha256", SHA-256 of its UTF-8 bytes, as
+#: QGroundControl 4.x-5.x (src/MAVLink/MAVLinkSigning.cc, _setSigningKey:
+#: QCryptographicHash::hash(key, Sha256) of the mavlink2SigningKey setting's UTF-8
+#: bytes) and MAVProxy's ``signing setup`` (mavproxy_signing.py, passphrase_to_key);
+#: "pbkdf2-qgc", QGroundControl's newer key store (src/MAVLink/Signing/
+#: MAVLinkSigningKeys.cc, addKey): PBKDF2-HMAC-SHA256 of the UTF-8 bytes, salt
+#: "QGroundControl-MAVLink-Signing-v1", 600,000 iterations, 32 bytes
+PASSPHRASE_KDFS = ("sha256", "pbkdf2-qgc")
+QGC_PBKDF2_SALT = b"QGroundControl-MAVLink-Signing-v1"
+QGC_PBKDF2_ITERATIONS = 600_000
+#: shorter passphrases are refused (QGroundControl's kMinPassphraseLength)
+MIN_PASSPHRASE_CHARS = 8
+
+
+def key_from_passphrase(passphrase: str, kdf: str = "sha256") -> bytes:
+    """The 32-byte signing key a ground station derives from ``passphrase``
+    (:data:`PASSPHRASE_KDFS` says which derivation is whose)."""
+    data = passphrase.encode("utf-8")
+    if kdf == "sha256":
+        return hashlib.sha256(data).digest()
+    if kdf == "pbkdf2-qgc":
+        return hashlib.pbkdf2_hmac("sha256", data, QGC_PBKDF2_SALT,
+                                   QGC_PBKDF2_ITERATIONS, dklen=32)
+    raise ValueError(f"passphrase derivation {kdf!r} is not one of {PASSPHRASE_KDFS}")
+
+
+def load_passphrase_key(path: str, kdf: str = "sha256",
+                        key: str = "px4.signing_passphrase_file") -> bytes:
+    """The key derived from the passphrase in ``path``: its one line, without the line
+    end (spaces are part of it, as typed into a ground station). Refused, naming the
+    key and the file, as a key file is (mode), and when the file holds no line, more
+    than one, or fewer than :data:`MIN_PASSPHRASE_CHARS` characters."""
+    text = _read_secret_file(path, key, "signing passphrase")
+    lines = text.splitlines()
+    if len(lines) != 1 or not lines[0]:
+        raise ConfigError(path, key, f"the passphrase file must hold one line, has "
+                          f"{len([ln for ln in lines if ln])} non-empty of {len(lines)}")
+    if len(lines[0]) < MIN_PASSPHRASE_CHARS:
+        raise ConfigError(path, key, f"a passphrase of {len(lines[0])} characters is "
+                          f"guessable; use at least {MIN_PASSPHRASE_CHARS} (or a random key: "
+                          f"{MAKE_KEY_HINT})")
+    return key_from_passphrase(lines[0], kdf)
+
+
+def configured_secret(px4) -> bytes:
+    """The signing key a :class:`~doa_daemon.config.Px4Config` names: from its key file
+    or derived from its passphrase file (the configuration has checked that it names
+    exactly one)."""
+    if px4.signing_passphrase_file:
+        return load_passphrase_key(px4.signing_passphrase_file, px4.signing_passphrase_kdf)
+    return load_signing_key(px4.signing_key_file)
+
+
+def write_key_file(path: str, key_hex: str, force: bool = False) -> None:
+    """Write ``key_hex`` and a newline to ``path``, mode 0600, nothing readable by
+    others at any instant: the file is created by open(O_CREAT | O_EXCL, 0o600) and
+    never exists with another mode. An existing ``path`` is refused, or with
+    ``force`` replaced by rename from a new file made the same way (its old mode
+    and owner are not kept). Failures are :class:`~doa_daemon.errors.InputError`.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(path, "is a directory")
+    made = target if not force else target.with_name(
+        f".{target.name}.{secrets.token_hex(4)}.tmp")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+    try:
+        fd = os.open(made, flags, 0o600)
+    except FileExistsError:
+        raise InputError(path, "exists; --force replaces it") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot create: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            os.fchmod(f.fileno(), 0o600)     # exactly 0600, whatever the umask
+            f.write(key_hex + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        if made != target:
+            os.replace(made, target)
+    except OSError as exc:
+        made.unlink(missing_ok=True)
+        raise InputError(path, f"cannot write: {exc.strerror or exc}") from None
+
+
 #: keys with fewer distinct byte values are refused (a random 32-byte key has ~28)
 MIN_DISTINCT_KEY_BYTES = 8
-MAKE_KEY_HINT = "doa-daemon signing-key > FILE (or: openssl rand -hex 32 > FILE)"
+MAKE_KEY_HINT = "doa-daemon keygen FILE"
 
 
 def key_weakness(secret: bytes) -> str:
