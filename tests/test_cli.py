@@ -23,7 +23,8 @@ def test_every_command_is_registered() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert {"config", "inspect", "bounds", "bench", "radar-profile", "configure-radar",
-            "compile", "demo", "evaluate", "export", "sim", "identify"} <= set(sub.choices)
+            "compile", "demo", "evaluate", "export", "sim", "identify", "keygen",
+            "signing-key"} <= set(sub.choices)
 
 
 def test_version(capsys) -> None:

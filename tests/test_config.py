@@ -193,3 +193,121 @@ def test_every_integer_key_has_an_upper_bound() -> None:
                 assert f.metadata["le"] is not None, f"{section.name}.{f.name}"
                 with pytest.raises(ConfigError, match=f"{section.name}.{f.name}"):
                     config_from_mapping({section.name: {f.name: 2**62}})
+
+
+# -- the radar's mounting as roll, pitch, yaw -------------------------------------------
+from doa_daemon.config import (  # noqa: E402
+    RADAR_FORWARD_UPRIGHT,
+    MountingConfig,
+    rotation_from_rpy_deg,
+    rpy_deg_from_rotation,
+)
+
+_ANGLES = st.tuples(st.floats(-180, 180), st.floats(-90, 90), st.floats(-180, 180))
+
+
+def _np(rot):
+    import numpy as np
+
+    return np.array(rot, dtype=float)
+
+
+@settings(max_examples=300, deadline=None)
+@given(rpy=_ANGLES)
+def test_rpy_is_intrinsic_zyx_as_scipy_computes_it(rpy) -> None:
+    """R_br = Rz(yaw) Ry(pitch) Rx(roll) C, scipy's intrinsic 'ZYX' (PX4's Dcm(Euler))."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    roll, pitch, yaw = rpy
+    expected = (Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_matrix()
+                @ _np(RADAR_FORWARD_UPRIGHT))
+    np.testing.assert_allclose(_np(rotation_from_rpy_deg(roll, pitch, yaw)), expected,
+                               atol=1e-12)
+
+
+def test_rpy_means_what_a_pilot_expects() -> None:
+    """0, 0, 0 is the default mounting; yaw 90 looks right; pitch 20 looks up; roll 90
+    puts the radar's right side down. The boresight is the radar's y."""
+    import numpy as np
+
+    assert rotation_from_rpy_deg(0, 0, 0) == MountingConfig().rotation_body_from_radar
+    assert MountingConfig().rpy_deg == (0.0, 0.0, 0.0)
+    boresight = (0.0, 1.0, 0.0)
+    np.testing.assert_allclose(_np(rotation_from_rpy_deg(0, 0, 90)) @ boresight,
+                               (0, 1, 0), atol=1e-12)            # body y: right
+    up = _np(rotation_from_rpy_deg(0, 20, 0)) @ boresight
+    assert up[2] < 0 and math.isclose(math.degrees(math.atan2(-up[2], up[0])), 20.0)
+    right = _np(rotation_from_rpy_deg(90, 0, 0)) @ (1.0, 0.0, 0.0)
+    np.testing.assert_allclose(right, (0, 0, 1), atol=1e-12)     # body z: down
+
+
+def _rotation(q):
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+_QUATERNIONS = st.tuples(*[st.floats(-1, 1)] * 4).filter(
+    lambda q: sum(c * c for c in q) > 1e-3)
+
+
+@settings(max_examples=500, deadline=None)
+@given(q=_QUATERNIONS, lock=st.sampled_from([None, 90.0, -90.0]), yaw=st.floats(-180, 180))
+def test_matrix_to_rpy_to_matrix_is_the_same_rotation(q, lock, yaw) -> None:
+    """Property: any rotation (and the gimbal-locked ones, pitch +-90) survives the
+    round trip; the angles are in their ranges."""
+    import numpy as np
+
+    rot = _rotation(q) if lock is None else rotation_from_rpy_deg(0.0, lock, yaw)
+    roll, pitch, yaw_out = rpy_deg_from_rotation(rot)
+    assert -180 <= roll <= 180 and -90 <= pitch <= 90 and -180 <= yaw_out <= 180
+    np.testing.assert_allclose(_np(rotation_from_rpy_deg(roll, pitch, yaw_out)), _np(rot),
+                               atol=1e-7)
+
+
+def test_rpy_keys_give_the_matrix_and_config_prints_both(tmp_path, capsys) -> None:
+    from doa_daemon.cli import main
+
+    path = tmp_path / "doa.toml"
+    path.write_text("[mounting]\nyaw_deg = 90\npitch_deg = -10.5\n")
+    cfg = load_config(path)
+    assert cfg.mounting == MountingConfig.from_rpy_deg(0.0, -10.5, 90.0)
+    assert cfg.mounting.rpy_deg == pytest.approx((0.0, -10.5, 90.0))
+    assert main(["config", "--config", str(path)]) == 0
+    out = capsys.readouterr().out
+    mounting = out.split("[mounting]")[1].split("\n[")[0]
+    assert "rotation_body_from_radar = [[" in mounting
+    assert "# roll_deg = 0.0" in mounting and "# pitch_deg = -10.5" in mounting
+    assert "# yaw_deg = 90.0" in mounting
+    reloaded = tmp_path / "effective.toml"
+    reloaded.write_text(out)
+    assert load_config(reloaded) == cfg        # the printed file loads back the same
+
+
+@pytest.mark.parametrize("rpy_key", ["roll_deg", "pitch_deg", "yaw_deg"])
+def test_the_matrix_and_an_angle_together_are_an_error_naming_both(rpy_key) -> None:
+    with pytest.raises(ConfigError) as info:
+        config_from_mapping({"mounting": {rpy_key: 5.0, "rotation_body_from_radar":
+                                          [list(r) for r in RADAR_FORWARD_UPRIGHT]}})
+    assert info.value.key == "mounting.rotation_body_from_radar"
+    assert f"mounting.{rpy_key}" in info.value.reason and "not both" in info.value.reason
+
+
+@settings(max_examples=300, deadline=None)
+@given(key=st.sampled_from(["roll_deg", "pitch_deg", "yaw_deg"]), value=_VALUES)
+def test_any_angle_value_is_accepted_or_a_config_error_naming_it(key, value) -> None:
+    try:
+        cfg = config_from_mapping({"mounting": {key: value}})
+    except ConfigError as exc:
+        assert exc.key == f"mounting.{key}"
+    else:
+        limit = 90 if key == "pitch_deg" else 180
+        assert abs(value) <= limit and not isinstance(value, bool)
+        assert cfg.mounting.check is not None
+        assert dict(zip(("roll_deg", "pitch_deg", "yaw_deg"), cfg.mounting.rpy_deg,
+                        strict=True))[key] == pytest.approx(value, abs=1e-9) or (
+            abs(value) == 180 or abs(value) == 90)

@@ -192,3 +192,148 @@ def test_an_unwritable_state_dir_is_reported_once_and_signing_goes_on(tmp_path) 
     for k in range(3):
         clock.persist(now_mono_ns=k * 2_000_000_000)
     assert len(errors) == 1 and clock.now() > 0
+
+
+# -- a key from a passphrase, and keygen ------------------------------------------------
+import hashlib  # noqa: E402
+import stat  # noqa: E402
+import types  # noqa: E402
+
+from doa_daemon.config import config_from_mapping  # noqa: E402
+from doa_daemon.px4.signing import (  # noqa: E402
+    MIN_PASSPHRASE_CHARS,
+    configured_secret,
+    key_from_passphrase,
+    load_passphrase_key,
+    write_key_file,
+)
+
+PASSPHRASE = "correct horse battery"
+#: PBKDF2-HMAC-SHA256 of PASSPHRASE, salt QGroundControl-MAVLink-Signing-v1, 600,000
+#: iterations, 32 bytes, computed by OpenSSL 3.0 (`openssl kdf -keylen 32 -kdfopt
+#: digest:SHA256 -kdfopt pass:... -kdfopt salt:... -kdfopt iter:600000 PBKDF2`)
+QGC_PBKDF2_VECTOR = "e445213b256cd3e2a2d6f5c4d84f397a95dd449bad64ef201d296ef6e678ceb9"
+
+
+def _secret_file(path, text: str, mode: int = 0o600):
+    path.write_text(text, encoding="utf-8")
+    os.chmod(path, mode)
+    return path
+
+
+def test_the_passphrase_key_is_what_qgroundcontrol_and_mavproxy_derive() -> None:
+    # SHA-256 of the UTF-8 bytes: FIPS 180-2's vector for "abc", hashlib for the rest
+    assert key_from_passphrase("abc").hex() == (
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")
+    for phrase in (PASSPHRASE, "päss wörd 1", "spaces  inside "):
+        assert key_from_passphrase(phrase) == hashlib.sha256(phrase.encode("utf-8")).digest()
+    assert key_from_passphrase(PASSPHRASE, "pbkdf2-qgc").hex() == QGC_PBKDF2_VECTOR
+    with pytest.raises(ValueError, match="not one of"):
+        key_from_passphrase(PASSPHRASE, "md5")
+
+
+def test_the_passphrase_file_is_one_line_its_owner_s_and_long_enough(tmp_path) -> None:
+    path = _secret_file(tmp_path / "pass", PASSPHRASE + "\n")
+    assert load_passphrase_key(str(path)) == hashlib.sha256(PASSPHRASE.encode()).digest()
+    _secret_file(path, PASSPHRASE)                                  # no line end: the same
+    assert load_passphrase_key(str(path)) == hashlib.sha256(PASSPHRASE.encode()).digest()
+    for text, mode, why in ((PASSPHRASE, 0o644, "mode 0644"), ("", 0o600, "one line"),
+                            ("a\nb\n", 0o600, "one line"),
+                            ("x" * (MIN_PASSPHRASE_CHARS - 1), 0o600, "guessable")):
+        _secret_file(path, text, mode)
+        with pytest.raises(ConfigError, match=f"px4.signing_passphrase_file.*{why}"):
+            load_passphrase_key(str(path))
+
+
+def test_the_config_takes_one_key_source(tmp_path) -> None:
+    with pytest.raises(ConfigError) as info:
+        config_from_mapping({"px4": {"signing_key_file": "/k", "signing_passphrase_file": "/p"}})
+    assert info.value.key == "px4.signing_passphrase_file"
+    assert "px4.signing_key_file" in info.value.reason
+    with pytest.raises(ConfigError, match="px4.signing_key_file.*signing_passphrase_file"):
+        config_from_mapping({"px4": {"signing": "sign"}})
+    with pytest.raises(ConfigError, match="px4.signing_passphrase_kdf"):
+        config_from_mapping({"px4": {"signing_passphrase_kdf": "md5"}})
+
+
+@pytest.mark.parametrize("kdf", ["sha256", "pbkdf2-qgc"])
+def test_the_daemon_signs_with_the_passphrase_key_and_pymavlink_verifies(tmp_path, kdf) -> None:
+    """The daemon's own codec (Daemon._make_codec) from a passphrase configuration: what
+    it sends passes pymavlink's verifier holding the ground station's key, and what the
+    ground station signs is authenticated."""
+    import structlog
+
+    from doa_daemon.daemon import Daemon
+
+    path = _secret_file(tmp_path / "pass", PASSPHRASE + "\n")
+    cfg = config_from_mapping({"px4": {"signing": "require", "signing_passphrase_file":
+                                       str(path), "signing_passphrase_kdf": kdf,
+                                       "signing_state_dir": str(tmp_path / "state")}})
+    gcs_key = (hashlib.sha256(PASSPHRASE.encode()).digest() if kdf == "sha256"
+               else bytes.fromhex(QGC_PBKDF2_VECTOR))
+    assert configured_secret(cfg.px4) == gcs_key
+    codec = Daemon._make_codec(types.SimpleNamespace(log=structlog.get_logger()), cfg)
+    frame = codec.encode(messages.position_setpoint(5, 1, 1, (1.0, 2.0, -3.0), 0.0))
+    checker = mav.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    checker.signing.secret_key = gcs_key
+    msg = checker.decode(bytearray(frame))                     # raises on a bad signature
+    assert (msg.x, msg.y, msg.z) == (1.0, 2.0, -3.0) and checker.signing.goodsig_count == 1
+    (got,) = codec.decode(_sent(_pymavlink(gcs_key), messages.heartbeat()), datagram=True)
+    assert got.doa_authenticated
+
+
+def test_keygen_writes_a_0600_key_the_daemon_loads_and_never_overwrites(tmp_path,
+                                                                        capsys) -> None:
+    from doa_daemon.cli import main
+
+    path = tmp_path / "signing.key"
+    old_umask = os.umask(0)                 # the mode is 0600 whatever the umask
+    try:
+        assert main(["keygen", str(path)]) == 0
+    finally:
+        os.umask(old_umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    text = path.read_text()
+    assert len(text) == 65 and text.endswith("\n") and int(text, 16) >= 0
+    assert load_signing_key(str(path)).hex() == text.strip()
+    assert "px4.signing_key_file" in capsys.readouterr().out
+    assert main(["keygen", str(path)]) == 2                       # refused, untouched
+    assert str(path) in capsys.readouterr().err and path.read_text() == text
+    os.chmod(path, 0o644)                                          # --force: a new file
+    assert main(["keygen", str(path), "--force"]) == 0
+    assert path.read_text() != text and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["signing.key"]   # no leftovers
+
+
+def test_keygen_derives_from_a_passphrase_file(tmp_path, capsys) -> None:
+    from doa_daemon.cli import main
+
+    phrase = _secret_file(tmp_path / "pass", PASSPHRASE + "\n")
+    path = tmp_path / "derived.key"
+    assert main(["keygen", str(path), "--passphrase-file", str(phrase)]) == 0
+    assert path.read_text() == hashlib.sha256(PASSPHRASE.encode()).hexdigest() + "\n"
+    assert main(["keygen", str(path), "--force", "--passphrase-file", str(phrase),
+                 "--kdf", "pbkdf2-qgc"]) == 0
+    assert path.read_text() == QGC_PBKDF2_VECTOR + "\n"
+    os.chmod(phrase, 0o644)
+    assert main(["keygen", str(tmp_path / "x.key"), "--passphrase-file", str(phrase)]) == 2
+    assert "--passphrase-file" in capsys.readouterr().err
+    assert not (tmp_path / "x.key").exists()
+
+
+def test_the_key_file_is_created_exclusively_with_mode_0600(tmp_path, monkeypatch) -> None:
+    """Nothing readable by others at any instant: the only creation is
+    open(O_CREAT | O_EXCL, 0o600), for the file itself or (--force) its replacement."""
+    calls = []
+    real_open = os.open
+
+    def spy(path, flags, mode=0o777, *args, **kwargs):
+        calls.append((flags, mode))
+        return real_open(path, flags, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", spy)
+    write_key_file(str(tmp_path / "k"), new_key_hex())
+    write_key_file(str(tmp_path / "k"), new_key_hex(), force=True)
+    assert len(calls) == 2
+    for flags, mode in calls:
+        assert flags & os.O_CREAT and flags & os.O_EXCL and mode == 0o600

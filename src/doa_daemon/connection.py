@@ -51,8 +51,8 @@ ACCEPTED_FORMS = ("serial:DEVICE:BAUD, serial://DEVICE:BAUD, DEVICE:BAUD or DEVI
                   "udp:HOST:PORT or udp://:PORT (listen); udpout:HOST:PORT or "
                   "udpout://HOST:PORT (send to)")
 
-# scheme -> (kind, what the part after it must be). "udp-mavsdk" is MAVSDK's
-# deprecated udp://, whose direction depends on the host.
+# scheme -> kind, longer schemes first ("serial://" before "serial:"). "udp-mavsdk" is
+# MAVSDK's deprecated udp://, whose direction depends on the host.
 _SCHEMES = {
     "serial://": "serial", "serial:": "serial",
     "udpin://": "udpin", "udpin:": "udpin",

@@ -90,12 +90,15 @@ def connected_to_journal(fds: Iterable[int] = (2,),
 def field_name(key: str) -> str:
     """``key`` as a journal field name: upper case, any other character than A-Z, 0-9,
     _ made _, leading _ dropped, DOA_ before a leading digit or a name this module
-    writes itself, at most 64 characters ("obstacle_id" -> "OBSTACLE_ID")."""
+    writes itself, at most 64 characters, DOA_FIELD for nothing left ("obstacle_id" ->
+    "OBSTACLE_ID")."""
     name = "".join(c if ("A" <= c <= "Z" or "0" <= c <= "9" or c == "_") else "_"
                    for c in str(key).upper()).lstrip("_")
-    if not name or name[0].isdigit() or name in _OWN_FIELDS:
+    if not name:
+        return "DOA_FIELD"
+    if name[0].isdigit() or name in _OWN_FIELDS:
         name = "DOA_" + name
-    return name[:MAX_FIELD_NAME_CHARS].rstrip("_") or "DOA_FIELD"
+    return name[:MAX_FIELD_NAME_CHARS]
 
 
 def encode_field(name: str, value: bytes) -> bytes:
