@@ -51,13 +51,6 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_signing_key(args: argparse.Namespace) -> int:
-    from doa_daemon.px4.signing import new_key_hex
-
-    print(new_key_hex())
-    return 0
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from doa_daemon.config import load_config
 
@@ -146,19 +139,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="replay of a raw capture: the .cfg of the radar that made it; "
                              "its resolutions and limits are used, and checked against the "
                              "avoidance")
-    parser.add_argument("--log-format", choices=("auto", "console", "json"), default=None,
-                        help="the service's log lines: JSON, readable text, or auto "
-                             "(text on a terminal; default: daemon.log_format)")
+    parser.add_argument("--log-format", choices=("auto", "console", "json", "journal"),
+                        default=None,
+                        help="the service's log lines: journal entries, JSON, readable text, "
+                             "or auto (the journal under systemd, text on a terminal; "
+                             "default: daemon.log_format)")
     parser.set_defaults(func=_cmd_run)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("config", help="print the effective configuration as TOML")
     _config_option(p)
     p.set_defaults(func=_cmd_config)
-    p = sub.add_parser("signing-key", help="print a fresh random MAVLink signing key "
-                                           "(64 hex digits) for px4.signing_key_file")
-    p.set_defaults(func=_cmd_signing_key)
-
     from doa_daemon.commands import (
         bench,
         bounds,
@@ -168,11 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         identify,
         inspect,
         radar,
+        signing,
         sim,
     )
 
     # commands with a handler(args): they read --config themselves, if at all
-    for module in (inspect, evaluate, bounds, sim, identify):
+    for module in (signing, inspect, evaluate, bounds, sim, identify):
         module.add_parser(sub)
     # commands with a handler(args, config): the configuration is loaded for them
     p = bench.add_parser(sub)
