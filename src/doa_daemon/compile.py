@@ -64,8 +64,10 @@ def _warm_parser(cfg: Config) -> None:
 
 def _warm_detection(cfg: Config) -> None:
     from doa_daemon.pipeline.detection import Detector
+    from doa_daemon.pipeline.obstacle_map import ObstacleMap
 
     Detector.from_config(cfg).warm_up()
+    ObstacleMap.from_config(cfg).warm_up()
 
 
 def _warm_tracking(cfg: Config) -> None:

@@ -12,7 +12,8 @@ the file, the dotted key and the reason (:class:`~doa_daemon.errors.ConfigError`
 Sections mirror the domain: ``radar`` (ports, wire format), ``mounting`` (radar
 on the vehicle), ``detection``, ``ego_check`` (the static world's Doppler against the
 ego velocity), ``tracker``, ``avoidance``, ``bounds`` (section III
-analysis defaults), ``px4`` (the vehicle link) and ``daemon`` (process wiring).
+analysis defaults), ``px4`` (the vehicle link), ``obstacle_distance`` (the static
+returns for PX4's Collision Prevention) and ``daemon`` (process wiring).
 """
 
 from __future__ import annotations
@@ -37,12 +38,14 @@ __all__ = [
     "DetectionConfig",
     "EgoCheckConfig",
     "MountingConfig",
+    "ObstacleDistanceConfig",
     "Px4Config",
     "RadarConfig",
     "ConnectionSpec",
     "TrackerConfig",
     "config_from_mapping",
     "load_config",
+    "obstacle_distance_limits_m",
     "parse_connection",
     "to_toml",
 ]
@@ -554,6 +557,48 @@ class BoundsConfig:
         "say when a radar profile cannot measure or see it in time", unit="m/s", gt=0)
 
 
+# ------------------------------------------------------------- obstacle distance
+@dataclass(frozen=True)
+class ObstacleDistanceConfig:
+    """The radar's static returns as OBSTACLE_DISTANCE for PX4's Collision Prevention.
+
+    Off by default. When on, the service sends PX4 one MAVLink OBSTACLE_DISTANCE
+    (MAV_FRAME_BODY_FRD, 72 sectors of 5 degrees) ``rate_hz`` times a second, each
+    sector the nearest static return seen in it since the last message
+    (:mod:`~doa_daemon.pipeline.obstacle_map`), and none while the radar delivers no
+    frames (PX4 then times the data out). PX4's own parameters: README, "PX4's
+    Collision Prevention from the radar".
+    """
+
+    enabled: bool = param(False, "send OBSTACLE_DISTANCE to PX4 (its Collision Prevention "
+                          "in Position mode, CP_DIST > 0, stops the pilot short of what "
+                          "the radar sees)")
+    rate_hz: float = param(10.0, "OBSTACLE_DISTANCE rate; PX4 drops a sector not renewed "
+                           "within 0.5 s", unit="Hz", ge=10.0, le=20.0)
+    band_above_m: float = param(
+        0.5, "returns more than this above the vehicle are left out (the ceiling); "
+        "measured along gravity, whatever the vehicle's tilt", unit="m", gt=0.0, le=10.0)
+    band_below_m: float = param(
+        0.5, "returns more than this below the vehicle are left out (the floor, most of "
+        "an indoor frame's static returns)", unit="m", gt=0.0, le=10.0)
+    field_of_view_deg: float = param(
+        160.0, "the radar's horizontal field of view, centred on its boresight (the "
+        "letter's radar: +-80 deg); only sectors wholly inside it carry a distance, the "
+        "others read 'unknown'", unit="deg", gt=0.0, le=360.0)
+    sector_margin_deg: float = param(
+        5.0, "a sector also takes the returns this far beyond each of its edges: the "
+        "radar's azimuth error (detection.angle_std_rad, 2 sigma ~6 deg) and PX4 "
+        "releases with a 10 deg map that read every other sector", unit="deg",
+        ge=0.0, le=30.0)
+    min_distance_m: float = param(
+        0.0, "min_distance sent: nearer returns read as this (0: detection.min_range_m, "
+        "the radar's own gate)", unit="m", ge=0.0, le=600.0)
+    max_distance_m: float = param(
+        0.0, "max_distance sent: returns beyond it are left out and a sector without a "
+        "return reads 'nothing within max_distance' (0: detection.max_range_m)",
+        unit="m", ge=0.0, le=600.0)
+
+
 # ----------------------------------------------------------------------------- px4
 @dataclass(frozen=True)
 class ConnectionSpec:
@@ -736,7 +781,21 @@ class Config:
     avoidance: AvoidanceConfig = field(default_factory=AvoidanceConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     px4: Px4Config = field(default_factory=Px4Config)
+    obstacle_distance: ObstacleDistanceConfig = field(default_factory=ObstacleDistanceConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
+
+    def check(self) -> Iterator[tuple[str, str]]:
+        lo, hi = obstacle_distance_limits_m(self)
+        if not lo < hi:
+            yield "obstacle_distance.min_distance_m", (
+                f"{lo} m (as resolved) is not below max_distance_m {hi} m")
+
+
+def obstacle_distance_limits_m(cfg: Config) -> tuple[float, float]:
+    """(min_distance, max_distance) of OBSTACLE_DISTANCE [m], a 0 key resolved to the
+    detection stage's range gate (``detection.min_range_m`` / ``max_range_m``)."""
+    od, det = cfg.obstacle_distance, cfg.detection
+    return (od.min_distance_m or det.min_range_m, od.max_distance_m or det.max_range_m)
 
 
 # ---------------------------------------------------------------------- machinery

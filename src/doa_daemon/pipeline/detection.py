@@ -172,16 +172,20 @@ _AXES = {"xyz": (1.0, 1.0, 1.0), "xy": (1.0, 1.0, 0.0), "xz": (1.0, 0.0, 1.0),
 def ingest_frame(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                  rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
                  dynamic_threshold_mps: float, min_range_m: float, max_range_m: float,
-                 out: np.ndarray, counters: np.ndarray) -> int:
+                 out: np.ndarray, static_mask: np.ndarray, counters: np.ndarray) -> int:
     """Radar-frame points -> the dynamic ones, in NED, into ``out``; returns how many.
 
     A point is kept when x, y, z, v are finite, min_range <= |p| <= max_range and
     |v_r + u_L . v_ego| >= the threshold; ``out`` rows get (p_L, u_L, v_c, snr).
+    ``static_mask[i]`` becomes 1 for a point that passes the same checks but is
+    static (below the threshold), else 0: the static world, for
+    :mod:`~doa_daemon.pipeline.obstacle_map`.
     """
     n = min(n_in, out.shape[0])
     counters[C_INPUT_OVERFLOW] += n_in - n
     kept = 0
     for i in range(n):
+        static_mask[i] = 0
         finite, x, y, z, v = frames.radar_point(points, i)
         if not finite:
             counters[C_NONFINITE] += 1
@@ -193,6 +197,7 @@ def ingest_frame(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
         v_c = frames.ego_compensated_radial_velocity(v, ux, uy, uz, vel_ned)
         if abs(v_c) < dynamic_threshold_mps:
             counters[C_STATIC] += 1
+            static_mask[i] = 1
             continue
         for k in range(3):
             out[kept, X + k] = rot[k, 0] * x + rot[k, 1] * y + rot[k, 2] * z + origin[k]
@@ -250,14 +255,16 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                  ego_held: np.ndarray, ego_u: np.ndarray,
                  ego_e: np.ndarray, ego_idx: np.ndarray, ego_best: np.ndarray,
                  ego_a: np.ndarray, ego_work: np.ndarray, vel_used: np.ndarray,
-                 ego_stats: np.ndarray, counters: np.ndarray) -> int:
+                 ego_stats: np.ndarray, static_mask: np.ndarray,
+                 counters: np.ndarray) -> int:
     """The ``clustering`` stage up to DBSCAN: pose, ego check, dynamic filter, window.
 
     ``ego`` = (p_ego (3), v_ego (3), q (4)) in NED. The frame's static returns check
     v_ego (:func:`~doa_daemon.pipeline.ego_motion.ego_velocity_check`, its scratch in
     ``ego_*``); ``vel_used`` gets the velocity compensated with (v_ego or the radar's
-    own) and ``ego_stats`` the check's row. Advances the window by one slot
-    (``state[0]``, the newest slot), fills it and gathers the window into ``win``
+    own), ``ego_stats`` the check's row and ``static_mask`` the static points
+    (:func:`ingest_frame`; untouched when the ego state is unusable). Advances the
+    window by one slot (``state[0]``, the newest slot), fills it and gathers the window into ``win``
     and ``xyz``; returns its number of points (also ``state[1]``), or -1 when the
     ego state is unusable (the new slot stays empty).
     """
@@ -285,7 +292,7 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
     counters[C_EGO_UNCHECKED + verdict] += 1
     slot_count[newest] = ingest_frame(points, n_in, snr, has_snr, rot, origin, vel_used,
                                       dynamic_threshold_mps, min_range_m, max_range_m,
-                                      slots[newest], counters)
+                                      slots[newest], static_mask, counters)
     n_win = gather_window(slots, slot_count, newest, axis_mask, win, xyz, counters)
     state[1] = n_win
     return n_win
@@ -789,6 +796,10 @@ class Detector:
         self._ego_work = np.zeros((4, 3))
         self.radar_velocity_ned_mps = np.zeros(3)
         self.ego_check_stats = np.zeros(_em.N_STATS)
+        # the last frame's static returns: static_mask[:static_mask_points] (-1 when
+        # its pose was unusable: no mask)
+        self.static_mask = np.zeros(self.max_points, dtype=np.uint8)
+        self.static_mask_points = -1
         self._last_t_s = 0.0
         # sliding window: one slot of dynamic points per frame, the newest in state[0]
         self._slots = np.zeros((det_cfg.window_frames, self.max_points, N_COLUMNS))
@@ -839,6 +850,7 @@ class Detector:
         self._slot_count.fill(0)
         self._state.fill(0)
         self._ego_held.fill(np.nan)
+        self.static_mask_points = -1
         self.candidates.count = 0
         self.n_clusters = 0
 
@@ -888,7 +900,8 @@ class Detector:
             self._state, self.window, self._xyz, float(t_s), self._ego_params,
             self._ego_held, self._ego_u, self._ego_e,
             self._ego_idx, self._ego_best, self._ego_a, self._ego_work,
-            self.radar_velocity_ned_mps, self.ego_check_stats, counters)
+            self.radar_velocity_ned_mps, self.ego_check_stats, self.static_mask, counters)
+        self.static_mask_points = min(n_in, self.max_points) if n_win >= 0 else -1
         n_clusters = 0
         if n_win > 0:
             n_clusters = _db.dbscan(
