@@ -94,6 +94,7 @@ def _nominal_only(r: Rig):
     r.radar.play(_throws(3, ball=False)).result()
     nominal = r.setpoints(TYPE_MASK_POSITION, t0)
     assert not r.setpoints(TYPE_MASK_ACCELERATION), "evasion without an obstacle"
+    assert not r.vehicle.messages("OBSTACLE_DISTANCE"), "obstacle_distance is off by default"
     return np.array([m.t_realtime_ns for m in nominal]) / 1e6
 
 
@@ -169,6 +170,33 @@ def test_last_byte_to_setpoint_latency_is_within_budget(rig) -> None:
     assert len(lat) > 100
     assert p99 < 1500, (f"last byte -> setpoint: p50 {np.median(lat):.0f} us, "
                         f"p99 {p99:.0f} us, max {lat.max():.0f} us")
+
+
+def test_obstacle_distance_from_the_simulated_room_reaches_px4(rig) -> None:
+    """Enabled, the service sends OBSTACLE_DISTANCE at its rate while the radar delivers,
+    its sectors the room's walls within one range bin (decoded by pymavlink)."""
+    from test_px4_obstacles import RADAR, check_room_sectors
+
+    from doa_daemon.pipeline.obstacle_map import ObstacleMap
+    from doa_daemon.sim.scene import Room
+
+    r = rig(obstacle_distance={"enabled": True, "rate_hz": 10.0}, radar={"max_points": 256})
+    room = Room()
+    frames = list(scene_frames(ThrowScene(ball=False, room=room, duration_s=3.0),
+                               params=RADAR))
+    t0 = time.time_ns()
+    r.radar.play(frames).result()
+    got = [m for m in r.vehicle.messages("OBSTACLE_DISTANCE") if m.t_realtime_ns >= t0]
+    # 10 Hz while the frames flow: about 30 in 3 s (a bound against a stream that
+    # does not flow, not a timing requirement)
+    assert len(got) >= 15
+    cfg = r.daemon.config
+    check_room_sectors([m.msg for m in got], room, cfg, ObstacleMap.from_config(cfg).covered)
+    # the radar stops: so do the messages (PX4 times the sectors out itself)
+    r.daemon.wait_for("obstacle_distance_paused", EVENT_WAIT_S, count=2)   # start, end
+    n = len(r.vehicle.messages("OBSTACLE_DISTANCE"))
+    time.sleep(0.5)
+    assert len(r.vehicle.messages("OBSTACLE_DISTANCE")) == n
 
 
 def test_garbage_on_the_mavlink_socket_is_counted_and_survived(rig) -> None:

@@ -55,6 +55,7 @@ from doa_daemon.px4.link import (
     mavlink,
     parse_connection,
 )
+from doa_daemon.px4.obstacles import ObstaclePublisher
 from doa_daemon.px4.offboard import REANCHOR, OffboardPolicy
 from doa_daemon.px4.signing import SigningClock, load_signing_key
 from doa_daemon.px4.vehicle import VehicleMonitor
@@ -253,6 +254,9 @@ class Daemon:
                                             self._on_guard_violation)
         self.codec = self._make_codec(cfg)
         self.endpoint: MavlinkEndpoint | None = None
+        # OBSTACLE_DISTANCE for PX4's Collision Prevention (off by default)
+        self.obstacles = (ObstaclePublisher(cfg, lambda msg: self.endpoint.send(msg))
+                          if cfg.obstacle_distance.enabled else None)
         self.radar: RadarPort | None = None
         self.timer: PeriodicTimer | None = None
         self.period_ns = int(round(1e9 / cfg.px4.setpoint_rate_hz))
@@ -395,6 +399,10 @@ class Daemon:
         """After each frame (its setpoint already sent): the avoidance log lines."""
         if frame is not None:
             self._observe_frame_wait(core)
+            if self.obstacles is not None and self.vehicle.ego_fresh(t_ns):
+                self.guard.call("obstacle_distance_frame", self.obstacles.frame,
+                                frame.points, frame.n_points, core.chain.detector,
+                                core.frame_ego, t_ns)
         output = "sent"
         if frame is not None and core.last_wait_ns > self._max_wait_ns:
             output = "not sent: the frame waited too long in the receive buffer"
@@ -614,6 +622,8 @@ class Daemon:
             self.endpoint.send(messages.heartbeat())
             self._last_heartbeat_ns = now
         self._publish_telemetry_step(now)
+        if self.obstacles is not None:
+            self.guard.call("obstacle_distance", self._publish_obstacles, now)
         if self.codec.clock is not None:
             self.codec.clock.persist(now)
         st = self.vehicle.status
@@ -624,6 +634,18 @@ class Daemon:
                                                           px4.target_component))
             self._last_mode_request_ns = now
             self.log.info("offboard_requested")
+
+    def _publish_obstacles(self, now: int) -> None:
+        """OBSTACLE_DISTANCE when its period is due (after this tick's setpoint: it
+        never delays one); a pause of PX4's obstacle data is logged once each way."""
+        event = self.obstacles.tick(now, (now - self.boot_ns) // 1000)
+        if event == "paused":
+            self.log.warning("obstacle_distance_paused", sent=self.obstacles.sent,
+                             reason="no radar frame with a usable pose for 0.5 s",
+                             px4="Collision Prevention without data: the pilot cannot "
+                                 "move in Position mode; PX4 switches to Hold after 5 s")
+        elif event == "resumed":
+            self.log.info("obstacle_distance_resumed", rate_hz=self.cfg.obstacle_distance.rate_hz)
 
     def _publish_telemetry_step(self, now: int) -> None:
         """One step of the telemetry publication, spread over consecutive ticks.
@@ -706,6 +728,10 @@ class Daemon:
         cfg = self.cfg
         self.notifier.status("warming up")
         seconds = self.core.warm_up()
+        if self.obstacles is not None:
+            t0 = time.perf_counter()
+            self.obstacles.warm_up()
+            seconds += time.perf_counter() - t0
         frozen = self.gc_watch.freeze_startup_heap()
         self.log.info("warm_up_done", seconds=round(seconds, 3), gc_frozen_objects=frozen)
         busy_poll = self._apply_scheduling()

@@ -11,6 +11,10 @@ Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (1):
 - velocity only (a stop, used by the setpoint guard when it has no position to
   hold yet): type_mask 3527 = ignore position (1|2|4), acceleration (64|128|256),
   yaw (1024) and yaw rate (2048); a zero velocity makes PX4 brake where it is.
+
+OBSTACLE_DISTANCE (the radar's static returns for PX4's Collision Prevention) is
+sent in MAV_FRAME_BODY_FRD with 5 degree sectors from the front
+(:mod:`~doa_daemon.pipeline.obstacle_map` says why that layout).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ __all__ = [
     "acceleration_setpoint",
     "heartbeat",
     "named_value",
+    "obstacle_distance",
     "position_setpoint",
     "request_message_interval",
     "set_offboard_mode",
@@ -96,3 +101,15 @@ def named_value(time_boot_ms: int, name: str, value: float) -> mavlink.MAVLink_m
         raise ValueError(f"NAMED_VALUE_FLOAT name {name!r} is longer than 10 characters")
     return mavlink.MAVLink_named_value_float_message(time_boot_ms & 0xFFFFFFFF,
                                                      name.encode("ascii"), float(value))
+
+
+def obstacle_distance(time_usec: int, distances_cm, min_distance_cm: int,
+                      max_distance_cm: int) -> mavlink.MAVLink_message:
+    """OBSTACLE_DISTANCE from the radar: 72 sectors of 5 deg clockwise from the front
+    (sector 0 straight ahead), body frame (MAV_FRAME_BODY_FRD); ``increment`` and
+    ``increment_f`` both 5 so that every PX4 release reads the same layout."""
+    step = 360 // len(distances_cm)
+    return mavlink.MAVLink_obstacle_distance_message(
+        time_usec & 0xFFFFFFFFFFFFFFFF, mavlink.MAV_DISTANCE_SENSOR_RADAR,
+        [int(d) for d in distances_cm], step, int(min_distance_cm), int(max_distance_cm),
+        increment_f=float(step), angle_offset=0.0, frame=mavlink.MAV_FRAME_BODY_FRD)
