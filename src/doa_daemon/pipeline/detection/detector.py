@@ -271,6 +271,10 @@ class Detector:
         self._ego_work = np.zeros((4, 3))
         self.radar_velocity_ned_mps = np.zeros(3)
         self.ego_check_stats = np.zeros(_em.N_STATS)
+        # the last frame's static returns: static_mask[:static_mask_points] (-1 when
+        # its pose was unusable: no mask)
+        self.static_mask = np.zeros(self.max_points, dtype=np.uint8)
+        self.static_mask_points = -1
         self._last_t_s = 0.0
         # sliding window: one slot of dynamic points per frame, the newest in state[0]
         self._slots = np.zeros((det_cfg.window_frames, self.max_points, N_COLUMNS))
@@ -321,6 +325,7 @@ class Detector:
         self._slot_count.fill(0)
         self._state.fill(0)
         self._ego_held.fill(np.nan)
+        self.static_mask_points = -1
         self.candidates.count = 0
         self.n_clusters = 0
 
@@ -370,7 +375,8 @@ class Detector:
             self._state, self.window, self._xyz, float(t_s), self._ego_params,
             self._ego_held, self._ego_u, self._ego_e,
             self._ego_idx, self._ego_best, self._ego_a, self._ego_work,
-            self.radar_velocity_ned_mps, self.ego_check_stats, counters)
+            self.radar_velocity_ned_mps, self.ego_check_stats, self.static_mask, counters)
+        self.static_mask_points = min(n_in, self.max_points) if n_win >= 0 else -1
         n_clusters = 0
         if n_win > 0:
             n_clusters = _db.dbscan(

@@ -47,16 +47,20 @@ __all__ = ["window_stage"]
 def ingest_frame(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                  rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
                  dynamic_threshold_mps: float, min_range_m: float, max_range_m: float,
-                 out: np.ndarray, counters: np.ndarray) -> int:
+                 out: np.ndarray, static_mask: np.ndarray, counters: np.ndarray) -> int:
     """Radar-frame points -> the dynamic ones, in NED, into ``out``; returns how many.
 
     A point is kept when x, y, z, v are finite, min_range <= |p| <= max_range and
     |v_r + u_L . v_ego| >= the threshold; ``out`` rows get (p_L, u_L, v_c, snr).
+    ``static_mask[i]`` becomes 1 for a point that passes the same checks but is
+    static (below the threshold), else 0: the static world, for
+    :mod:`~doa_daemon.pipeline.detection.obstacle_map`.
     """
     n = min(n_in, out.shape[0])
     counters[C_INPUT_OVERFLOW] += n_in - n
     kept = 0
     for i in range(n):
+        static_mask[i] = 0
         finite, x, y, z, v = frames.radar_point(points, i)
         if not finite:
             counters[C_NONFINITE] += 1
@@ -68,6 +72,7 @@ def ingest_frame(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
         v_c = frames.ego_compensated_radial_velocity(v, ux, uy, uz, vel_ned)
         if abs(v_c) < dynamic_threshold_mps:
             counters[C_STATIC] += 1
+            static_mask[i] = 1
             continue
         for k in range(3):
             out[kept, X + k] = rot[k, 0] * x + rot[k, 1] * y + rot[k, 2] * z + origin[k]
@@ -125,14 +130,17 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                  ego_held: np.ndarray, ego_u: np.ndarray,
                  ego_e: np.ndarray, ego_idx: np.ndarray, ego_best: np.ndarray,
                  ego_a: np.ndarray, ego_work: np.ndarray, vel_used: np.ndarray,
-                 ego_stats: np.ndarray, counters: np.ndarray) -> int:
+                 ego_stats: np.ndarray, static_mask: np.ndarray,
+                 counters: np.ndarray) -> int:
     """The ``clustering`` stage up to DBSCAN: pose, ego check, dynamic filter, window.
 
     ``ego`` = (p_ego (3), v_ego (3), q (4)) in NED. The frame's static returns check
     v_ego (:func:`~doa_daemon.pipeline.detection.ego_motion.ego_velocity_check`, its scratch in
     ``ego_*``); ``vel_used`` gets the velocity compensated with (v_ego or the radar's
-    own) and ``ego_stats`` the check's row. Advances the window by one slot
-    (``state[0]``, the newest slot), fills it and gathers the window into ``win``
+    own), ``ego_stats`` the check's row and ``static_mask`` the static points
+    (:func:`ingest_frame`; untouched when the ego state is unusable). Advances the
+    window by one slot (``state[0]``, the newest slot), fills it and gathers the window
+    into ``win``
     and ``xyz``; returns its number of points (also ``state[1]``), or -1 when the
     ego state is unusable (the new slot stays empty).
     """
@@ -160,7 +168,7 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
     counters[C_EGO_UNCHECKED + verdict] += 1
     slot_count[newest] = ingest_frame(points, n_in, snr, has_snr, rot, origin, vel_used,
                                       dynamic_threshold_mps, min_range_m, max_range_m,
-                                      slots[newest], counters)
+                                      slots[newest], static_mask, counters)
     n_win = gather_window(slots, slot_count, newest, axis_mask, win, xyz, counters)
     state[1] = n_win
     return n_win
