@@ -611,8 +611,20 @@ class Px4Config:
                                     "the vehicle is armed, and never again once the pilot "
                                     "or a failsafe chose another mode (until a restart or "
                                     "SIGUSR1)")
-    nominal: str = param("hold", "nominal setpoint: hold the start position, or fly waypoints",
-                         choices=("hold", "waypoints"))
+    nominal: str = param("hold", "nominal setpoint: hold the start position, fly waypoints, "
+                         "or 'relay' the setpoints of the user's own offboard application "
+                         "(MAVSDK, MAVROS, a planner) from relay_connection "
+                         "(doa_daemon.px4.relay)", choices=("hold", "waypoints", "relay"))
+    relay_connection: str = param(
+        "", "nominal = 'relay': the MAVLink endpoint the offboard application talks to, as "
+        "px4.connection: 'udpin:127.0.0.1:14541' (the application sends to it: pymavlink "
+        "udpout, MAVSDK udpout://, MAVROS udp://@) or 'udpout:127.0.0.1:14541' (the daemon "
+        "sends to an application that listens: MAVSDK udpin://, MAVROS udp://:PORT@)")
+    relay_timeout_s: float = param(
+        0.5, "nominal = 'relay': the application is lost when no valid setpoint came from it "
+        "for this long; the daemon then holds where the vehicle is. Keep it below PX4's "
+        "COM_OF_LOSS_T (1 s by default), so that the daemon holds before PX4's "
+        "offboard-loss failsafe acts", unit="s", gt=0, le=10.0)
     waypoints_ned_m: tuple[tuple[float, ...], ...] = param(
         (), "waypoints in local NED for nominal = 'waypoints'", unit="m")
     cruise_speed_mps: float = param(1.0, "speed limit along the waypoints, and of the "
@@ -660,6 +672,28 @@ class Px4Config:
         for i, wp in enumerate(self.waypoints_ned_m):
             if len(wp) != 3:
                 yield "waypoints_ned_m", f"waypoint {i} must have 3 coordinates (N, E, D)"
+        if self.nominal == "relay" and not self.relay_connection:
+            yield "relay_connection", ("nominal = 'relay' needs the application's endpoint, "
+                                       "e.g. relay_connection = \"udpin:127.0.0.1:14541\"")
+        if self.relay_connection and self.nominal != "relay":
+            yield "relay_connection", (f"is only used with nominal = 'relay' (nominal is "
+                                       f"{self.nominal!r}): remove it or set nominal")
+        if self.relay_connection:
+            try:
+                relay = parse_connection(self.relay_connection, "px4.relay_connection")
+            except ConfigError as exc:
+                yield "relay_connection", exc.reason
+            else:
+                try:
+                    vehicle = parse_connection(self.connection)
+                except ConfigError:
+                    vehicle = None          # reported above, under px4.connection
+                if vehicle is not None and (relay == vehicle or (
+                        relay.kind == vehicle.kind != "serial" and relay.number != 0
+                        and relay.number == vehicle.number)):
+                    yield "relay_connection", ("is the vehicle's own endpoint "
+                                               "(px4.connection): the application needs one "
+                                               "of its own")
         if self.nominal == "waypoints" and not self.waypoints_ned_m:
             yield "waypoints_ned_m", "nominal = 'waypoints' needs at least one waypoint"
         for i, wp in enumerate(self.waypoints_ned_m):

@@ -56,6 +56,7 @@ from doa_daemon.px4.link import (
     parse_connection,
 )
 from doa_daemon.px4.offboard import REANCHOR, OffboardPolicy
+from doa_daemon.px4.relay import Relay
 from doa_daemon.px4.signing import SigningClock, load_signing_key
 from doa_daemon.px4.vehicle import VehicleMonitor
 from doa_daemon.radar_tlv import point_tlv_warning
@@ -253,6 +254,7 @@ class Daemon:
                                             self._on_guard_violation)
         self.codec = self._make_codec(cfg)
         self.endpoint: MavlinkEndpoint | None = None
+        self.relay = self._wire_relay()
         self.radar: RadarPort | None = None
         self.timer: PeriodicTimer | None = None
         self.period_ns = int(round(1e9 / cfg.px4.setpoint_rate_hz))
@@ -293,6 +295,21 @@ class Daemon:
     @property
     def evasive_stale(self) -> int:
         return self.stream.evasive_stale
+
+    # -- the relay nominal (px4.nominal = "relay": doa_daemon.px4.relay) ---------------
+    def _wire_relay(self) -> Relay | None:
+        """The relay in front of the user's offboard application, or None. Its setpoints
+        are the core's nominal; the stream yields to them while it is in charge."""
+        if self.cfg.px4.nominal != "relay":
+            return None
+        self.codec.keep_unknown = True     # PX4's frames of ids we lack reach it too
+        relay = Relay(self.cfg, nominal=self.core.nominal, ego=self.core.ego,
+                      guard=self.setpoint_guard, manoeuvre=lambda: self.core.evasive_active,
+                      anchor=self.core.anchor, vehicle=lambda: self.endpoint,
+                      vehicle_codec=self.codec, log=self.log,
+                      call=lambda site, fn, *args: self.guard.call(site, fn, *args))
+        self.stream.relay = relay
+        return relay
 
     # -- safety wiring (issue 10) -------------------------------------------------------
     def _open_recorder(self, record_dir: str) -> Recorder | None:
@@ -427,6 +444,8 @@ class Daemon:
         self.guard.call("frame_path", self.core.feed, data, t_ns)
 
     def _on_mavlink(self, msg, t_ns: int) -> None:
+        if self.relay is not None:
+            self.guard.call("relay_to_application", self.relay.from_vehicle, msg)
         self.guard.call("mavlink_input", self._handle_mavlink, msg, t_ns)
 
     def _handle_mavlink(self, msg, t_ns: int) -> None:
@@ -697,6 +716,8 @@ class Daemon:
                     "internal_errors": dict(self.guard.errors),
                     "gc_pauses_over_1ms": self.gc_watch.pauses_over_1ms}
         line.update({k: v for k, v in problems.items() if v})
+        if self.relay is not None:
+            line["relay"] = self.relay.summary()
         if self.gc_watch.pauses_over_1ms:
             line["gc_max_pause_ms"] = round(self.gc_watch.max_pause_ns / 1e6, 3)
         return line
@@ -724,6 +745,8 @@ class Daemon:
                                read_size=self.core.read_size)
         self.radar.start()
         await self._open_mavlink()
+        if self.relay is not None:
+            await self.relay.open()
         self.timer = PeriodicTimer(self.period_ns, self._guarded_tick,
                                    early_ns=0 if busy_poll
                                    else int(cfg.daemon.tick_spin_s * 1e9))
@@ -829,6 +852,8 @@ class Daemon:
         # Leave PX4 with a position hold where the vehicle is, not a stale
         # acceleration (it would keep pushing for COM_OF_LOSS_T before PX4's own
         # failsafe) nor the old anchor (it may lie on the threat's path).
+        if self.relay is not None:      # nothing of the application's after the hold
+            steps.append(("relay", self.relay.close))
         steps.append(("final_hold", self._send_final_hold))
         if self.codec.clock is not None:
             steps.append(("signing_state", lambda: self.codec.clock.persist(force=True)))

@@ -12,6 +12,13 @@ evasive output (link up, in control, ego state fresh).
 passed in). The service wires it to its MAVLink endpoint, the virtual-clock simulation
 (:mod:`doa_daemon.sim.engine`) to its PX4 stand-in, through a
 :class:`SetpointOutput`, so that both fly the same stream.
+
+With a relay (``px4.nominal = "relay"``, :mod:`doa_daemon.px4.relay`) the user's
+offboard application streams the setpoints while it is in charge (it streams, and
+no manoeuvre is in force): a tick that would carry the nominal or a position hold
+then carries nothing of ours (``RELAYED``), so that PX4 gets one stream, the
+application's. The evasive acceleration, a stale manoeuvre's hold and the last hold
+of an orderly exit are always ours.
 """
 
 from __future__ import annotations
@@ -23,10 +30,20 @@ import numpy as np
 from doa_daemon.config import Px4Config
 from doa_daemon.core import Core
 from doa_daemon.px4.nominal import yaw_from_quaternion
-from doa_daemon.px4.offboard import EVASIVE, NOTHING, REANCHOR, TRACK, OffboardPolicy
+from doa_daemon.px4.offboard import EVASIVE, NOMINAL, NOTHING, REANCHOR, TRACK, OffboardPolicy
 from doa_daemon.px4.vehicle import VehicleMonitor
 
-__all__ = ["SetpointOutput", "SetpointStream"]
+__all__ = ["RELAYED", "RelayControl", "SetpointOutput", "SetpointStream"]
+
+#: the tick's choice while the relayed application is in charge: nothing of ours
+RELAYED = "relayed"
+
+
+class RelayControl(Protocol):
+    """Whether the relayed offboard application streams the setpoints now."""
+
+    def in_charge(self, now_ns: int) -> bool:
+        """True: the application's setpoints are PX4's (fresh, no manoeuvre)."""
 
 
 class SetpointOutput(Protocol):
@@ -52,8 +69,10 @@ class SetpointStream:
     """
 
     def __init__(self, cfg: Px4Config, core: Core, monitor: VehicleMonitor,
-                 policy: OffboardPolicy, out: SetpointOutput | None = None) -> None:
+                 policy: OffboardPolicy, out: SetpointOutput | None = None,
+                 relay: RelayControl | None = None) -> None:
         self.cfg = cfg
+        self.relay = relay
         self.core = core
         self.monitor = monitor
         self.policy = policy
@@ -83,6 +102,8 @@ class SetpointStream:
                                     evasive_stamp_ns=core.evasive_stamp_ns)
         if choice == NOTHING:
             return choice
+        if choice in (TRACK, NOMINAL) and self.relay is not None and self.relay.in_charge(now_ns):
+            return RELAYED
         if choice == TRACK:
             self.track_hold(deadline_ns)
         elif choice == EVASIVE:

@@ -19,6 +19,15 @@ A replaced setpoint becomes a hold: the last position setpoint that passed
 stop where it is). Every case is counted in :attr:`SetpointGuard.counts` and
 reported through ``on_violation(reason, detail)`` the first time each reason
 occurs (the service logs it). Other messages pass unchanged.
+
+Setpoints the daemon relays from the user's offboard application
+(:mod:`doa_daemon.px4.relay`) are its, not ours to rewrite: :meth:`SetpointGuard.refuse`
+says why one may not reach PX4 (the relay then drops it, and holds if none valid
+follows). Only the fields its type_mask uses are judged, as PX4 reads no others:
+every one finite; a local position within ``px4.position_limit_m``, an
+acceleration within ``avoidance.a_max_mps2`` per axis, |yaw| <= pi; a global
+position a latitude and longitude on the Earth; an attitude a unit quaternion
+(within 10 %) and a thrust in [0, 1] (or [-1, 1] per body axis).
 """
 
 from __future__ import annotations
@@ -38,6 +47,17 @@ from doa_daemon.px4.messages import (
 __all__ = ["SetpointGuard"]
 
 _SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_GLOBAL_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT
+_ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+# type_mask bits of SET_POSITION_TARGET_*: the fields each one ignores
+_USES = ((1, "x"), (2, "y"), (4, "z"), (8, "vx"), (16, "vy"), (32, "vz"), (64, "afx"),
+         (128, "afy"), (256, "afz"), (1024, "yaw"), (2048, "yaw_rate"))
+_GLOBAL_USES = ((1, "lat_int"), (2, "lon_int"), (4, "alt"), *_USES[3:])
+# type_mask bits of SET_ATTITUDE_TARGET: body rates, thrust, attitude ignored
+_ATT_RATE_BITS = ((1, 0), (2, 1), (4, 2))
+_ATT_IGNORE_THRUST, _ATT_IGNORE_ATTITUDE = 64, 128
+_QUATERNION_TOLERANCE = 0.1
+_DEG_E7 = 10_000_000
 _TOLERANCE = 1e-6   # relative: the projection meets the box to its own tolerance
 _FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
 
@@ -88,6 +108,69 @@ class SetpointGuard:
         if not finite:
             return self._replace(msg, "setpoint_not_finite", f"type_mask {msg.type_mask}")
         return msg
+
+    def refuse(self, msg: mavlink.MAVLink_message) -> str:
+        """Why a relayed setpoint may not reach PX4 ("" when it may): see the module
+        docstring; counted in :attr:`counts` as ``relayed_<reason>``."""
+        msg_id = msg.get_msgId()
+        if msg_id == _SETPOINT_ID:
+            reason = self._refuse_local(msg)
+        elif msg_id == _GLOBAL_ID:
+            reason = self._refuse_global(msg)
+        elif msg_id == _ATTITUDE_ID:
+            reason = self._refuse_attitude(msg)
+        else:
+            return ""
+        self.checked += 1
+        if reason:   # the relay reports it (dropped, not replaced: not on_violation)
+            key = f"relayed_{reason}"
+            self.counts[key] = self.counts.get(key, 0) + 1
+        return reason
+
+    def _refuse_common(self, msg, uses) -> str:
+        used = {name: getattr(msg, name) for bit, name in uses if not msg.type_mask & bit}
+        if not all(math.isfinite(v) for v in used.values()):
+            return "not_finite"
+        a = self.a_max_mps2 * (1.0 + _TOLERANCE)
+        if any(abs(used.get(f, 0.0)) > a for f in ("afx", "afy", "afz")):
+            return "acceleration_out_of_limits"
+        if abs(used.get("yaw", 0.0)) > math.pi:
+            return "yaw_out_of_limits"
+        return ""
+
+    def _refuse_local(self, msg) -> str:
+        reason = self._refuse_common(msg, _USES)
+        lim = self.position_limit_m
+        if not reason and any(abs(getattr(msg, f)) > lim for bit, f in _USES[:3]
+                              if not msg.type_mask & bit):
+            reason = "position_out_of_limits"
+        return reason
+
+    def _refuse_global(self, msg) -> str:
+        reason = self._refuse_common(msg, _GLOBAL_USES)
+        if not reason and ((not msg.type_mask & 1 and abs(msg.lat_int) > 90 * _DEG_E7)
+                           or (not msg.type_mask & 2 and abs(msg.lon_int) > 180 * _DEG_E7)):
+            reason = "position_out_of_limits"
+        return reason
+
+    def _refuse_attitude(self, msg) -> str:
+        mask = msg.type_mask
+        values = [(msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)[i]
+                  for bit, i in _ATT_RATE_BITS if not mask & bit]
+        if not mask & _ATT_IGNORE_ATTITUDE:
+            values += list(msg.q)
+        thrust_body = list(getattr(msg, "thrust_body", ()) or ())
+        if not mask & _ATT_IGNORE_THRUST:
+            values += [msg.thrust, *thrust_body]
+        if not all(math.isfinite(v) for v in values):
+            return "not_finite"
+        if not mask & _ATT_IGNORE_ATTITUDE and abs(
+                math.sqrt(sum(c * c for c in msg.q)) - 1.0) > _QUATERNION_TOLERANCE:
+            return "attitude_not_a_rotation"
+        if not mask & _ATT_IGNORE_THRUST and not (
+                0.0 <= msg.thrust <= 1.0 and all(-1.0 <= t <= 1.0 for t in thrust_body)):
+            return "thrust_out_of_limits"
+        return ""
 
     def _count(self, reason: str, detail: str) -> None:
         n = self.counts.get(reason, 0)

@@ -26,7 +26,12 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from doa_daemon.config import ConnectionSpec, parse_connection
-from doa_daemon.px4.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, SigningClock
+from doa_daemon.px4.signing import (
+    SIGNATURE_BLOCK_LEN,
+    SignatureChecker,
+    SigningClock,
+    signature_of,
+)
 from doa_daemon.serial_port import LoopSerial
 
 __all__ = ["EXTRA_CRC", "FOREIGN_SOURCES_NAMED", "LinkCounters", "MavlinkCodec",
@@ -94,7 +99,10 @@ class MavlinkCodec:
       ``counters.unknown_messages`` (by id) and skipped, not counted as bad bytes:
       its CRC is checked where its CRC_EXTRA is known (:data:`EXTRA_CRC`), else it
       must end exactly where a checked frame or the datagram begins, and no
-      checked frame may begin inside it.
+      checked frame may begin inside it. With ``keep_unknown`` (the relay forwards
+      what it cannot read, :mod:`doa_daemon.px4.relay`) such a frame is also returned,
+      as a ``MAVLink_unknown`` whose ``get_msgbuf()`` is the frame and whose header
+      (ids, sequence) is read from it.
     - A signed frame (incompat flag 0x01) whose 13-byte signature block was cut
       short does not take the next frame's bytes as its signature: where a valid
       frame begins inside the claimed signature block, the damaged frame ends
@@ -108,8 +116,10 @@ class MavlinkCodec:
 
     def __init__(self, source_system: int, source_component: int, *,
                  secret: bytes | None = None, clock: SigningClock | None = None,
-                 link_id: int = 0, require_signed: bool = False) -> None:
+                 link_id: int = 0, require_signed: bool = False,
+                 keep_unknown: bool = False) -> None:
         self._sink = _Sink()
+        self.keep_unknown = keep_unknown
         self.mav = mavlink.MAVLink(self._sink, srcSystem=source_system,
                                    srcComponent=source_component)
         # decoding uses a MAVLink object of its own, without a key: signatures are
@@ -138,6 +148,42 @@ class MavlinkCodec:
         self.mav.send(msg)
         self.counters.messages_out += 1
         return self._sink.last
+
+    def resign(self, frame: bytes | bytearray) -> bytes | None:
+        """A received MAVLink 2 frame signed anew with our key, link id and next
+        timestamp: its header (ids, sequence) and payload unchanged, the signed flag
+        set, its CRC recomputed (the flag is part of it), any old signature replaced.
+        None when it cannot be: a MAVLink 1 frame, or a message whose CRC_EXTRA is
+        unknown. Without a key, the frame as it is."""
+        if self.checker is None:
+            return bytes(frame)
+        if frame[0] != _V2 or len(frame) < _V2_HEADER + _CRC:
+            return None
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        extra = _crc_extra(msg_id)
+        if extra is None:
+            return None
+        out = bytearray(frame[:_V2_HEADER + frame[1]])
+        out[2] |= _SIGNED
+        crc = mavlink.x25crc(bytes(out[1:]) + bytes((extra,))).crc
+        out += crc.to_bytes(2, "little")
+        out.append(self.mav.signing.link_id)
+        out += self.clock.now().to_bytes(6, "little")
+        out += signature_of(self.mav.signing.secret_key, out)
+        self.counters.messages_out += 1
+        return bytes(out)
+
+    def _unknown(self, msg_id: int, frame: bytearray) -> mavlink.MAVLink_message:
+        """A frame of an id the dialect lacks, kept whole (``keep_unknown``)."""
+        msg = mavlink.MAVLink_unknown(msg_id, bytes(frame))
+        if frame[0] == _V2:
+            msg._header = mavlink.MAVLink_header(msg_id, frame[2], frame[3], frame[1],
+                                                 frame[4], frame[5], frame[6])
+        else:
+            msg._header = mavlink.MAVLink_header(msg_id, 0, 0, frame[1], frame[2],
+                                                 frame[3], frame[4])
+        msg.doa_authenticated = False
+        return msg
 
     # -- framing --------------------------------------------------------------------
     @staticmethod
@@ -236,6 +282,8 @@ class MavlinkCodec:
                     i += 1
                     continue
                 c.unknown_messages[msg_id] = c.unknown_messages.get(msg_id, 0) + 1
+                if self.keep_unknown:
+                    out.append(self._unknown(msg_id, buf[i:i + size]))
                 i += size
                 continue
             # a CRC-checked frame: [i, i + body) is intact
@@ -251,6 +299,8 @@ class MavlinkCodec:
             i = end
             if msg_id not in mavlink.mavlink_map:
                 c.unknown_messages[msg_id] = c.unknown_messages.get(msg_id, 0) + 1
+                if accept and self.keep_unknown:
+                    out.append(self._unknown(msg_id, frame))
                 continue
             if not accept:
                 continue
@@ -413,7 +463,7 @@ class MavlinkEndpoint:
 
     def _from_target(self, msg) -> bool:
         system, component = self._target
-        return (msg.get_srcSystem() == system
+        return ((not system or msg.get_srcSystem() == system)
                 and (not component or msg.get_srcComponent() == component)
                 and (self.codec.checker is None or msg.doa_authenticated))
 
@@ -452,7 +502,12 @@ class MavlinkEndpoint:
         """Encode and write ``msg`` now; False (counted) when it could not go out."""
         if self.guard is not None:
             msg = self.guard.filter(msg)
-        buf = self.codec.encode(msg)
+        return self.send_frame(self.codec.encode(msg))
+
+    def send_frame(self, buf: bytes | bytearray) -> bool:
+        """Write one encoded frame as it is (the relay's forwarding: its caller has
+        checked and, where we sign, re-signed it); False (counted) when it could not
+        go out."""
         counters = self.codec.counters
         if self._udp is not None:
             if self._peer is None:  # udpin before the vehicle spoke: nobody to talk to

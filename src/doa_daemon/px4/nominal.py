@@ -11,6 +11,12 @@ which carry no position feedback (../notes/px4-offboard.md: the vehicle then dri
 which the avoidance projects onto the safe set: the evasive command keeps the
 nominal altitude hold and the pull back to the path in the directions the
 avoidance leaves free. Time is passed in (``t_s``), never read.
+
+With ``px4.nominal = "relay"`` the path is the user's own offboard application's
+(:mod:`doa_daemon.px4.relay`): its latest setpoint is :meth:`NominalController.follow`-ed
+and the same PD law gives a_nom, per axis from what the setpoint gives (a position
+pulls, a velocity is tracked, an acceleration is fed forward); without it (the
+application lost) the path is a hold where the vehicle was, as ``hold``.
 """
 
 from __future__ import annotations
@@ -58,13 +64,18 @@ class NominalController:
         self._n = len(waypoints) + 1
         self._vertices[1:self._n] = waypoints
         self._resumed = False       # the first leg is a return from a rest point
+        # the relayed application's setpoint, NaN where it gives nothing (follow())
+        self.following = False
+        self.target_pos_ned_m = np.full(3, np.nan)
+        self.target_vel_ned_mps = np.full(3, np.nan)
+        self.target_accel_ned_mps2 = np.full(3, np.nan)
 
     def anchor(self, ego: EgoState, t_s: float) -> None:
         """Start the nominal path from the vehicle's current position and heading."""
         self._n = len(self._waypoints) + 1
         self._vertices[0] = ego.pos_ned_m
-        self._vertices[1:self._n] = (ego.pos_ned_m if self.cfg.nominal == "hold"
-                                     else self._waypoints)
+        self._vertices[1:self._n] = (self._waypoints if self.cfg.nominal == "waypoints"
+                                     else ego.pos_ned_m)
         self._measure()
         self.yaw_sp_rad = yaw_from_quaternion(ego.q_ned_from_body)
         self.anchor_t_s = t_s
@@ -127,19 +138,52 @@ class NominalController:
         self.pos_sp_ned_m[:] = self._vertices[i] + direction * (s - cum[i])
         self.vel_sp_ned_mps[:] = direction * self.cfg.cruise_speed_mps
 
+    def follow(self, pos_ned_m, vel_ned_mps, accel_ned_mps2) -> None:
+        """Take an external setpoint as the nominal (the relayed application's): each
+        a 3-vector in local NED, NaN in an axis it does not give."""
+        self.target_pos_ned_m[:] = pos_ned_m
+        self.target_vel_ned_mps[:] = vel_ned_mps
+        self.target_accel_ned_mps2[:] = accel_ned_mps2
+        self.following = True
+
+    def release(self) -> None:
+        """Back to the path (hold or waypoints) from an external setpoint."""
+        self.following = False
+
     def update(self, ego: EgoState, t_s: float) -> None:
         """Setpoint at ``t_s`` and a_nom = sat(kp (p_sp - p) + kd (v_sp - v)).
 
-        Before :meth:`anchor` there is no path to pull towards: a_nom = 0.
+        Before :meth:`anchor` there is no path to pull towards: a_nom = 0. While
+        following an external setpoint (:meth:`follow`) the law is the same, per axis:
+
+            a_i = kp (p_sp,i - p_i) [p_sp,i given] + kd (v_sp,i - v_i) + a_ff,i [given]
+
+        with v_sp,i = 0 where the setpoint gives no velocity but a position, or
+        neither a position nor an acceleration (an attitude setpoint: brake, the
+        altitude kept), and no velocity term on an acceleration-only axis (PX4 flies
+        that as it is). Saturated as the path's.
         """
-        if not self.anchored:
-            self.accel_nominal_ned_mps2[:] = 0.0
-            return
-        self.setpoint_at(t_s)
         cfg = self.cfg
         a = self.accel_nominal_ned_mps2
-        a[:] = (cfg.nominal_kp_per_s2 * (self.pos_sp_ned_m - ego.pos_ned_m)
-                + cfg.nominal_kd_per_s * (self.vel_sp_ned_mps - ego.vel_ned_mps))
+        if self.following:
+            for i in range(3):
+                p_sp, v_sp = self.target_pos_ned_m[i], self.target_vel_ned_mps[i]
+                a_ff = self.target_accel_ned_mps2[i]
+                pos_given, acc_given = math.isfinite(p_sp), math.isfinite(a_ff)
+                a[i] = a_ff if acc_given else 0.0
+                if pos_given:
+                    a[i] += cfg.nominal_kp_per_s2 * (p_sp - ego.pos_ned_m[i])
+                if math.isfinite(v_sp):
+                    a[i] += cfg.nominal_kd_per_s * (v_sp - ego.vel_ned_mps[i])
+                elif pos_given or not acc_given:
+                    a[i] -= cfg.nominal_kd_per_s * ego.vel_ned_mps[i]
+        elif not self.anchored:
+            a[:] = 0.0
+            return
+        else:
+            self.setpoint_at(t_s)
+            a[:] = (cfg.nominal_kp_per_s2 * (self.pos_sp_ned_m - ego.pos_ned_m)
+                    + cfg.nominal_kd_per_s * (self.vel_sp_ned_mps - ego.vel_ned_mps))
         norm = math.sqrt(float(a @ a))
         if not math.isfinite(norm):
             a[:] = 0.0
