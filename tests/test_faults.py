@@ -69,7 +69,7 @@ class Vehicle(FakeVehicle):
 
 class FaultRig:
     def __init__(self, tmp_path, overrides=None, key=None, prefix=(), heartbeat_hz=20.0,
-                 baud=3_125_000, env=None):
+                 baud=3_125_000, env=None, args=()):
         self.tmp_path = tmp_path
         self.radar = RadarPty(str(tmp_path / "radar-data"), baud)
         self.radar.plug()
@@ -80,7 +80,8 @@ class FaultRig:
             prefix = ("taskset", "-c", str(cores[-1]), *prefix)
             os.sched_setaffinity(0, set(cores[:-1]))
         self.daemon = DaemonProcess(str(tmp_path), self.radar.link, baud=baud,
-                                    overrides=overrides or {}, prefix=prefix, env=env)
+                                    overrides=overrides or {}, prefix=prefix, env=env,
+                                    args=args)
         self.vehicle = Vehicle(self.daemon.port, key, heartbeat_hz=heartbeat_hz).start()
         self.closed = False
         self.daemon.wait_for("ready", READY_TIMEOUT_S)

@@ -68,7 +68,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # checked here: recording is optional and must never keep the service from flying,
     # the daemon logs `recording_unavailable` and runs without it.
     if record is not None:
-        check_writable_dir(record, "--record")
+        from doa_daemon.mcap_recorder import is_mcap_target
+
+        if is_mcap_target(record):
+            check_mcap_target(record)
+        else:
+            check_writable_dir(record, "--record")
     if args.replay is not None:            # a missing file is named before any compile
         from doa_daemon.replay import check_source
 
@@ -113,6 +118,21 @@ def check_writable_dir(path: str, what: str) -> None:
         raise InputError(path, f"{what}: cannot write there ({exc.strerror or exc})") from None
 
 
+def check_mcap_target(path: str) -> None:
+    """``--record FILE.mcap``: the extra ``foxglove`` is installed, and FILE.mcap and
+    the msgpack recording beside it (FILE.rec) can be created and do not exist (a
+    flight is never written over another)."""
+    from doa_daemon.extras import require
+    from doa_daemon.mcap_recorder import recording_paths
+
+    require("foxglove", "--record FILE.mcap")
+    for p in recording_paths(path, ""):
+        if p.exists():
+            raise InputError(str(p), "--record: exists (a recording is never overwritten: "
+                             "name another FILE.mcap)")
+    check_writable_dir(str(Path(path).parent), "--record")
+
+
 def _with_config(args: argparse.Namespace) -> int:
     """Run a module's ``handler(args, config)`` with the loaded configuration."""
     from doa_daemon.config import load_config
@@ -135,8 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--frame-period", type=positive_float, default=None, metavar="S",
                         help="frame period assumed for a raw capture (default: "
                              "radar.frame_period_s)")
-    parser.add_argument("--record", metavar="DIR", default=None,
-                        help="write a msgpack recording of the run into DIR")
+    parser.add_argument("--record", metavar="DIR|FILE.mcap", default=None,
+                        help="write a msgpack recording of the run into DIR; or FILE.mcap: "
+                             "the export's channels live, for Foxglove (the extra "
+                             "foxglove), and the msgpack recording beside it as FILE.rec")
     parser.add_argument("--mavlink", metavar="CONNECTION", default=None,
                         help="replay: send each frame's setpoint there (e.g. "
                              "udpout:127.0.0.1:14580 for PX4 SITL)")

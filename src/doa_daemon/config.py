@@ -680,7 +680,8 @@ class DaemonConfig:
 
     log_level: str = param("info", "structlog level",
                            choices=("debug", "info", "warning", "error"))
-    record_dir: str = param("", "write a msgpack recording of every run here (empty: off)")
+    record_dir: str = param("", "write a msgpack recording of every run here (empty: off; "
+                            "a directory: each run's file is named by its start time)")
     radar_silence_s: float = param(0.25, "no frame for this long raises the stalled-sensor "
                                    "warning", unit="s", gt=0)
     reopen_backoff_min_s: float = param(0.1, "first delay before reopening a lost serial port",
@@ -722,6 +723,10 @@ class DaemonConfig:
     def check(self) -> Iterator[tuple[str, str]]:
         if self.reopen_backoff_min_s > self.reopen_backoff_max_s:
             yield "reopen_backoff_min_s", "exceeds reopen_backoff_max_s"
+        if self.record_dir.lower().endswith(".mcap"):
+            yield "record_dir", ("a directory, not an MCAP file: a service that restarts would "
+                                 "write over its last flight (--record FILE.mcap is for a run "
+                                 "started by hand)")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -32,6 +32,9 @@ from doa_daemon.radar_tlv import Frame, StreamParser
 from doa_daemon.recording import Recorder
 from doa_daemon.telemetry import LatencyStats
 from doa_daemon.vehicle_response import ResponseMonitor
+
+if TYPE_CHECKING:
+    from doa_daemon.mcap_recorder import McapRecorder
 
 __all__ = ["CommandSink", "Core", "FrameObserver"]
 
@@ -51,12 +54,13 @@ class FrameObserver(Protocol):
 
 
 class Core:
-    """Parser + chain + nominal path + statistics + optional recording."""
+    """Parser + chain + nominal path + statistics + optional recording (msgpack, and
+    the live MCAP channels of ``--record FILE.mcap``: ``mcap``)."""
 
     def __init__(self, cfg: Config, *, sink: CommandSink | None = None,
                  recorder: Recorder | None = None, observer: FrameObserver | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns,
-                 live_clock: bool = True) -> None:
+                 live_clock: bool = True, mcap: McapRecorder | None = None) -> None:
         self.cfg = cfg
         self.parser = StreamParser.from_config(cfg.radar)
         self.chain = Chain(cfg)
@@ -71,6 +75,7 @@ class Core:
         self.stats = LatencyStats()
         self.sink = sink
         self.recorder = recorder
+        self.mcap = mcap
         self.observer = observer
         self.clock_ns = clock_ns
         self.live_clock = live_clock  # arrival times are on clock_ns (not virtual)
@@ -274,6 +279,8 @@ class Core:
                 self.stats.record_command(t_cm)
         if self.recorder is not None:
             self._record(frame, cmd, t_ns, t_cm)
+        if self.mcap is not None:       # after the setpoint: a copy into a pipe
+            self.mcap.step(self, frame, cmd, t_ns)
         if self.observer is not None:
             self.observer.on_decision(self, frame, cmd, t_ns)
 

@@ -46,6 +46,7 @@ from doa_daemon.config import Config, to_toml
 from doa_daemon.core import Core
 from doa_daemon.errors import DoaError
 from doa_daemon.logs import AvoidanceLog, configure_logging
+from doa_daemon.mcap_recorder import McapRecorder, recording_paths
 from doa_daemon.px4 import messages
 from doa_daemon.px4.guard import SetpointGuard
 from doa_daemon.px4.link import (
@@ -236,8 +237,9 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.boot_ns = time.monotonic_ns()
         record_dir = record_dir if record_dir is not None else cfg.daemon.record_dir
+        self.mcap: McapRecorder | None = None
         self.recorder = self._open_recorder(record_dir) if record_dir else None
-        self.core = Core(cfg, sink=self, recorder=self.recorder, observer=self)
+        self.core = Core(cfg, sink=self, recorder=self.recorder, observer=self, mcap=self.mcap)
         self.avoidance_log = AvoidanceLog(self.log)
         self._ready_ns = 0             # silence and "never heard" count from READY
         self._not_heard_logged = False
@@ -297,20 +299,46 @@ class Daemon:
     # -- safety wiring (issue 10) -------------------------------------------------------
     def _open_recorder(self, record_dir: str) -> Recorder | None:
         """The recording, or None (logged) where it cannot be opened: recording is
-        optional and never keeps the service from flying."""
+        optional and never keeps the service from flying. ``record_dir`` is a
+        directory (a stamped msgpack recording in it), or FILE.mcap: the export's
+        channels written live there (:attr:`mcap`), and the msgpack recording beside
+        it as FILE.rec."""
         stamp = time.strftime("%Y%m%dT%H%M%S")
-        path = Path(record_dir) / f"doa-{stamp}.rec"
+        path, mcap_path = recording_paths(record_dir, f"doa-{stamp}.rec")
         try:
-            return Recorder(path, to_toml(self.cfg), on_error=self._on_recording_failed)
+            recorder = Recorder(path, to_toml(self.cfg), on_error=self._on_recording_failed)
         except OSError as exc:
             self.log.error("recording_unavailable", path=str(path),
                            reason=exc.strerror or str(exc), recording="disabled")
-            return None
+            recorder = None
+        if mcap_path is not None:
+            try:
+                self.mcap = McapRecorder.for_config(
+                    mcap_path, self.cfg, recorder.started_unix_s if recorder else time.time(),
+                    on_error=self._on_mcap_failed,
+                    on_note=lambda note: self.log.warning("mcap_writer_scheduling",
+                                                          path=str(mcap_path), refused=note))
+            except OSError as exc:
+                self.log.error("recording_unavailable", path=str(mcap_path),
+                               reason=exc.strerror or str(exc), recording="disabled")
+        return recorder
 
     def _on_recording_failed(self, reason: str) -> None:
         self.log.error("recording_failed", path=str(self.recorder.path) if self.recorder
                        else None, reason=reason, recording="disabled",
                        records=self.recorder.records if self.recorder else 0)
+
+    def _close_mcap(self) -> None:
+        m = self.mcap
+        m.close()
+        if m.failed is None:
+            self.log.info("mcap_recording_closed", path=str(m.path), steps=m.steps,
+                          steps_dropped=m.steps_dropped, messages=m.messages)
+
+    def _on_mcap_failed(self, reason: str) -> None:
+        self.log.error("recording_failed", path=str(self.mcap.path) if self.mcap else None,
+                       reason=reason, recording="disabled", format="mcap",
+                       steps=self.mcap.steps if self.mcap else 0)
 
     def _make_codec(self, cfg: Config) -> MavlinkCodec:
         px4 = cfg.px4
@@ -694,6 +722,7 @@ class Daemon:
                     "ego_samples_rejected": self.vehicle.rejected_samples,
                     "records_dropped": (self.recorder.records_dropped
                                         if self.recorder else 0),
+                    "mcap_steps_dropped": self.mcap.steps_dropped if self.mcap else 0,
                     "internal_errors": dict(self.guard.errors),
                     "gc_pauses_over_1ms": self.gc_watch.pauses_over_1ms}
         line.update({k: v for k, v in problems.items() if v})
@@ -734,7 +763,8 @@ class Daemon:
         self._ready_ns = time.monotonic_ns()
         self.log.info("ready", setpoint_rate_hz=cfg.px4.setpoint_rate_hz,
                       timerfd=self.timer.uses_timerfd,
-                      recording=str(self.recorder.path) if self.recorder else None)
+                      recording=str(self.recorder.path) if self.recorder else None,
+                      mcap=str(self.mcap.path) if self.mcap else None)
 
     def _apply_scheduling(self) -> bool:
         """The real-time policy, cores and memory lock the configuration asks for, as
@@ -840,6 +870,8 @@ class Daemon:
             steps.append(("radar", self.radar.stop))
         if self.recorder is not None:
             steps.append(("recorder", self.recorder.close))
+        if self.mcap is not None:       # waits for the writer to finish the file
+            steps.append(("mcap", self._close_mcap))
         steps.append(("gc_watch", self.gc_watch.close))
         for site, step in steps:
             self.guard.call(f"shutdown_{site}", step)

@@ -63,7 +63,8 @@ class Recorder:
         self.records_dropped = 0
         self.failed: str | None = None   # the reason recording stopped, once it did
         self.on_error = on_error
-        self._write(["header", 0, FORMAT, __version__, config_toml, time.time()])
+        self.started_unix_s = time.time()
+        self._write(["header", 0, FORMAT, __version__, config_toml, self.started_unix_s])
 
     def _write(self, record: list[Any]) -> None:
         if self.failed is not None:

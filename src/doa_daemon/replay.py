@@ -44,6 +44,7 @@ import numpy as np
 from doa_daemon.config import Config, config_from_mapping, to_toml
 from doa_daemon.core import Core
 from doa_daemon.errors import InputError
+from doa_daemon.mcap_recorder import McapRecorder, recording_paths
 from doa_daemon.pipeline.tracking import STATUS_CONFIRMED
 from doa_daemon.radar_tlv import MAGIC, point_tlv_warning
 from doa_daemon.recording import Recorder, RecordingInfo, is_recording, read_recording
@@ -444,14 +445,17 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         period, how = _period(cfg, found, frame_period_s)
         cfg, notes = capture_config(cfg, found, period, frame_period_s is not None,
                                     radar_profile)
-    recorder = None
+    recorder = mcap = None
     if record_dir:
         stamp = time.strftime("%Y%m%dT%H%M%S")
-        recorder = Recorder(Path(record_dir) / f"replay-{Path(source).stem}-{stamp}.rec",
-                            to_toml(cfg))
+        rec_path, mcap_path = recording_paths(record_dir,
+                                              f"replay-{Path(source).stem}-{stamp}.rec")
+        recorder = Recorder(rec_path, to_toml(cfg))
+        if mcap_path is not None:
+            mcap = McapRecorder.for_config(mcap_path, cfg, recorder.started_unix_s, wait=True)
     output = _MavlinkOutput(cfg, mavlink) if mavlink else None
     printer = _Printer(out, 0, quiet, output, flush=speed > 0)
-    core = Core(cfg, recorder=recorder, observer=printer, live_clock=False)
+    core = Core(cfg, recorder=recorder, observer=printer, live_clock=False, mcap=mcap)
     core.warm_up()
     result = ReplayResult(source, kind, frame_period_s=period, frame_period_source=how or "")
     result.warnings += [n.removeprefix("warning: ") for n in notes if n.startswith("warning")]
@@ -463,7 +467,8 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
     for note in notes:
         print(note, file=out)
     if recorder is not None:
-        print(f"recording to {recorder.path}", file=out, flush=True)
+        print(f"recording to {recorder.path}"
+              + (f" and {mcap.path}" if mcap is not None else ""), file=out, flush=True)
     comparison = _Comparison(printer.decisions)
     t0 = time.perf_counter()
     try:
@@ -478,6 +483,8 @@ def replay(cfg: Config, path: str | Path, *, speed: float = 0.0,
         printer.end_run()
         if recorder is not None:
             recorder.close()
+        if mcap is not None:
+            mcap.close()
 
     result.wall_s = time.perf_counter() - t0
     result.frames, result.coasts, result.triggers = core.frames, core.coasts, core.triggers
@@ -580,4 +587,9 @@ def _print_summary(core: Core, result: ReplayResult, out: TextIO) -> None:
         print(f"warning: {warning}", file=out)
     if core.recorder is not None:
         print(f"recording written: {core.recorder.path}", file=out)
+    m = core.mcap
+    if m is not None:
+        print(f"MCAP recording failed: {m.failed} ({m.path}: {m.steps} steps handed over)"
+              if m.failed is not None else
+              f"MCAP written: {m.path} ({m.steps} steps, {m.messages} messages)", file=out)
     print("\n" + core.stats.table(), file=out)

@@ -217,12 +217,13 @@ class DaemonProcess:
     """The real ``doa-daemon`` service as a subprocess, with its JSON log collected.
 
     ``overrides`` are TOML sections (dicts) merged over a test configuration that
-    points the radar data port at ``radar_link`` and PX4 at ``udpin:127.0.0.1:PORT``.
+    points the radar data port at ``radar_link`` and PX4 at ``udpin:127.0.0.1:PORT``;
+    ``args`` follow on the command line (``--record FILE.mcap``, say).
     """
 
     def __init__(self, workdir: str, radar_link: str, *, baud: int = 3_125_000,
                  overrides: dict | None = None, prefix: tuple[str, ...] = (),
-                 env: dict[str, str] | None = None) -> None:
+                 env: dict[str, str] | None = None, args: tuple[str, ...] = ()) -> None:
         import subprocess
         import sys
 
@@ -247,7 +248,7 @@ class DaemonProcess:
                         else ())
         self.proc = subprocess.Popen(
             [*orphan_guard, *prefix, sys.executable, "-m", "doa_daemon", "--config",
-             self.config_path],
+             self.config_path, *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             env={**os.environ, **(env or {})})
         self._reader = threading.Thread(target=self._read, daemon=True)
