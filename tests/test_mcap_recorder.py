@@ -181,20 +181,7 @@ def test_record_dir_in_the_configuration_is_a_directory(tmp_path) -> None:
 
 # -- the service ------------------------------------------------------------------------
 from test_daemon import _throws  # noqa: E402
-from test_faults import ACCEL, FaultRig, _full_filesystem  # noqa: E402
-
-
-@pytest.fixture
-def rig(tmp_path):
-    made = []
-
-    def make(**kw):
-        made.append(FaultRig(tmp_path, **kw))
-        return made[-1]
-
-    yield make
-    for r in made:
-        r.close()
+from test_faults import ACCEL, _full_filesystem, _warm_cache, rig  # noqa: E402, F401
 
 
 def test_the_service_records_mcap_live(rig, tmp_path) -> None:

@@ -197,21 +197,23 @@ class McapRecorder:
     def _poll(self) -> None:
         """Read what the writer said so far, without waiting; its end (it exited) is a
         failure unless the recording is being closed."""
-        ended = False
+        ended = self._read_status()
+        self._parse()
+        if ended and not self._closing:
+            self._fail(self._exit_reason() or "the MCAP writer exited")
+
+    def _read_status(self) -> bool:
+        """Take in what the writer's status pipe holds; True at its end (it exited)."""
         while True:
             try:
                 data = os.read(self._in, 4096)
             except BlockingIOError:
-                break
+                return False
             except OSError:
-                data = b""
+                return True
             if not data:
-                ended = True
-                break
+                return True
             self._status += data
-        self._parse()
-        if ended and not self._closing:
-            self._fail(self._exit_reason() or "the MCAP writer exited")
 
     def _parse(self) -> None:
         """The writer's lines: ``note TEXT``, ``failed REASON``, ``done MESSAGES``."""
@@ -256,17 +258,8 @@ class McapRecorder:
             self.proc.stdin.close()
         while (remaining := deadline - time.monotonic()) > 0:
             ready, _, _ = select.select([self._in], [], [], remaining)
-            if not ready:
+            if not ready or self._read_status():
                 break
-            try:
-                data = os.read(self._in, 4096)
-            except BlockingIOError:
-                continue
-            except OSError:
-                data = b""
-            if not data:
-                break
-            self._status += data
         self._status += b"\n"
         self._parse()
         try:
