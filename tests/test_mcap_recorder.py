@@ -198,14 +198,18 @@ def test_the_service_records_mcap_live(rig, tmp_path) -> None:
     schemas, live = _messages(path)
     assert schemas == SCHEMAS
     steps = stopped["frames"] + r.daemon.events("latency")[-1].get("coasts", 0)
-    assert closed["steps"] + closed["steps_dropped"] >= stopped["frames"]
-    assert len(live["/vehicle/pose"]) == closed["steps"]
+    counts = {t: len(v) for t, v in live.items()}
+    said = f"{closed}, {stopped}, {counts}"
+    assert closed["steps"] + closed["steps_dropped"] >= stopped["frames"], said
+    assert counts["/vehicle/pose"] == closed["steps"], said
     if closed["steps_dropped"] == 0:
-        assert len(live["/radar/points/static"]) == stopped["frames"]
-        assert len(live["/vehicle/pose"]) >= steps
+        assert counts["/radar/points/static"] == stopped["frames"], said
+        assert counts["/vehicle/pose"] >= steps, said
         export_mcap(tmp_path / "flight.rec", tmp_path / "exported.mcap")
-        assert _messages(tmp_path / "exported.mcap")[1] == live
-    assert closed["messages"] == sum(len(v) for v in live.values())
+        exported = _messages(tmp_path / "exported.mcap")[1]
+        assert {t: len(v) for t, v in exported.items()} == counts, said
+        assert exported == live, said
+    assert closed["messages"] == sum(counts.values()), said
 
 
 def test_a_full_disk_stops_the_mcap_recording_never_the_stream(rig, tmp_path) -> None:
