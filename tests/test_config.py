@@ -311,3 +311,16 @@ def test_any_angle_value_is_accepted_or_a_config_error_naming_it(key, value) -> 
         assert dict(zip(("roll_deg", "pitch_deg", "yaw_deg"), cfg.mounting.rpy_deg,
                         strict=True))[key] == pytest.approx(value, abs=1e-9) or (
             abs(value) == 180 or abs(value) == 90)
+
+
+def test_a_range_gate_that_lets_nothing_in_is_refused() -> None:
+    with pytest.raises(ConfigError) as exc:
+        config_from_mapping({"detection": {"min_range_m": 15.0, "max_range_m": 15.0}})
+    assert exc.value.key == "detection.min_range_m"
+
+
+def test_obstacle_distance_limits_that_cross_are_refused() -> None:
+    with pytest.raises(ConfigError) as exc:
+        config_from_mapping({"obstacle_distance": {"min_distance_m": 10.0,
+                                                   "max_distance_m": 5.0}})
+    assert exc.value.key == "obstacle_distance.min_distance_m"

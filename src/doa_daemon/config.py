@@ -356,6 +356,11 @@ class DetectionConfig:
         "position and radial velocity are averaged (1: a cluster is one measurement, "
         "its points share the target's error)", ge=1, le=65535)
 
+    def check(self) -> Iterator[tuple[str, str]]:
+        if not self.min_range_m < self.max_range_m:
+            yield "min_range_m", (f"{self.min_range_m} m is not below max_range_m "
+                                  f"{self.max_range_m} m: the range gate lets nothing in")
+
 
 # ----------------------------------------------------------------------- ego check
 @dataclass(frozen=True)
