@@ -31,10 +31,25 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _nodes(tree: ast.AST):
+    """Every node but those under ``if TYPE_CHECKING:`` (an annotation's import is no
+    import at run time)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        yield node
+        for child in ast.iter_child_nodes(node):
+            if (isinstance(child, ast.If) and isinstance(child.test, ast.Name)
+                    and child.test.id == "TYPE_CHECKING"):
+                stack.extend(child.orelse)
+                continue
+            stack.append(child)
+
+
 def _imports(path: Path, package: str) -> set[str]:
     """The doa_daemon modules ``path`` imports (names inside the package, no prefix)."""
     out: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in _nodes(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

@@ -169,7 +169,7 @@ class Harness:
 @pytest.fixture(autouse=True)
 def _harness_clock(monkeypatch):
     """Harness(...) objects run on their own clock (``Harness.t``)."""
-    import doa_daemon.daemon as daemon_module
+    from doa_daemon.daemon import faults, radar_port, reporting, service, vehicle_link
 
     made = []
     original = Harness.__init__
@@ -177,7 +177,8 @@ def _harness_clock(monkeypatch):
     def init(self, **sections):
         original(self, **sections)
         made.append(self)
-        monkeypatch.setattr(daemon_module, "time", _Clock(self))
+        for module in (service, radar_port, vehicle_link, reporting, faults):
+            monkeypatch.setattr(module, "time", _Clock(self))
 
     monkeypatch.setattr(Harness, "__init__", init)
     yield
