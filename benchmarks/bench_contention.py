@@ -46,7 +46,8 @@ from benchmarks._harness import write_result
 from benchmarks.bench_daemon import schedule, stream_figures
 from doa_daemon.config import Config
 from doa_daemon.core import Core
-from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.hil import DaemonProcess, RadarPty
+from doa_daemon.sim.sitl import FakeVehicle
 
 HARNESS_PRIORITY = 60         # the hardware stand-ins: above the daemon's 50
 UNIT_PRIORITY = 50            # systemd/doa-daemon.service, CPUSchedulingPriority

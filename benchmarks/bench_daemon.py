@@ -32,7 +32,8 @@ from benchmarks._harness import write_result
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
-from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.hil import DaemonProcess, RadarPty
+from doa_daemon.sim.sitl import FakeVehicle
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 PAPER_T_CM_MS = 10.0  # letter Table III, t_cm mean (light, laptop)

@@ -35,7 +35,8 @@ import numpy as np
 from benchmarks._harness import write_result
 from doa_daemon.config import Config
 from doa_daemon.core import Core
-from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.hil import DaemonProcess, RadarPty
+from doa_daemon.sim.sitl import FakeVehicle
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 FRAME_PERIOD_S = 0.010

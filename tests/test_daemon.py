@@ -1,7 +1,7 @@
 """The real daemon process end to end: a pty radar paced at its baud, a fake PX4 on UDP.
 
 Each test starts ``python -m doa_daemon`` (the service itself) against
-:class:`~doa_daemon.sim.hil.RadarPty` and :class:`~doa_daemon.sim.hil.FakeVehicle`.
+:class:`~doa_daemon.sim.hil.RadarPty` and :class:`~doa_daemon.sim.sitl.FakeVehicle`.
 Latency here is measured outside the daemon: from the frame's last byte written
 into the pty to the kernel receive time of the setpoint it caused.
 """
@@ -18,7 +18,8 @@ import pytest
 from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
-from doa_daemon.sim.hil import DaemonProcess, FakeRadarCli, FakeVehicle, RadarPty, cli_done
+from doa_daemon.sim.hil import DaemonProcess, FakeRadarCli, RadarPty, cli_done
+from doa_daemon.sim.sitl import FakeVehicle
 from doa_daemon.sim.scene import ThrowScene, scene_frames
 
 READY_TIMEOUT_S = 240  # a cold Numba cache compiles everything first

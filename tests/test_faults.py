@@ -32,7 +32,8 @@ from doa_daemon.config import Config
 from doa_daemon.core import Core
 from doa_daemon.px4 import messages
 from doa_daemon.px4.link import MavlinkCodec, mavlink
-from doa_daemon.sim.hil import DaemonProcess, FakeVehicle, RadarPty
+from doa_daemon.sim.hil import DaemonProcess, RadarPty
+from doa_daemon.sim.sitl import FakeVehicle
 from test_daemon import _throws
 
 READY_TIMEOUT_S = 240

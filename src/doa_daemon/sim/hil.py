@@ -1,9 +1,11 @@
 """Hardware stand-ins for running the real daemon process end to end.
 
-- :class:`FakeVehicle` plays PX4 on UDP loopback: HEARTBEAT, LOCAL_POSITION_NED and
-  ATTITUDE_QUATERNION out; every message the daemon sends is kept with its *kernel*
-  receive time (SO_TIMESTAMPNS, CLOCK_REALTIME), so the measurement does not include
-  this process's own scheduling delay.
+- the vehicle is PX4's one stand-in, :class:`~doa_daemon.sim.sitl.SimPx4`, flying, or
+  holding a pose it is told (:class:`~doa_daemon.sim.sitl.FakeVehicle`);
+- :class:`UdpPeer` is what both are on the wire: a MAVLink peer on UDP loopback, and
+  :func:`receive_stamped` a datagram with its *kernel* receive time
+  (SO_TIMESTAMPNS, CLOCK_REALTIME), so a latency measurement does not include this
+  process's own scheduling delay.
 - :class:`RadarPty` is the radar's data UART: a pseudo-terminal behind a stable
   symlink (the daemon opens the link, so a "replugged" radar is a new pty behind the
   same name). A pty moves bytes instantly, so :meth:`RadarPty.write_paced` paces
@@ -28,11 +30,11 @@ import threading
 import time
 from dataclasses import dataclass
 
-from doa_daemon.px4.link import MavlinkCodec, mavlink
+from doa_daemon.px4.link import mavlink
 from doa_daemon.sim.pty_writer import encode_schedule, write_frame
 
-__all__ = ["DaemonProcess", "FakeRadarCli", "FakeVehicle", "PtyPlayback", "RadarPty",
-           "ReceivedMessage", "UdpPeer", "cli_done", "free_udp_port"]
+__all__ = ["DaemonProcess", "FakeRadarCli", "PtyPlayback", "RadarPty", "ReceivedMessage",
+           "UdpPeer", "cli_done", "free_udp_port", "receive_stamped"]
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
@@ -47,6 +49,18 @@ def free_udp_port() -> int:
 class ReceivedMessage:
     t_realtime_ns: int
     msg: mavlink.MAVLink_message
+
+
+def receive_stamped(sock: socket.socket, size: int = 4096) -> tuple[bytes, int]:
+    """One datagram and its kernel receive time (ns, CLOCK_REALTIME; the time of the
+    call where the kernel gives none). ``sock`` has SO_TIMESTAMPNS set."""
+    data, anc, _flags, _addr = sock.recvmsg(size, socket.CMSG_SPACE(16))
+    t_ns = time.time_ns()
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", payload[:16])
+            t_ns = sec * 1_000_000_000 + nsec
+    return data, t_ns
 
 
 class UdpPeer:
@@ -71,76 +85,6 @@ class UdpPeer:
             self.sock.sendto(self.codec.encode(msg), self.daemon_addr)
         except OSError:
             pass  # the daemon is not listening (yet, or any more)
-
-
-class FakeVehicle(UdpPeer):
-    """A PX4 stand-in on UDP loopback, hovering (or moving) where it is told."""
-
-    def __init__(self, daemon_port: int, *, pos=(0.0, 0.0, -1.5), vel=(0.0, 0.0, 0.0),
-                 q=(1.0, 0.0, 0.0, 0.0), heartbeat_hz: float = 2.0,
-                 state_hz: float = 100.0, custom_mode: int = 6 << 16) -> None:
-        self.daemon_addr = ("127.0.0.1", daemon_port)
-        self.pos, self.vel, self.q = list(pos), list(vel), list(q)
-        self.heartbeat_hz, self.state_hz = heartbeat_hz, state_hz
-        self.custom_mode = custom_mode
-        self.codec = MavlinkCodec(1, 1)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-        self.sock.settimeout(0.05)
-        self.received: list[ReceivedMessage] = []
-        self.heartbeat_enabled = True
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._send_loop, daemon=True),
-                         threading.Thread(target=self._recv_loop, daemon=True)]
-
-    def send_raw(self, data: bytes) -> None:
-        self.sock.sendto(data, self.daemon_addr)
-
-    def messages(self, kind: str | None = None) -> list[ReceivedMessage]:
-        with self._lock:
-            items = list(self.received)
-        return [r for r in items if kind is None or r.msg.get_type() == kind]
-
-    def _send_loop(self) -> None:
-        t0 = time.monotonic()
-        next_state = next_hb = t0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            boot_ms = int((now - t0) * 1000)
-            if now >= next_hb:
-                next_hb += 1.0 / self.heartbeat_hz
-                if self.heartbeat_enabled:
-                    self._send(mavlink.MAVLink_heartbeat_message(
-                        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                        mavlink.MAV_MODE_FLAG_SAFETY_ARMED | 1, self.custom_mode,
-                        mavlink.MAV_STATE_ACTIVE, 3))
-            if now >= next_state:
-                next_state += 1.0 / self.state_hz
-                self._send(mavlink.MAVLink_local_position_ned_message(
-                    boot_ms, *self.pos, *self.vel))
-                self._send(mavlink.MAVLink_attitude_quaternion_message(
-                    boot_ms, *self.q, 0.0, 0.0, 0.0))
-            time.sleep(max(0.0, min(next_hb, next_state) - time.monotonic()))
-
-    def _recv_loop(self) -> None:
-        ancillary = socket.CMSG_SPACE(16)
-        while not self._stop.is_set():
-            try:
-                data, anc, _flags, _addr = self.sock.recvmsg(4096, ancillary)
-            except (TimeoutError, socket.timeout):
-                continue
-            except OSError:
-                return
-            t_ns = time.time_ns()
-            for level, kind, payload in anc:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
-                    sec, nsec = struct.unpack("qq", payload[:16])
-                    t_ns = sec * 1_000_000_000 + nsec
-            msgs = self.codec.decode(data, datagram=True)
-            with self._lock:
-                self.received.extend(ReceivedMessage(t_ns, m) for m in msgs)
 
 
 class RadarPty:

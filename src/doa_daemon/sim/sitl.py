@@ -52,14 +52,14 @@ from doa_daemon.px4.link import MavlinkCodec, mavlink
 from doa_daemon.px4.messages import TYPE_MASK_ACCELERATION, TYPE_MASK_POSITION
 from doa_daemon.radar_tlv import encode_frame
 from doa_daemon.sim.ego_path import PX4_EGO_PATH, EgoPath, EgoPathParams
-from doa_daemon.sim.hil import RadarPty, UdpPeer
+from doa_daemon.sim.hil import _SO_TIMESTAMPNS, RadarPty, ReceivedMessage, UdpPeer, receive_stamped
 from doa_daemon.sim.px4 import MODE_OFFBOARD, PositionControlParams, Px4
 from doa_daemon.sim.radar import RadarModel, RadarModelParams, SimObject
 from doa_daemon.sim.scene import AWR2944_PLATFORM, MCUPLUS_SDK_VERSION
 from doa_daemon.sim.throw import Throw, throw_at
 from doa_daemon.sim.vehicle import GRAVITY_MPS2, PX4_SITL, Vehicle, VehicleParams
 
-__all__ = ["Approach", "LiveRadar", "SimPx4", "closest_approach"]
+__all__ = ["Approach", "FakeVehicle", "LiveRadar", "SimPx4", "closest_approach"]
 
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED
 _IGNORE_POS = 1 | 2 | 4
@@ -282,6 +282,72 @@ class SimPx4(UdpPeer):
             result = (mavlink.MAV_RESULT_ACCEPTED if accepted
                       else mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
         self._send(mavlink.MAVLink_command_ack_message(msg.command, result))
+
+
+class FakeVehicle(SimPx4):
+    """PX4 holding a pose it is told: the stand-in of the end-to-end, fault and latency
+    tests and of the daemon's benchmarks.
+
+    The same PX4 as :class:`SimPx4` on the wire (its link, its HEARTBEAT, its mode and
+    arming), without the flight: LOCAL_POSITION_NED and ATTITUDE_QUATERNION at
+    ``state_hz`` say ``pos``, ``vel``, ``q`` (which a test may change), setpoints move
+    nothing and commands get no answer. Every message the daemon sends is kept with
+    its *kernel* receive time (:func:`~doa_daemon.sim.hil.receive_stamped`), so a
+    latency measured from it does not include this process's scheduling delay.
+    """
+
+    def __init__(self, daemon_port: int, *, pos=(0.0, 0.0, -1.5), vel=(0.0, 0.0, 0.0),
+                 q=(1.0, 0.0, 0.0, 0.0), heartbeat_hz: float = 2.0,
+                 state_hz: float = 100.0, custom_mode: int = MODE_OFFBOARD) -> None:
+        super().__init__(daemon_port, pos_ned_m=pos, custom_mode=custom_mode)
+        self.pos, self.vel, self.q = list(pos), list(vel), list(q)
+        self.heartbeat_hz, self.state_hz = heartbeat_hz, state_hz
+        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        self.received: list[ReceivedMessage] = []   # type: ignore[assignment]
+        self._threads = [threading.Thread(target=self._send_loop, daemon=True),
+                         threading.Thread(target=self._recv_loop, daemon=True)]
+
+    def start(self) -> FakeVehicle:
+        self._t0 = time.monotonic()
+        return UdpPeer.start(self)     # no flight: no vehicle kernel to load
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.daemon_addr)
+
+    def messages(self, kind: str | None = None) -> list[ReceivedMessage]:  # type: ignore[override]
+        with self._lock:
+            items = list(self.received)
+        return [r for r in items if kind is None or r.msg.get_type() == kind]
+
+    def _send_loop(self) -> None:
+        t0 = time.monotonic()
+        next_state = next_hb = t0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            boot_ms = int((now - t0) * 1000)
+            if now >= next_hb:
+                next_hb += 1.0 / self.heartbeat_hz
+                if self.heartbeat_enabled:
+                    self._send_heartbeat()
+            if now >= next_state:
+                next_state += 1.0 / self.state_hz
+                self._send(mavlink.MAVLink_local_position_ned_message(
+                    boot_ms, *self.pos, *self.vel))
+                self._send(mavlink.MAVLink_attitude_quaternion_message(
+                    boot_ms, *self.q, 0.0, 0.0, 0.0))
+            time.sleep(max(0.0, min(next_hb, next_state) - time.monotonic()))
+
+    def _recv_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, t_ns = receive_stamped(self.sock)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            msgs = self.codec.decode(data, datagram=True)
+            with self._lock:
+                self.received.extend(ReceivedMessage(t_ns, m) for m in msgs)
 
 
 # ---------------------------------------------------------------------- the radar
