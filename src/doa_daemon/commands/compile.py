@@ -1,4 +1,5 @@
-"""``doa-daemon compile``: the kernels into Numba's cache; the work is :mod:`doa_daemon.compile`."""
+"""``doa-daemon compile``: the kernels into Numba's cache; the work is
+:mod:`doa_daemon.compile`."""
 
 from __future__ import annotations
 

@@ -9,6 +9,7 @@ import argparse
 import json
 
 from doa_daemon.argtypes import plot_file, positive_float, positive_int
+from doa_daemon.commands import add_corridor_option
 from doa_daemon.config import Config
 
 __all__ = ["add_parser", "run_demo_command"]
@@ -38,10 +39,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--spacing", type=positive_float, default=3.0, metavar="S",
                    help="seconds a throw is watched for after its release (default 3); "
                         "the next one waits until the vehicle is back at its hold point")
-    p.add_argument("--corridor", type=positive_float, default=None, metavar="W",
-                   help="fly inside a flight volume: a corridor W m wide across the "
-                        "vehicle's heading, centred on it, open along and up/down "
-                        "(avoidance.volume_*); the top view draws its walls")
+    add_corridor_option(p, "the top view draws its walls")
     p.add_argument("--seed", type=int, default=1, help="radar noise seed")
     p.add_argument("--plot", metavar="FILE.png", default=None, type=plot_file,
                    help="also draw the dodges with matplotlib (extra 'plots')")

@@ -1,4 +1,5 @@
-"""``doa-daemon radar-profile`` and ``configure-radar``; the work is :mod:`doa_daemon.radar_cli`."""
+"""``doa-daemon radar-profile`` and ``configure-radar``; the work is
+:mod:`doa_daemon.radar_cli`."""
 
 from __future__ import annotations
 

@@ -12,9 +12,9 @@ from doa_daemon.argtypes import (
     LazyChoices,
     factor_at_least_one,
     non_negative_float,
-    positive_float,
     positive_int,
 )
+from doa_daemon.commands import add_corridor_option
 from doa_daemon.config import Config
 
 __all__ = ["add_parser", "run_acceptance_command", "run_sim"]
@@ -45,18 +45,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--slower", type=factor_at_least_one, default=1.0, metavar="F",
                    help="fly a vehicle F times slower than the model (lags x F, limits / F)")
     p.add_argument("--radar", choices=_choices("RADAR_PROFILES"), default="letter",
-                   metavar="NAME", help="radar profile, %(choices)s: the letter's measured radar (default), or the clean "
-                        "one that sees a ball in range in every frame")
+                   metavar="NAME", help="radar profile, %(choices)s: the letter's measured "
+                                        "radar (default), or the clean one that sees a "
+                                        "ball in range in every frame")
     p.add_argument("--ego", choices=_choices("EGO_PATHS"), default="px4",
-                   metavar="NAME", help="%(choices)s: the ego state as PX4 delivers it (default: sampled, stamped, noisy, "
-                        "late), or the truth at once (perfect)")
+                   metavar="NAME", help="%(choices)s: the ego state as PX4 delivers it "
+                                        "(default: sampled, stamped, noisy, late), or the "
+                                        "truth at once (perfect)")
     p.add_argument("--ego-lag", type=non_negative_float, default=0.0, metavar="S",
                    help="the ego state lags the truth by S seconds for the whole throw (a "
                         "lagging estimator or relay: the static world seems to move)")
-    p.add_argument("--corridor", type=positive_float, default=None, metavar="W",
-                   help="fly inside a flight volume: a corridor W m wide across the "
-                        "vehicle's heading, centred on it, open along and up/down "
-                        "(avoidance.volume_*); the table says how far the vehicle left it")
+    add_corridor_option(p, "the table says how far the vehicle left it")
     p.add_argument("--tail", type=non_negative_float, default=None, metavar="S",
                    help="fly S seconds past the last ball's closest approach (default 0.6; "
                         "4 or more to see the vehicle come to rest and return)")
