@@ -278,3 +278,20 @@ def test_detection_compensates_with_the_corrected_velocity() -> None:
             assert det.radar_velocity_ned_mps[0] == pytest.approx(1.5, abs=0.06)
     assert counts[True]["dynamic_points"] == 0
     assert counts[False]["dynamic_points"] > 30
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 60), st.floats(0.01, 2.0),
+       st.floats(0.0, 30.0))
+def test_property_the_bounded_cost_decides_as_the_full_sum(seed, m, thr, bound) -> None:
+    """MSAC's cost with a bound (the best so far) stops once above it: above the bound
+    exactly when the full sum is, and the full sum itself when it is not."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(m, 4))
+    e = rng.normal(scale=2.0, size=m)
+    delta = rng.normal(size=3)
+    full = em._cost(u, e, m, delta, thr, math.inf)
+    bounded = em._cost(u, e, m, delta, thr, bound)
+    assert (bounded > bound) == (full > bound)
+    if full <= bound:
+        assert bounded == full

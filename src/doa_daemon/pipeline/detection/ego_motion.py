@@ -214,13 +214,22 @@ def _residual(u: np.ndarray, e: np.ndarray, i: int, delta: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _cost(u: np.ndarray, e: np.ndarray, m: int, delta: np.ndarray, thr: float) -> float:
-    """MSAC's truncated quadratic loss sum_i min(r_i^2, thr^2) of a hypothesis."""
+def _cost(u: np.ndarray, e: np.ndarray, m: int, delta: np.ndarray, thr: float,
+          bound: float) -> float:
+    """MSAC's truncated quadratic loss sum_i min(r_i^2, thr^2) of a hypothesis.
+
+    Once the partial sum exceeds ``bound`` (the best cost so far) it is returned as it
+    is: every term is >= 0, so the full sum would exceed the bound too, and a caller
+    that only compares with the bound decides exactly as on the full sum (the same
+    prefix sums, in the same order), without summing the rest.
+    """
     c = 0.0
     t2 = thr * thr
     for i in range(m):
         r = _residual(u, e, i, delta)
         c += min(r * r, t2)
+        if c > bound:
+            return c
     return c
 
 
@@ -386,7 +395,7 @@ def _check(points: np.ndarray, n_in: int, rot: np.ndarray, v_ego: np.ndarray,
     b = work[2]
     for j in range(3):
         delta[j] = 0.0
-    ego_cost = _cost(u, e, m, delta, thr)
+    ego_cost = _cost(u, e, m, delta, thr, math.inf)
     best_cost = ego_cost
     state = np.uint64(m) * np.uint64(2654435761) + np.uint64(1)
     for _ in range(int(p[E_HYPOTHESES])):
@@ -404,7 +413,7 @@ def _check(points: np.ndarray, n_in: int, rot: np.ndarray, v_ego: np.ndarray,
             idx[s] = k
         if not _fit(u, e, idx, 3, ridge, ridge_down, a, b, cand):
             continue
-        c = _cost(u, e, m, cand, thr)
+        c = _cost(u, e, m, cand, thr, best_cost)
         if c < best_cost:
             best_cost = c
             for j in range(3):
@@ -414,7 +423,7 @@ def _check(points: np.ndarray, n_in: int, rot: np.ndarray, v_ego: np.ndarray,
     for _ in range(2):
         if best < 3 or not _fit(u, e, best_idx, best, ridge, ridge_down, a, b, cand):
             break
-        c = _cost(u, e, m, cand, thr)
+        c = _cost(u, e, m, cand, thr, best_cost)
         if c > best_cost:
             break
         best_cost = c
