@@ -55,7 +55,7 @@ class _Check:
     def __init__(self, cfg: EgoCheckConfig = EGO, n: int = 256) -> None:
         self.p = _ego_check_params(cfg, DET)
         self.held = np.full(em.N_HELD, np.nan)
-        self.u = np.zeros((n, 4))
+        self.u = np.zeros((n, em.U_COLUMNS))
         self.e = np.zeros(n)
         self.idx = np.zeros(n, dtype=np.int64)
         self.best = np.zeros(n, dtype=np.int64)

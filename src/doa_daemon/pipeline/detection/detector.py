@@ -263,7 +263,7 @@ class Detector:
         # the ego check: parameters, scratch, the velocity used and the verdict's row
         self._ego_params = _ego_check_params(ego_cfg or EgoCheckConfig(), det_cfg)
         self._ego_held = np.full(_em.N_HELD, np.nan)
-        self._ego_u = np.zeros((self.max_points, 4))
+        self._ego_u = np.zeros((self.max_points, _em.U_COLUMNS))
         self._ego_e = np.zeros(self.max_points)
         self._ego_idx = np.zeros(self.max_points, dtype=np.int64)
         self._ego_best = np.zeros(self.max_points, dtype=np.int64)

@@ -103,6 +103,7 @@ __all__ = [
     "N_STATS",
     "STATUS_NAMES",
     "UNCHECKED",
+    "U_COLUMNS",
     "ego_velocity_check",
     "may_start",
 ]
@@ -112,6 +113,8 @@ AGREES = 1
 CORRECTED = 2
 DISTRUSTED = 3
 STATUS_NAMES = ("unchecked", "agrees", "corrected", "distrusted")
+#: columns of the per-point scratch u: line of sight (3), range, azimuth atan2(u_y, u_x)
+U_COLUMNS = 5
 
 # parameter vector
 E_ENABLED = 0
@@ -255,8 +258,10 @@ def _world_like(u: np.ndarray, idx: np.ndarray, count: int, all_points: bool,
     ``_SECTOR_DEG`` azimuth sector holding more than half of them within
     ``min_range_span_m`` of one range (one object's many points and a stray ghost
     elsewhere are not spread; a few static points that happen to share an azimuth
-    over several metres of range are). u's fourth column holds the
-    ranges; the points are u[:count] (``all_points``) or u[idx[:count]]."""
+    over several metres of range are). u's columns 3 and 4 hold the
+    ranges and the azimuths, atan2(u_y, u_x); the points are u[:count]
+    (``all_points``) or u[idx[:count]]. O(count^2): the azimuths are computed once per
+    point where u is filled, and a cell stops counting once it holds more than half."""
     if count < 2 or _azimuth_spread(u, idx, count, all_points) < p[E_MIN_SPREAD]:
         return False
     lo, hi = math.inf, -math.inf
@@ -269,17 +274,17 @@ def _world_like(u: np.ndarray, idx: np.ndarray, count: int, all_points: bool,
     width = math.radians(_SECTOR_DEG)
     for s in range(count):                    # the cell starting at each point
         i = s if all_points else idx[s]
-        a0 = math.atan2(u[i, 1], u[i, 0])
+        a0 = u[i, 4]
         inside = 0
         for s2 in range(count):
             j = s2 if all_points else idx[s2]
-            d = math.atan2(u[j, 1], u[j, 0]) - a0
+            d = u[j, 4] - a0
             if d < 0.0:
                 d += 2.0 * math.pi
             if d < width and abs(u[j, 3] - u[i, 3]) < p[E_MIN_RANGE_SPAN]:
                 inside += 1
-        if 2 * inside > count:
-            return False
+                if 2 * inside > count:        # more than half in one cell: decided
+                    return False
     return True
 
 
@@ -317,7 +322,7 @@ def ego_velocity_check(t_s: float, points: np.ndarray, n_in: int, rot: np.ndarra
 
     ``points`` (n, 4) radar-frame (x, y, z, v_r), rows ``[:n_in]``, measured at
     ``t_s``; ``rot`` R_Lr; ``v_ego`` (3,) the ego velocity in NED; ``held`` (N_HELD,)
-    the last verdict (read and written). Scratch: u (>= n, 4), e, idx, best_idx
+    the last verdict (read and written). Scratch: u (>= n, U_COLUMNS), e, idx, best_idx
     (>= n,), a (3, 3), work (4, 3). Writes the velocity to compensate with into
     ``vel_out`` (3,) and ``stats`` (N_STATS,); returns the status.
     """
@@ -378,6 +383,7 @@ def _check(points: np.ndarray, n_in: int, rot: np.ndarray, v_ego: np.ndarray,
         u[m, 1] = uy
         u[m, 2] = uz
         u[m, 3] = r
+        u[m, 4] = math.atan2(uy, ux)
         e[m] = frames.ego_compensated_radial_velocity(v, ux, uy, uz, v_ego)
         m += 1
     stats[S_POINTS] = m
