@@ -222,7 +222,7 @@ def test_a_full_disk_stops_the_mcap_recording_never_the_stream(rig, tmp_path) ->
         (failed,) = [e for e in r.daemon.events("recording_failed")
                      if e.get("format") == "mcap"]
         assert ("No space left" if mounted else "File too large") in failed["reason"]
-        assert r.setpoints(ACCEL, t0), "no evasion with the disk full"
+        r.wait_for_setpoint(ACCEL, since_ns=t0)   # evasion despite the full disk
         r.wait_frames(600)
         stopped = r.check(0.5)
     assert stopped["frames"] == 600
