@@ -21,9 +21,10 @@ hits. Per throw and ball:
 * NEES of the primary track's position (3 dof) and velocity (3 dof), from the first
   detection to the closest approach; the position also against the ball's near cap (a
   ball radius nearer the radar: the radar model returns from the near surface, a bias
-  of the measurements that no filter can remove). A frame measured at t is fed (and stamped) at
-  t + ``frame_latency_s``; the tracker cannot know that, so its estimate is compared with
-  the truth at the measurement time;
+  of the measurements that no filter can remove). The chain runs on each frame's
+  measurement time (``Core.measured_at_ns``: its arrival less its wire time and
+  ``radar.measurement_latency_s``, which the closed loop's radar matches), so the estimate
+  is compared with the truth at the measurement;
 * the miss-distance estimate at 0.1, 0.2 and 0.3 s after the ball's first detection: the
   zero-effort miss m = r + v t_ca, t_ca = max(0, -r.v / |v|^2), r and v the relative
   position and velocity (vehicle minus ball), as ``pipeline/avoidance/trigger.py`` computes it, from
@@ -110,8 +111,11 @@ class _RecordingCore(Core):
 
 
 def _install() -> None:
+    from doa_daemon.sim import engine
+
     campaign.RadarModel = _RecordingRadar
     campaign.Core = _RecordingCore
+    engine.Core = _RecordingCore      # the closed loop builds the frame path
 
 
 def miss_vector(r: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
@@ -274,7 +278,7 @@ def _one(task: tuple) -> dict:
     outcome = campaign.run_throw(_CFG["cfg"], sc, params, seed, index, campaign.BALLS["tennis"],
                                  settings, dead)
     res = analyse(_RecordingCore.last.log, _RecordingRadar.last.frames,
-                  settings.frame_latency_s, sc.lob, campaign.BALLS["tennis"].radius_m)
+                  0.0, sc.lob, campaign.BALLS["tennis"].radius_m)   # at the measurement
     res.update(scenario=name, vehicle=vehicle, index=index, collided=outcome.collided,
                triggered=outcome.triggered, ball_track_ids=outcome.ball_track_ids,
                counters=_RecordingCore.last.chain.tracker.counters.as_dict())
@@ -384,10 +388,14 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--config", default=None, help="TOML configuration")
     parser.add_argument("--radar-angle-std", type=float, default=None, metavar="RAD",
                         help="the sim radar model's per-point angle std (default: its own)")
+    parser.add_argument("--radar", choices=list(campaign.RADAR_PROFILES), default=None,
+                        help="the radar profile and PX4's ego path of `doa-daemon sim` "
+                             "(default: the campaign's own settings, the clean radar)")
     parser.add_argument("--tag", default="", help="suffix of the result files")
     args = parser.parse_args(argv)
     cfg = load_config(args.config)
-    settings = campaign.SimSettings()
+    settings = (campaign.SimSettings() if args.radar is None
+                else campaign.sim_settings(args.radar, "px4"))
     if args.radar_angle_std is not None:
         settings = dataclasses.replace(settings, radar=dataclasses.replace(
             settings.radar, angle_std_rad=args.radar_angle_std))
@@ -405,7 +413,7 @@ def main(argv: list[str]) -> None:
                 (RESULTS / f"track_quality.{ext}").replace(held[ext])
     write_result("track_quality", {"throws": args.throws, "seed": args.seed,
                                    "vehicles": vehicles, "scenarios": scenarios,
-                                   "config": args.config,
+                                   "config": args.config, "radar": args.radar,
                                    "radar_angle_std_rad": settings.radar.angle_std_rad,
                                    "rows": summary}, table)
     if args.tag:
