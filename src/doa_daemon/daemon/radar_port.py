@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import time
 
+from doa_daemon.backoff import Backoff
 from doa_daemon.core import Core
 from doa_daemon.serial_port import LoopSerial
 
@@ -32,12 +33,9 @@ class RadarPort:
                                 read_size=read_size)
         self._on_bytes = on_bytes
         self._log = log
-        self._backoff_min = backoff_min_s
-        self._backoff_max = backoff_max_s
-        self._backoff = backoff_min_s
+        self._backoff = Backoff(backoff_min_s, backoff_max_s)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._retry: asyncio.TimerHandle | None = None
-        self._failing = False
         self.opens = 0
         self.losses = 0
         self.bytes_in = 0
@@ -55,20 +53,15 @@ class RadarPort:
         try:
             self._port.open(self._loop)
         except OSError as exc:
-            if not self._failing:
+            delay, begins = self._backoff.failed()
+            if begins:
                 self._log.warning("radar_port_unavailable", device=self.device,
-                                  reason=str(exc), retry_s=self._backoff)
-                self._failing = True
-            self._schedule_retry()
+                                  reason=str(exc), retry_s=delay)
+            self._retry = self._loop.call_later(delay, self._try_open)
             return
         self.opens += 1
-        self._failing = False
-        self._backoff = self._backoff_min
+        self._backoff.opened()
         self._log.info("radar_port_open", device=self.device, baud=self._port.baud)
-
-    def _schedule_retry(self) -> None:
-        self._retry = self._loop.call_later(self._backoff, self._try_open)
-        self._backoff = min(self._backoff * 2, self._backoff_max)
 
     def _bytes(self, data: bytes, t_ns: int) -> None:
         self.bytes_in += len(data)
@@ -76,10 +69,10 @@ class RadarPort:
 
     def _lost(self, reason: str) -> None:
         self.losses += 1
+        delay, _ = self._backoff.failed()
         self._log.warning("radar_port_lost", device=self.device, reason=reason,
-                          retry_s=self._backoff)
-        self._failing = True
-        self._schedule_retry()
+                          retry_s=delay)
+        self._retry = self._loop.call_later(delay, self._try_open)
 
     def stop(self) -> None:
         if self._retry is not None:

@@ -16,6 +16,7 @@ import numpy as np
 import structlog
 
 from doa_daemon import scheduling
+from doa_daemon.backoff import Backoff
 from doa_daemon.clock import PeriodicTimer
 from doa_daemon.config import Config
 from doa_daemon.core import Core
@@ -92,6 +93,8 @@ class Daemon(RadarHealth, VehicleLink, Reporting):
         self._radar_silent = False
         self._ego_fresh = False
         self._mavlink_retry: asyncio.TimerHandle | None = None
+        self._mavlink_backoff = Backoff(cfg.daemon.reopen_backoff_min_s,
+                                        cfg.daemon.reopen_backoff_max_s)
         self._foreign_sources = 0
         self.scheduling: scheduling.Scheduling | None = None   # what start() obtained
         self._busy_task: asyncio.Task | None = None

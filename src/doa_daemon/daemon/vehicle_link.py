@@ -167,14 +167,15 @@ class VehicleLink:
     def _on_mavlink_error(self, reason: str) -> None:
         self.log.warning("mavlink_port_lost", reason=reason)
         self.endpoint = None
-        self._schedule_mavlink_open(self.cfg.daemon.reopen_backoff_min_s)
+        delay, _ = self._mavlink_backoff.failed()
+        self._schedule_mavlink_open(delay)
 
     def _schedule_mavlink_open(self, delay_s: float) -> None:
         loop = asyncio.get_running_loop()
         self._mavlink_retry = loop.call_later(
-            delay_s, lambda: asyncio.ensure_future(self._open_mavlink(delay_s)))
+            delay_s, lambda: asyncio.ensure_future(self._open_mavlink()))
 
-    async def _open_mavlink(self, last_delay_s: float = 0.0) -> None:
+    async def _open_mavlink(self) -> None:
         spec = parse_connection(self.cfg.px4.connection)
         px4 = self.cfg.px4
         peer = None
@@ -191,13 +192,13 @@ class VehicleLink:
         try:
             await endpoint.open()
         except OSError as exc:
-            delay = min(max(last_delay_s * 2, self.cfg.daemon.reopen_backoff_min_s),
-                        self.cfg.daemon.reopen_backoff_max_s)
-            if last_delay_s == 0.0:
+            delay, begins = self._mavlink_backoff.failed()
+            if begins:
                 self.log.warning("mavlink_unavailable", connection=self.cfg.px4.connection,
                                  reason=str(exc), retry_s=delay)
             self._schedule_mavlink_open(delay)
             return
+        self._mavlink_backoff.opened()
         self.endpoint = endpoint
         self.log.info("mavlink_open", connection=self.cfg.px4.connection,
                       local=endpoint.local_address)

@@ -68,6 +68,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
+from doa_daemon.backoff import Backoff
 from doa_daemon.config import Config, parse_connection
 from doa_daemon.pipeline.ego import EgoState
 from doa_daemon.px4.guard import SetpointGuard
@@ -150,7 +151,7 @@ class Relay:
         px4 = cfg.px4
         self.cfg = px4
         self.spec = parse_connection(px4.relay_connection, "px4.relay_connection")
-        self._backoff_s = cfg.daemon.reopen_backoff_min_s
+        self._backoff = Backoff(cfg.daemon.reopen_backoff_min_s, cfg.daemon.reopen_backoff_max_s)
         self.nominal = nominal
         self.ego = ego
         self.guard = guard
@@ -196,24 +197,27 @@ class Relay:
         try:
             await endpoint.open()
         except OSError as exc:
-            self.log.warning("relay_unavailable", connection=self.cfg.relay_connection,
-                             reason=str(exc), retry_s=self._backoff_s)
-            self._schedule_open()
+            delay, begins = self._backoff.failed()
+            if begins:
+                self.log.warning("relay_unavailable", connection=self.cfg.relay_connection,
+                                 reason=str(exc), retry_s=delay)
+            self._schedule_open(delay)
             return
+        self._backoff.opened()
         self.endpoint = endpoint
         self.log.info("relay_open", connection=self.cfg.relay_connection,
                       local=endpoint.local_address, timeout_s=self.cfg.relay_timeout_s)
 
-    def _schedule_open(self) -> None:
+    def _schedule_open(self, delay_s: float) -> None:
         loop = asyncio.get_running_loop()
-        self._retry = loop.call_later(self._backoff_s,
-                                      lambda: asyncio.ensure_future(self.open()))
+        self._retry = loop.call_later(delay_s, lambda: asyncio.ensure_future(self.open()))
 
     def _lost(self, reason: str) -> None:
+        delay, _ = self._backoff.failed()
         self.log.warning("relay_port_lost", connection=self.cfg.relay_connection,
-                         reason=reason, retry_s=self._backoff_s)
+                         reason=reason, retry_s=delay)
         self.endpoint = None
-        self._schedule_open()
+        self._schedule_open(delay)
 
     def close(self) -> None:
         """Stop relaying (an orderly exit: nothing of the application's after this)."""
