@@ -605,6 +605,7 @@ def test_a_full_recording_disk_never_stops_the_stream(rig, tmp_path, gap_limit_s
         r = rig(overrides={"daemon": {"record_dir": str(tmp_path / "rec")}}, prefix=prefix)
         t0 = time.time_ns()
         r.radar.play(_throws(3)).result()     # ~0.5 MB of records: the disk fills
+        r.daemon.wait_for("recording_failed", EVENT_WAIT_S)   # the daemon may be behind
         (failed,) = r.daemon.events("recording_failed")
         assert ("No space left" if mounted else "File too large") in failed["reason"]
         r.wait_for_setpoint(ACCEL, since_ns=t0)   # evasion despite the full disk
