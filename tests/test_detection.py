@@ -400,13 +400,39 @@ def test_window_aggregates_the_last_w_frames() -> None:
     for k in range(3):   # one point per frame, 0.3 m apart: a cluster only together
         p = scene.points([[4.0 + 0.3 * k, 0.0, 0.0]], (-3.0, 0.0, 0.0))
         count = scene.run(det, p)
-    assert count == 1 and det.candidates.n_points[0] == 3
+    # the window found it, the newest frame measures it; the box is the whole cluster's
+    c = det.candidates
+    assert count == 1 and c.n_points[0] == 1
+    np.testing.assert_allclose(c.centroid[0], scene.origin + [4.6, 0.0, 0.0], atol=1e-5)
+    assert c.box_min[0, 0] == pytest.approx(scene.origin[0] + 4.0, abs=1e-5)
+    assert c.box_max[0, 0] == pytest.approx(scene.origin[0] + 4.6, abs=1e-5)
     empty = np.zeros((0, 4), dtype=np.float32)
-    assert scene.run(det, empty) == 1      # the two newer frames still hold 2 points
+    # the two newer frames still hold 2 points: a cluster, but measured before
+    assert scene.run(det, empty) == 0 and det.window_points == 2
+    assert counters(det)["repeated_clusters"] == 1
     assert scene.run(det, empty) == 0 and det.window_points == 1
     assert scene.run(det, empty) == 0 and det.window_points == 0
     det.reset()
     assert det.window_points == 0
+
+
+def test_a_look_is_one_measurement_however_long_the_window_holds_it() -> None:
+    """Points seen once are measured once: the frames after them repeat the same
+    error, and a track updated with them again would be twice as sure for nothing."""
+    scene = Scene()
+    det = detector(window_frames=4)
+    ball = scene.points([[4.0, 0.0, 0.0], [4.1, 0.1, 0.0], [4.0, -0.1, 0.1]], (-3.0, 0.0, 0.0))
+    empty = np.zeros((0, 4), dtype=np.float32)
+    assert scene.run(det, ball) == 1 and det.candidates.n_points[0] == 3
+    for _ in range(3):      # the window still holds them: no candidate
+        assert scene.run(det, empty) == 0 and det.window_points == 3
+    assert counters(det)["repeated_clusters"] == 3
+    assert counters(det)["candidates"] == 1
+    # a new look beside the held one is measured by itself (one point, not four)
+    one = scene.points([[4.2, 0.0, 0.0]], (-3.0, 0.0, 0.0))
+    assert scene.run(det, one) == 0         # the held look dropped out of the window
+    assert scene.run(det, ball) == 1 and det.candidates.n_points[0] == 3
+    assert scene.run(det, one) == 1 and det.candidates.n_points[0] == 1
 
 
 @pytest.mark.parametrize(("axes", "expected"), [("xyz", 0), ("xy", 1)])

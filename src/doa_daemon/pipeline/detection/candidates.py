@@ -4,6 +4,14 @@ Per cluster, its centroid and the covariance of the converted measurement
 (:func:`converted_position`: range and angle errors through the line of sight), its
 velocity from the points' radial velocities (least squares when their lines of sight
 span it, else the radial velocity alone) and its axis-aligned box.
+
+The window finds an object, the newest frame measures it: a candidate's measurement
+is made of its cluster's points of the newest frame only. The window's older points
+were measured in their own frame; used again, they would be a second measurement
+with the very same error (a ball the letter's radar sees in one frame of ten,
+shrinking its track's covariance twice for one look). A cluster with no point of
+the newest frame is no candidate (``repeated_clusters``). The box is the whole
+cluster's.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from doa_daemon.pipeline.detection.layout import (
     C_CANDIDATES,
     C_CANDIDATE_OVERFLOW,
     C_FULL_VELOCITY,
+    C_REPEATED,
     SNR,
     UX,
     UY,
@@ -293,7 +302,8 @@ def _cluster_candidate(win: np.ndarray, order: np.ndarray, first: int, last: int
 
 
 @numba.njit(cache=True)
-def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters: int,
+def candidates_stage(win: np.ndarray, n_win: int, n_newest: int, labels: np.ndarray,
+                     n_clusters: int,
                      rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
                      sigma_r_m: float,
                      sigma_a_rad: float, sigma_vr_mps: float, sigma_cr_mps: float,
@@ -308,8 +318,10 @@ def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters
     """The ``candidates`` stage: group the labelled points, keep the nearest clusters.
 
     Cluster c's points are ``order[cluster_start[c]:cluster_start[c + 1]]`` (a
-    counting sort by label). At most ``selected.shape[0]`` clusters become
-    candidates, nearest centroid first; the rest are counted as
+    counting sort by label, stable: the newest frame's points, ``win[:n_newest]``,
+    come first). A cluster with none of them is counted as ``repeated_clusters``
+    (module doc); of the others at most ``selected.shape[0]`` become candidates,
+    measured by their newest points, nearest first; the rest are counted as
     ``candidate_overflow``. Returns the number of candidates; ``selected[j]`` is
     the cluster of candidate j. ``scratch`` is (4, 3, 3).
     """
@@ -330,15 +342,20 @@ def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters
     # nearest clusters first: insertion into a sorted list of at most K entries
     k_max = selected.shape[0]
     kept = 0
+    repeated = 0
     for c in range(n_clusters):
         sx = sy = sz = 0.0
         first = cluster_start[c]
-        last = cluster_start[c + 1]
-        for s in range(first, last):
-            i = order[s]
+        last = first
+        while last < cluster_start[c + 1] and order[last] < n_newest:
+            i = order[last]
             sx += win[i, X]
             sy += win[i, Y]
             sz += win[i, Z]
+            last += 1
+        if last == first:
+            repeated += 1
+            continue
         m = float(last - first)
         d = math.sqrt((sx / m - origin[0]) ** 2 + (sy / m - origin[1]) ** 2
                       + (sz / m - origin[2]) ** 2)
@@ -353,10 +370,15 @@ def candidates_stage(win: np.ndarray, n_win: int, labels: np.ndarray, n_clusters
         selected_range[pos] = d
         if kept < k_max:
             kept += 1
-    counters[C_CANDIDATE_OVERFLOW] += n_clusters - kept
+    counters[C_REPEATED] += repeated
+    counters[C_CANDIDATE_OVERFLOW] += n_clusters - repeated - kept
     for j in range(kept):
         c = selected[j]
-        if _cluster_candidate(win, order, cluster_start[c], cluster_start[c + 1], rot,
+        first = cluster_start[c]
+        last = first
+        while last < cluster_start[c + 1] and order[last] < n_newest:
+            last += 1
+        if _cluster_candidate(win, order, first, last, rot,
                               origin, vel_ned, sigma_r_m, sigma_a_rad, sigma_vr_mps, sigma_cr_mps,
                               cluster_var_m2, span_var, max_independent_points, j, meas, cov, centroid,
                               n_points, snr_db, full_velocity, radial_velocity,

@@ -279,7 +279,7 @@ class Detector:
         # sliding window: one slot of dynamic points per frame, the newest in state[0]
         self._slots = np.zeros((det_cfg.window_frames, self.max_points, N_COLUMNS))
         self._slot_count = np.zeros(det_cfg.window_frames, dtype=np.int64)
-        self._state = np.zeros(2, dtype=np.int64)
+        self._state = np.zeros(3, dtype=np.int64)  # newest slot, window points, newest frame's points
         self.window = np.zeros((m, N_COLUMNS))
         self._xyz = np.zeros((m, 3))
         self._dbscan = _db.DbscanWorkspace(m)
@@ -388,7 +388,8 @@ class Detector:
         count = 0
         if n_clusters > 0:
             count = candidates_stage(
-                self.window, int(self._state[1]), self._dbscan.labels, n_clusters,
+                self.window, int(self._state[1]), int(self._state[2]), self._dbscan.labels,
+                n_clusters,
                 self.rot_ned_from_radar, self.origin_ned_m, self.radar_velocity_ned_mps,
                 self._sigma_r,
                 c.angle_std_rad, self._sigma_vr, c.cross_range_velocity_std_mps,

@@ -19,6 +19,7 @@ __all__ = [
     "C_NONFINITE_SNR",
     "C_OUT_OF_RANGE",
     "C_REJECTED",
+    "C_REPEATED",
     "C_STATIC",
     "C_WINDOW_OVERFLOW",
     "EGO_POS",
@@ -66,8 +67,9 @@ COUNTER_NAMES = (
     "ego_agreeing_frames",     # the static world's Doppler agrees with the ego velocity
     "ego_corrected_frames",    # compensated with the radar's own velocity instead
     "ego_distrusted_frames",   # the static world disagrees beyond a correction
+    "repeated_clusters",       # clusters of the window's older frames only: measured before
 )
 (C_FRAMES, C_EMPTY, C_BAD_EGO, C_REJECTED, C_NONFINITE, C_NONFINITE_SNR, C_BAD_SNR,
  C_INPUT_OVERFLOW, C_OUT_OF_RANGE, C_STATIC, C_DYNAMIC, C_WINDOW_OVERFLOW, C_CLUSTERS,
  C_CANDIDATE_OVERFLOW, C_CANDIDATES, C_FULL_VELOCITY, C_EGO_UNCHECKED, C_EGO_AGREES,
- C_EGO_CORRECTED, C_EGO_DISTRUSTED) = range(len(COUNTER_NAMES))
+ C_EGO_CORRECTED, C_EGO_DISTRUSTED, C_REPEATED) = range(len(COUNTER_NAMES))

@@ -100,7 +100,8 @@ def gather_window(slots: np.ndarray, slot_count: np.ndarray, newest: int,
 
     ``xyz`` gets the clustering coordinates: the NED position times ``axis_mask``
     (a zero drops an axis from the distance). Points that do not fit are counted
-    as ``window_overflow_points`` (in every frame that leaves them out).
+    as ``window_overflow_points`` (in every frame that leaves them out). The newest
+    frame's points are ``win[:min(slot_count[newest], len(win))]``.
     """
     n_slots = slots.shape[0]
     cap = win.shape[0]
@@ -140,15 +141,16 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
     own), ``ego_stats`` the check's row and ``static_mask`` the static points
     (:func:`ingest_frame`; untouched when the ego state is unusable). Advances the
     window by one slot (``state[0]``, the newest slot), fills it and gathers the window
-    into ``win``
-    and ``xyz``; returns its number of points (also ``state[1]``), or -1 when the
-    ego state is unusable (the new slot stays empty).
+    into ``win`` and ``xyz``; returns its number of points (also ``state[1]``; of them
+    the newest frame's, the first ones, in ``state[2]``), or -1 when the ego state is
+    unusable (the new slot stays empty).
     """
     counters[C_FRAMES] += 1
     newest = (state[0] + 1) % slots.shape[0]
     state[0] = newest
     slot_count[newest] = 0
     state[1] = 0
+    state[2] = 0
     if n_in == 0:
         counters[C_EMPTY] += 1
     vel = ego[EGO_VEL:EGO_VEL + 3]
@@ -171,4 +173,5 @@ def window_stage(points: np.ndarray, n_in: int, snr: np.ndarray, has_snr: bool,
                                       slots[newest], static_mask, counters)
     n_win = gather_window(slots, slot_count, newest, axis_mask, win, xyz, counters)
     state[1] = n_win
+    state[2] = min(slot_count[newest], n_win)
     return n_win
