@@ -110,7 +110,8 @@ def bench_scene(k: int, repeats: int) -> dict:
                          tr.pos, tr.vel, tr.cov, a._fired_prev[:n], a._q, a._p, a._state,
                          a._mem, a._mem_cov, a._mem_obs, a._mem_mc, a._g, a._h,
                          a._row_slot, a._row_dir, a._row_key, a._new_threat[:n], a._work3,
-                         a._work66, a._v_evasive, a._bout, a._bcount, a._box, True)
+                         a._work66, a._v_evasive, a._bout, a._bcount, a._box,
+                         a._may_start[:n])
 
     out = np.zeros(3)
 

@@ -78,9 +78,9 @@ def test_threat_gives_an_evasive_command_with_the_contract_fields() -> None:
 
 
 def test_a_frame_that_may_not_start_holds_the_fire_for_the_next_one() -> None:
-    """may_start False (the frame's static world disagreed with the ego state): no
-    threat, no manoeuvre, counted; the next frame that may starts it (the fire counts
-    as a rising edge there). A manoeuvre in force is not stopped by such a frame."""
+    """may_start False (the frame waited too long, say): no threat, no manoeuvre,
+    counted; the next frame that may starts it (the fire counts as a rising edge
+    there). A manoeuvre in force is not stopped by such a frame."""
     av = Avoider(CFG, 4)
     tr = _head_on()
     cmd = av.step(0.0, Z, Z, Z, tr, may_start=False)
@@ -88,8 +88,59 @@ def test_a_frame_that_may_not_start_holds_the_fire_for_the_next_one() -> None:
     assert av.counters["fires_held_distrusted"] == 1 and av.counters["triggers"] == 0
     cmd = av.step(0.01, Z, Z, Z, tr)
     assert cmd.active and cmd.triggered and cmd.obstacle_id == 42
-    cmd = av.step(0.02, Z, Z, Z, tr, may_start=False)
+    cmd = av.step(0.02, Z, Z, Z, tr, may_start=False, ego_trusted=False)
     assert cmd.active and not cmd.triggered
+
+
+@pytest.mark.parametrize("trusted_updates", [1, 2, 3])
+def test_a_track_updated_on_distrusted_frames_needs_trusted_updates_to_start(
+        trusted_updates) -> None:
+    """A track whose velocity the untrusted frames made (updated while the ego check
+    distrusted them) starts a manoeuvre only after ``trusted_updates`` updates on frames that
+    may; frames without an update do not count, and a new untrusted update starts the
+    count again. Its id carries the debt: a re-identified track (another slot) owes it
+    still."""
+    cfg = dataclasses.replace(CFG, trusted_updates=trusted_updates)
+    av = Avoider(cfg, 4)
+    tr = _head_on()
+    tr.pos[0] = (9.0, 0.1, 0.0)
+    t = 0.0
+    for h in (1, 2, 3):                  # born and updated while distrusted
+        tr.hits[0] = h
+        assert not av.step(t, Z, Z, Z, tr, ego_trusted=False).active
+        t += 0.01
+    tr.pos[0] = (4.0, 0.1, 0.0)          # now it would fire
+    cmd = av.step(t, Z, Z, Z, tr)        # trusted, but not updated: still owes all
+    assert not cmd.active
+    # the track moves to another slot, as a re-identified one does, keeping its id
+    tr.status[2], tr.track_id[2], tr.hits[2] = tr.status[0], tr.track_id[0], tr.hits[0]
+    tr.pos[2], tr.vel[2], tr.cov[2] = tr.pos[0], tr.vel[0], tr.cov[0]
+    tr.status[0] = 0
+    for k in range(1, trusted_updates):
+        t += 0.01
+        tr.hits[2] += 1
+        assert not av.step(t, Z, Z, Z, tr).active, k
+    t += 0.01
+    tr.hits[2] += 1
+    cmd = av.step(t, Z, Z, Z, tr)
+    assert cmd.active and cmd.triggered and cmd.obstacle_id == 42
+    assert av.counters["fires_held_distrusted"] == trusted_updates
+
+
+def test_a_track_of_trusted_frames_is_never_held() -> None:
+    """A ball tracked on trusted frames fires at once, even on the first frame after
+    frames that were distrusted but did not update it."""
+    av = Avoider(CFG, 4)
+    other = _head_on()
+    other.pos[0] = (9.0, 0.1, 0.0)
+    other.hits[0] = 1
+    av.step(0.0, Z, Z, Z, other, ego_trusted=False)   # another track, distrusted
+    tr = _head_on()
+    tr.track_id[0] = 43
+    tr.hits[0] = 1
+    cmd = av.step(0.01, Z, Z, Z, tr)
+    assert cmd.active and cmd.triggered and cmd.obstacle_id == 43
+    assert av.counters["fires_held_distrusted"] == 0
 
 
 def test_an_obstacle_slower_than_the_least_speed_is_no_threat() -> None:

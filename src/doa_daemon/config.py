@@ -592,6 +592,14 @@ class AvoidanceConfig:
         1.0, "an obstacle slower than this over the ground moves like the static world (a "
         "scatterer tracked from an ego state that was briefly wrong): it never becomes a "
         "threat. A thrown ball flies at 2 m/s and more", unit="m/s", ge=0, le=20)
+    trusted_updates: int = param(
+        2, "a track updated on a frame whose static world disagreed with the ego state "
+        "(the ego check distrusted or corrected it) starts a manoeuvre only after this "
+        "many updates on frames it trusts (pipeline.avoidance.provenance): its velocity was "
+        "made from the untrusted frames. 1 lets the first trusted update fire, as a "
+        "scatterer of a stale-posed room did 0.25 s after the ego check last disagreed in "
+        "the recorded flight against real PX4. A track never updated on such a frame is "
+        "not held at all", ge=1, le=100)
     no_return_gain_per_s: float = param(
         4.0, "k_ret: until a threat has passed, the velocity away from its path may fall "
         "to zero but not reverse, n . a >= -k_ret (n . v) (the largest braking is k_ret "

@@ -58,7 +58,9 @@ class Chain:
         radar's own when it corrects PX4's), and the avoidance takes the same as the
         vehicle's velocity, so that the obstacles' velocities and the vehicle's are
         relative to one world. A frame the check distrusts, or one the caller says
-        may not (``may_start`` False), starts no manoeuvre.
+        may not (``may_start`` False), starts no manoeuvre; nor does a track updated on
+        frames the check distrusted, until it is updated on trusted ones
+        (``pipeline.avoidance.provenance``).
         """
         st = self.stage_times
         st.reset()
@@ -66,9 +68,10 @@ class Chain:
         self.n_candidates = det.run(points_xyzv, snr_db, ego.pos_ned_m, ego.vel_ned_mps,
                                     ego.q_ned_from_body, t_s, st, n_points=n_points)
         self.tracker.step(t_s, det.candidates, st)
+        trusted = det.ego_may_start
         return self.avoider.step(t_s, ego.pos_ned_m, det.radar_velocity_ned_mps,
                                  accel_nominal_ned, self.tracker.tracks, st,
-                                 may_start=may_start and det.ego_may_start)
+                                 may_start=may_start and trusted, ego_trusted=trusted)
 
     def run_empty(self, ego: EgoState, accel_nominal_ned: np.ndarray,
                   t_s: float) -> AvoidanceCommand:

@@ -70,6 +70,7 @@ from doa_daemon.config import AvoidanceConfig, Config
 from doa_daemon.pipeline.avoidance import barrier as _b
 from doa_daemon.pipeline.avoidance import layout as _layout
 from doa_daemon.pipeline.avoidance import trigger as _t
+from doa_daemon.pipeline.avoidance import provenance as _pv
 from doa_daemon.pipeline.avoidance.bounds import d_crit_m, t_evade_s
 from doa_daemon.pipeline.latency import StageTimes
 from doa_daemon.pipeline.avoidance.projection import (
@@ -91,6 +92,7 @@ class TracksLike(Protocol):
     vel: np.ndarray         # (T, 3) [m/s]
     acc: np.ndarray         # (T, 3) [m/s^2]
     cov: np.ndarray         # (T, 6, 6) covariance of (x, y, z, vx, vy, vz)
+    hits: np.ndarray        # (T,) int32: updates of the track (it changes: updated)
 
 
 class AvoidanceCommand:
@@ -235,6 +237,8 @@ class Avoider:
         self._mem_mc = np.zeros((k, 3, 3))
         self._work66 = np.zeros((6, 6))
         self._fired_prev = np.zeros(t, dtype=np.int8)
+        self._may_start = np.zeros(t, dtype=np.int8)    # per slot (provenance stage)
+        self._trust = np.zeros((2 * t, _pv.N_TABLE_COLS))
         self._new_threat = np.zeros(t, dtype=np.int8)
         self._g = np.zeros((rows, 3))
         self._h = np.zeros(rows)
@@ -275,6 +279,7 @@ class Avoider:
         self._state.fill(0.0)
         self._mem.fill(0.0)
         self._fired_prev.fill(0)
+        _pv.reset_table(self._trust)
         self._lam_store.fill(0.0)
         self._tcount.fill(0)
         self._bcount.fill(0)
@@ -309,13 +314,15 @@ class Avoider:
     def step(self, t_s: float, ego_pos_ned: np.ndarray, ego_vel_ned: np.ndarray,
              a_nominal_ned: np.ndarray, tracks: TracksLike,
              stage_times: StageTimes | None = None, *,
-             may_start: bool = True) -> AvoidanceCommand:
+             may_start: bool = True, ego_trusted: bool = True) -> AvoidanceCommand:
         """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
 
         ``may_start`` False: no new threat and no new manoeuvre from this call (the
         frame's static world disagreed with the ego state, or the frame waited too long
         in the receive buffer: :class:`~doa_daemon.frame_wait.FrameWait`); a manoeuvre
-        in force goes on.
+        in force goes on. ``ego_trusted`` False: the frame's static world disagreed
+        with the ego state; a track updated on such a frame makes no new threat until
+        ``trusted_updates`` updates on trusted frames (:mod:`.provenance`).
         """
         cfg = self.cfg
         cmd = self.command
@@ -351,15 +358,20 @@ class Avoider:
                           self._miss_cov, self._tcount)
         t1 = time.perf_counter_ns()
         miss_cov, fired_prev, new_threat = self._miss_cov, self._fired_prev, self._new_threat
+        slot_may_start = self._may_start
         if n < self.capacity:
             miss_cov, fired_prev, new_threat = miss_cov[:n], fired_prev[:n], new_threat[:n]
+            slot_may_start = slot_may_start[:n]
+        _pv.trusted_slots(t_s, tracks.status, tracks.track_id, tracks.hits, ego_trusted,
+                          may_start and ego_trusted, cfg.trusted_updates, self._trust,
+                          slot_may_start)
         m = _b.barrier_kernel(t_s, self._ego_pos, self._ego_vel, a_nom, obs, miss_cov,
                               tracks.pos, tracks.vel, tracks.cov, fired_prev, self._q,
                               self._p, self._state, self._mem, self._mem_cov,
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
-                              self._bout, self._bcount, self._box, may_start)
+                              self._bout, self._bcount, self._box, slot_may_start)
         t2 = time.perf_counter_ns()
         if self._bout[_layout.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
@@ -427,7 +439,7 @@ class TrackArrays:
     """A minimal holder of the Tracks arrays the avoider reads (warm-up, tests, bench).
 
     Capacity ``n`` slots, all free; fill ``status``, ``track_id``, ``pos``, ``vel``,
-    ``acc`` and ``cov`` per the Tracks contract.
+    ``acc``, ``cov`` and ``hits`` per the Tracks contract.
     """
 
     def __init__(self, n: int) -> None:
@@ -437,6 +449,7 @@ class TrackArrays:
         self.vel = np.zeros((n, 3))
         self.acc = np.zeros((n, 3))
         self.cov = np.zeros((n, 6, 6))
+        self.hits = np.zeros(n, dtype=np.int32)
 
 
 @numba.njit(cache=True)

@@ -276,7 +276,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
                    v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
-                   box: np.ndarray, may_start: bool = True) -> int:
+                   box: np.ndarray, may_start: np.ndarray) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
@@ -289,9 +289,10 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     T + 6; threat k: T + 7 + k). new_threat (T,) int8, work3 (3,), work66 (6, 6):
     scratch. v_evasive (3,): out, the velocity the manoeuvre has added (its own
     array: a threat predicted without a track uses all of work66). ``may_start``
-    False: this frame makes no new threat and starts no manoeuvre (its static world
-    disagreed with the ego state); a fire then counts as a rising edge in the next
-    frame that may. box (2, 3): out, the command's per-axis bounds (the actuator box
+    (T,) int8, 0: slot i's track makes no new threat and starts no manoeuvre in this
+    frame (the frame's static world disagreed with the ego state, or the track's
+    evidence came from such frames: :mod:`.provenance`); its fire then counts as a
+    rising edge in the next frame that may. box (2, 3): out, the command's per-axis bounds (the actuator box
     |a_j| <= a_max, tightened by the flight volume's faces while a manoeuvre is in force).
     """
     n_slots = obs.shape[0]
@@ -358,12 +359,12 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     for i in range(n_slots):
         fired = obs[i, C_VALID] > 0.5 and obs[i, C_FIRE] > 0.5
         rising = fired and (fired_prev[i] == 0 or not active)
-        fired_prev[i] = 1 if fired and may_start else 0
+        fired_prev[i] = 1 if fired and may_start[i] > 0 else 0
         new_threat[i] = 0
         if not rising:
             continue
-        if not may_start:
-            counters[BK_HELD] += 1                 # not on a frame the ego check distrusts
+        if may_start[i] == 0:
+            counters[BK_HELD] += 1                 # not from frames the ego check distrusts
             continue
         known = False
         for k in range(n_mem):
