@@ -327,18 +327,20 @@ class DetectionConfig:
         "is detection.cluster_std_m. The tracker widens the angle when its innovations "
         "show more (tracker.cross_range_noise_window)", unit="rad", gt=0)
     cluster_std_m: tuple[float, ...] = param(
-        (0.25, 0.18, 0.20), "std of a cluster's centroid about the object that does not "
+        (0.30, 0.18, 0.50), "std of a cluster's centroid about the object that does not "
         "grow with range, in the radar frame (across, boresight, up): the returns of a "
         "small, near target wander over it and its multipath. The letter's Table II "
         "(light, 150 throws): 0.23-0.48 m across, 0.08-0.24 m along, 0.32-0.55 m up at "
         "0-5 m, nearly flat in range, several times what the angle std gives. Added to "
         "each candidate's position covariance and never divided by the points (0: the "
-        "angle and range alone). Up is below the table: 0.5 m lets scatterers of a "
-        "stale-posed room at different heights join into one fast vertical track (three "
-        "triggers on one at 9 m in the recorded clutter episode, none at 0.2 m); 0.2 m "
-        "costs a slow ball's track some breaks (letter world, 100 head-on throws at "
-        "3 m/s: 2 % contact and 7 % inside R_sum against 1 % and 4 %; 5 m/s and side "
-        "45 deg alike)", unit="m", ge=0, le=10.0, length=3)
+        "angle and range alone). With these the tracker is about consistent on the "
+        "letter's radar (benchmarks/track_quality --radar letter: position NEES 3.3-4.5 "
+        "for 3, velocity 1.4-3.2; with 0.2 m up, 5.2-6.9 and 3.0-5.0). 0.2 m up had "
+        "been chosen when a stale-posed room's scatterers at different heights joined "
+        "into fast vertical tracks that triggered; the ego check and the tracks' "
+        "provenance (avoidance.trusted_updates) hold those now, and the recorded "
+        "clutter episode triggers on its balls alone with either", unit="m", ge=0,
+        le=10.0, length=3)
     velocity_resolution_mps: float = param(0.295, "delta-v of the radar profile (paper eq. 3)",
                                            unit="m/s", gt=0)
     min_full_velocity_span_rad: float = param(
