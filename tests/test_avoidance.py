@@ -103,7 +103,7 @@ def test_a_track_updated_on_distrusted_frames_needs_trusted_updates_to_start(
     cfg = dataclasses.replace(CFG, trusted_updates=trusted_updates)
     av = Avoider(cfg, 4)
     tr = _head_on()
-    tr.pos[0] = (9.0, 0.1, 0.0)
+    tr.pos[0] = (20.0, 0.1, 0.0)
     t = 0.0
     for h in (1, 2, 3):                  # born and updated while distrusted
         tr.hits[0] = h
@@ -132,7 +132,7 @@ def test_a_track_of_trusted_frames_is_never_held() -> None:
     frames that were distrusted but did not update it."""
     av = Avoider(CFG, 4)
     other = _head_on()
-    other.pos[0] = (9.0, 0.1, 0.0)
+    other.pos[0] = (20.0, 0.1, 0.0)
     other.hits[0] = 1
     av.step(0.0, Z, Z, Z, other, ego_trusted=False)   # another track, distrusted
     tr = _head_on()

@@ -99,16 +99,18 @@ def test_head_on_fires_with_the_timing_margin_over_the_vehicle_model() -> None:
     fired = [(t, cmd, row) for t, cmd, row in rows if cmd.triggered]
     assert len(fired) == 1
     t_fire, cmd, row = fired[0]
-    # t_hit = (r - R_sum) / v reaches k_t (t_act + sqrt(2 R_sum / a_lat)) + t_dec
+    # t_hit = (r - R_sum) / v reaches k_t (t_act + sqrt(2 R_sum / a_lat)) + t_dec, t_dec
+    # the next decision's latency and the time until the radar may see it again
     t_act = CFG.actuation_delay_s + CFG.actuation_lag_s
     t_need = t_act + math.sqrt(2 * CFG.r_sum_m / CFG.lateral_accel_mps2)
+    t_dec = CFG.decision_latency_s + CFG.look_gap_s
     assert row[T.C_TNEED] == pytest.approx(t_need)
-    d_expected = CFG.r_sum_m + v * (CFG.timing_margin * t_need + CFG.decision_latency_s)
+    d_expected = CFG.r_sum_m + v * (CFG.timing_margin * t_need + t_dec)
     assert d_expected - v * FRAME <= cmd.d_t_m <= d_expected + 1e-9
-    assert row[T.C_THIT] <= CFG.timing_margin * row[T.C_TNEED] + CFG.decision_latency_s
+    assert row[T.C_THIT] <= CFG.timing_margin * row[T.C_TNEED] + t_dec
     # one frame earlier the timing condition did not hold yet
     before = [r for t, c, r in rows if t < t_fire][-1]
-    assert before[T.C_THIT] > CFG.timing_margin * before[T.C_TNEED] + CFG.decision_latency_s
+    assert before[T.C_THIT] > CFG.timing_margin * before[T.C_TNEED] + t_dec
     # d_crit = v_rel (t_end + t_evade) and the trigger leaves a margin over it
     assert cmd.d_crit_m == pytest.approx(v * (0.015 + math.sqrt(2 * 0.8 / 15)))
     assert cmd.d_t_m > cmd.d_crit_m

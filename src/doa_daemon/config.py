@@ -615,6 +615,16 @@ class AvoidanceConfig:
     decision_latency_s: float = param(0.025, "time until the next decision can act: one "
                                       "radar frame (10 ms) plus t_end (15 ms)", unit="s",
                                       ge=0)
+    look_gap_s: float = param(
+        0.1, "time until the radar may next see the obstacle, added to decision_latency_s "
+        "in the trigger's timing: a decision can only act on a ball it sees, and the "
+        "letter's radar sees a tennis ball in 4-8 % of its 10 ms frames at 1-5 m (Table "
+        "III), one look every 0.08-0.14 s at the median. Without it a slow ball's trigger "
+        "waits for the next look after its last chance (doa-daemon sim, px4, 100 head-on "
+        "throws at 3 m/s: 3 % contact and 6 % inside R_sum at 0, 0 % and 2 % at 0.1 s, "
+        "0 % and 1 % at 0.2 s; faster balls fire at their first look either way). It costs "
+        "triggers on pass-bys: 3 m at 3-8.4 m/s, 66 % -> 74 % (0.1 s) -> 85 % (0.2 s). "
+        "0 for a radar that sees the ball in every frame", unit="s", ge=0, le=1.0)
     speed_barrier_gain: float = param(10.0, "k_v of the speed barrier "
                                       "v . a <= k_v (v_max^2 - |v|^2) / 2", unit="1/s", gt=0)
     barrier_authority: float = param(0.999, "fraction of the actuator's remaining capability "

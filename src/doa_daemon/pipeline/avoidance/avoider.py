@@ -179,7 +179,7 @@ class Avoider:
         p[_t.P_TAU] = cfg.reaction_latency_s
         p[_t.P_DELTA] = cfg.prediction_step_s
         p[_t.P_T_ACT] = t_act
-        p[_t.P_T_DEC] = cfg.decision_latency_s
+        p[_t.P_T_DEC] = cfg.decision_latency_s + cfg.look_gap_s
         p[_t.P_SMD_GAMMA] = cfg.smd_lipschitz
         p[_t.P_SMD_L0], p[_t.P_SMD_L1], p[_t.P_SMD_L2] = cfg.smd_gains
         p[_t.P_SMD_EPS] = cfg.smd_regularisation

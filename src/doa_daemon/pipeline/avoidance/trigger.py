@@ -60,7 +60,8 @@ exact, so the relative covariance is the obstacle's.
 
        L > 0   and   r' < 0   and   t_hit <= k_t t_need + t_dec   and   |v_i| >= v_min,
 
-   t_dec being the time until the next decision can act (one frame plus t_end),
+   t_dec being the time until the next decision can act on the obstacle (one frame
+   plus t_end, plus the time until the radar may next see it, ``look_gap_s``),
    r' < 0 restricting it to closing obstacles, and k_t >= 1 the timing margin:
    the decision is not a bet on the last feasible moment of the model, it keeps
    (k_t - 1) t_need in hand for a vehicle slower than configured (a vehicle 30 %
