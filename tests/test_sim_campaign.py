@@ -177,16 +177,15 @@ def _rows(vehicle: str, names: list[str], throws: int, settings: SimSettings = C
 def test_bounded_acceptance_letter() -> None:
     """20 throws a row with the letter's radar and PX4's ego streams, the ego state also
     lagging 100 ms: at least 90 % of the throws a perfect controller could still save
-    from the first detection are saved, at most one is touched at 3 m/s, and the static
-    world makes at most one manoeuvre a row and, lagging, half a track a throw. (At
-    3 m/s the letter's radar loses the ball for half a second in a few throws, and
-    which ones depends on every random draw before: 2-3 of 100 touch in the campaign
-    tier, and one of these 20 since the settling changed the dodge's last centimetres.)"""
+    from the first detection are saved, none is touched at 3 m/s, and the static world
+    makes at most one manoeuvre a row and, lagging, half a track a throw. (At 3 m/s the
+    letter's radar loses the ball for half a second in a few throws; the trigger plans
+    for the next look, avoidance.look_gap_s: 0 of 100 touch in the campaign tier.)"""
     rows = _rows("px4", ["head-on-3", "head-on-5", "side-45"], 20, sim_settings())
     for r in rows.values():
         assert r.saveable_avoided_rate >= 0.9, r
         assert r.spurious_triggers <= 1, r
-    assert rows["head-on-3"].collisions <= 1
+    assert rows["head-on-3"].collisions == 0
     lag = _rows("px4", ["head-on-5"], 20, sim_settings(ego_lag_s=0.1))["head-on-5"]
     assert lag.other_tracks_per_throw <= 0.5 and lag.spurious_triggers <= 1, lag
 
@@ -239,11 +238,10 @@ def _criterion_params():
               "off: from its first detection {saveable} of 100 throws were saveable by any "
               "controller at all, and {lost} of those were lost")
     open_ = {
-        ("px4 letter", "head-on-3"): letter.format(saveable=100, lost=3),
         ("px4 letter", "head-on-5"): letter.format(saveable=94, lost=1),
-        ("px4 letter", "side-45"): letter.format(saveable=92, lost=2),
+        ("px4 letter", "side-45"): letter.format(saveable=92, lost=3),
         ("px4 clean", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be "
-        "evaded before its miss is observable: 83 % triggers, 56 % below 5 m/s",
+        "evaded before its miss is observable: 96 % triggers, 90 % below 5 m/s",
         ("px4 clean", "pass-by-2"): "2 m is inside the letter's risk zone (R_sum + "
         "theta/sqrt(alpha) + c_alpha sigma = 1.3 m + 2.7 sigma) with the radar's "
         "cross-range sigma",
