@@ -366,6 +366,40 @@ def test_no_return_towards_the_path_before_the_threat_has_passed() -> None:
     assert not cmd.active and cmd.accel_ned_mps2 == pytest.approx(pull_back)
 
 
+def test_brake_when_clear_brakes_once_the_clearance_is_met_and_never_returns() -> None:
+    """avoidance.brake_when_clear: while the threat still comes, the nominal is the
+    brake, so the command brakes the velocity the manoeuvre added as far as the
+    threat's clearance allows and the no-return floor holds; off (the default), the
+    vehicle coasts. At the trigger, where the clearance is not met, both command the
+    same escape."""
+    commands = {}
+    for on in (False, True):
+        av = _avoider(brake_when_clear=on)
+        tr = _tracks()
+        _put(tr, 0, (9.0, 0.0, 0.0), (-5.0, 0.0, 0.0))
+        t, cmd = _trigger(av, tr)
+        commands[on] = cmd.accel_ned_mps2.copy()
+        n = np.array([0.0, np.sign(cmd.accel_ned_mps2[1]), 0.0])
+        v_e = 1.5 * n                                  # the dodge has built speed ...
+        a_n = []
+        # ... and is 3 m to the side, until the ball is within the actuation delay
+        # (from there on the demand is full authority in either mode)
+        while tr.pos[0, 0] > 2.5:
+            t += 0.01
+            tr.pos[0, 0] -= 0.05
+            cmd = av.step(t, 3.0 * n, v_e, Z, tr)
+            assert cmd.active and cmd.threats == 1
+            a_n.append(float(cmd.accel_ned_mps2 @ n))
+        floor = -CFG.no_return_gain_per_s * 1.5
+        assert min(a_n) >= floor - 1e-9
+        if on:
+            want = max(-CFG.brake_gain_per_s * 1.5, floor)
+            assert a_n == pytest.approx([want] * len(a_n))
+        else:
+            assert a_n == pytest.approx([0.0] * len(a_n), abs=1e-9)
+    np.testing.assert_allclose(commands[True], commands[False])
+
+
 def _pass_a_threat(av: Avoider, tr: TrackArrays, v_e) -> tuple[float, np.ndarray]:
     """Trigger on a head-on ball and fly it past the vehicle (its track lost at 1 m);
     the ego moves at ``v_e`` throughout. Returns the time the threat was dropped and

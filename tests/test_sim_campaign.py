@@ -299,6 +299,23 @@ def test_after_the_pass_the_vehicle_comes_to_rest_and_back() -> None:
         assert o.back_s >= shortest, o
 
 
+def test_brake_when_clear_holds_a_smaller_dodge_in_closed_loop() -> None:
+    """avoidance.brake_when_clear, the letter's radar and the px4 vehicle, 10 head-on
+    throws at 3 and 5 m/s: no more contact than without, and a smaller excursion (at 100
+    throws a row 2.7-2.8 / 4.0-4.2 m against 3.2-3.6 / 5.6-6.6 m, median / max)."""
+    names = ["head-on-3", "head-on-5"]
+    coast = _rows("px4", names, 10, sim_settings())
+    cfg = dataclasses.replace(CFG, avoidance=dataclasses.replace(CFG.avoidance,
+                                                                 brake_when_clear=True))
+    rows, _ = run_campaign(cfg, [SCENARIOS[n] for n in names], "px4", 10, 2026,
+                           settings=sim_settings())
+    for r in rows:
+        c = coast[r.scenario]
+        assert r.collisions <= c.collisions, (r, c)
+        assert r.excursion_median_m < c.excursion_median_m, (r, c)
+        assert r.excursion_max_m < c.excursion_max_m, (r, c)
+
+
 def test_pass_bys_are_reported_by_speed_band() -> None:
     from doa_daemon.sim.acceptance import format_speed_bands
     from doa_daemon.sim.campaign import ThrowOutcome

@@ -212,6 +212,7 @@ class Avoider:
         q[_layout.Q_RETREAT_MAX] = math.radians(cfg.max_retreat_deg)
         q[_layout.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
         q[_layout.Q_REST_SPEED] = cfg.rest_speed_mps
+        q[_layout.Q_BRAKE_WHEN_CLEAR] = 1.0 if cfg.brake_when_clear else 0.0
         if cfg.volume:
             q[_layout.Q_VOLUME] = 1.0
             q[_layout.Q_VOL_MIN:_layout.Q_VOL_MIN + 3] = cfg.volume_min_ned_m

@@ -122,6 +122,13 @@ positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; when no threat is
 left and no obstacle is constrained (a threat without a row, passing behind,
 still holds it and its side) it settles, and it ends at t_max at the latest.
 
+Just enough (``brake_when_clear``, off by default). The brake below is the manoeuvre's
+nominal from its start, and a threat's row asks n . a >= a_req itself rather than a_req
+on top of the nominal (``rows.row_for``), so the vehicle brakes as far as the clearance of
+its threats allows and its escape ends once the predicted miss is reached. Off, it
+coasts at the escape's speed until the threats have passed: a hedge against a second
+ball the radar has barely seen (README, "A dodge a room can hold").
+
 Settling. An acceleration setpoint carries no velocity feedback: a manoeuvre that
 simply ended would leave the vehicle coasting at the speed of its escape until
 PX4's position control caught it, then flying back to the hold point as fast as
@@ -208,6 +215,7 @@ from doa_daemon.pipeline.avoidance.layout import (
     Q_ALPHA_TOTAL,
     Q_A_MAX,
     Q_BRAKE_GAIN,
+    Q_BRAKE_WHEN_CLEAR,
     Q_D_CL,
     Q_H,
     Q_HOLD_MAX,
@@ -457,7 +465,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
         if _other_constrained(obs, i, q[Q_H], mem, n_mem):
             n_c += 1
     hold_x, hold_y = a_nom[0], a_nom[1]
-    if n_c == 0:
+    if n_c == 0 or q[Q_BRAKE_WHEN_CLEAR] > 0.5:
         brake(v_evasive, q[Q_BRAKE_GAIN], q[Q_A_MAX], a_nom)
     # ---- 4. obstacle rows: the threats, then the other risky obstacles
     eps = q[Q_ALPHA_TOTAL] / (n_c if n_c > 0 else 1)

@@ -66,6 +66,7 @@ __all__ = [
     "Q_RETREAT_MAX",
     "Q_RETURN_GAIN",
     "Q_R_EGO",
+    "Q_BRAKE_WHEN_CLEAR",
     "Q_R_SUM",
     "Q_SPEED_GAIN",
     "Q_T_ACT",
@@ -116,7 +117,8 @@ Q_VOL_MIN = 24       # the volume's lower corner (N, E, D), 3 entries [m]
 Q_VOL_MAX = 27       # its upper corner, 3 entries [m]
 Q_VOL_GAIN = 30      # gamma of the face barriers [1/s]
 Q_R_EGO = 31         # the vehicle's radius: its centre stays this far inside [m]
-N_QPARAMS = 32
+Q_BRAKE_WHEN_CLEAR = 32  # 1.0: brake during the threats too, as far as their clearance allows
+N_QPARAMS = 33
 
 # manoeuvre state
 S_ACTIVE = 0

@@ -15,6 +15,7 @@ import numpy as np
 
 from doa_daemon.pipeline.avoidance.layout import (
     Q_AUTHORITY,
+    Q_BRAKE_WHEN_CLEAR,
     Q_A_LAT,
     Q_A_MAX,
     Q_C_ALPHA,
@@ -105,6 +106,10 @@ def row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.nd
             # command-to-achieved ratio at full authority, a_max / a_lat
             a_req = 2.0 * q[Q_MARGIN] ** 2 * (r_eff - c) / (t_go * t_go)
             scaled = a_req * a_max / q[Q_A_LAT]
+            if q[Q_BRAKE_WHEN_CLEAR] > 0.5:
+                # the nominal is the brake: the clearance needs n . a >= a_req itself
+                for j in range(d):
+                    scaled -= n[j] * a_nom[j]
             if scaled < demand:
                 demand = scaled
         if demand < floor:
