@@ -68,10 +68,9 @@ class Chain:
         self.n_candidates = det.run(points_xyzv, snr_db, ego.pos_ned_m, ego.vel_ned_mps,
                                     ego.q_ned_from_body, t_s, st, n_points=n_points)
         self.tracker.step(t_s, det.candidates, st)
-        trusted = det.ego_may_start
         return self.avoider.step(t_s, ego.pos_ned_m, det.radar_velocity_ned_mps,
                                  accel_nominal_ned, self.tracker.tracks, st,
-                                 may_start=may_start and trusted, ego_trusted=trusted)
+                                 may_start=may_start, ego_trusted=det.ego_may_start)
 
     def run_empty(self, ego: EgoState, accel_nominal_ned: np.ndarray,
                   t_s: float) -> AvoidanceCommand:

@@ -59,7 +59,7 @@ _ATT_IGNORE_THRUST, _ATT_IGNORE_ATTITUDE = 64, 128
 _QUATERNION_TOLERANCE = 0.1
 _DEG_E7 = 10_000_000
 _TOLERANCE = 1e-6   # relative: the projection meets the box to its own tolerance
-_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
+_FIELDS = tuple(name for _, name in _USES)
 
 
 class SetpointGuard:

@@ -319,10 +319,10 @@ class Avoider:
         """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
 
         ``may_start`` False: no new threat and no new manoeuvre from this call (the
-        frame's static world disagreed with the ego state, or the frame waited too long
-        in the receive buffer: :class:`~doa_daemon.frame_wait.FrameWait`); a manoeuvre
-        in force goes on. ``ego_trusted`` False: the frame's static world disagreed
-        with the ego state; a track updated on such a frame makes no new threat until
+        frame waited too long in the receive buffer:
+        :class:`~doa_daemon.frame_wait.FrameWait`); a manoeuvre in force goes on.
+        ``ego_trusted`` False: the frame's static world disagreed with the ego state;
+        the same, and a track updated on such a frame makes no new threat until
         ``trusted_updates`` updates on trusted frames (:mod:`.provenance`).
         """
         cfg = self.cfg

@@ -44,8 +44,7 @@ def reset_table(table: np.ndarray) -> None:
 
 @numba.njit(cache=True)
 def _row_of(table: np.ndarray, track_id: int) -> int:
-    """The row of ``track_id``, else a free row, else the longest untouched one
-    (marked new: id -2)."""
+    """The row of ``track_id``, else a free row, else the longest untouched one."""
     free = -1
     oldest = 0
     for r in range(table.shape[0]):
@@ -56,9 +55,7 @@ def _row_of(table: np.ndarray, track_id: int) -> int:
             free = r
         if table[r, _TOUCHED] < table[oldest, _TOUCHED]:
             oldest = r
-    r = free if free >= 0 else oldest
-    table[r, _ID] = -2.0
-    return r
+    return free if free >= 0 else oldest
 
 
 @numba.njit(cache=True)
@@ -79,7 +76,7 @@ def trusted_slots(t_s: float, status: np.ndarray, track_id: np.ndarray, hits: np
             continue
         tid = int(track_id[i])
         r = _row_of(table, tid)
-        if table[r, _ID] == -2.0:           # a track not seen before
+        if table[r, _ID] != float(tid):     # a track not seen before
             table[r, _ID] = float(tid)
             table[r, _HITS] = -1.0
             table[r, _DEBT] = 0.0

@@ -302,6 +302,16 @@ def _cluster_candidate(win: np.ndarray, order: np.ndarray, first: int, last: int
 
 
 @numba.njit(cache=True)
+def _newest_end(order: np.ndarray, first: int, end: int, n_newest: int) -> int:
+    """The end of a cluster's newest-frame points, ``order[first:returned]``: the
+    stable counting sort puts them first, as the window holds them (``win[:n_newest]``)."""
+    last = first
+    while last < end and order[last] < n_newest:
+        last += 1
+    return last
+
+
+@numba.njit(cache=True)
 def candidates_stage(win: np.ndarray, n_win: int, n_newest: int, labels: np.ndarray,
                      n_clusters: int,
                      rot: np.ndarray, origin: np.ndarray, vel_ned: np.ndarray,
@@ -346,13 +356,12 @@ def candidates_stage(win: np.ndarray, n_win: int, n_newest: int, labels: np.ndar
     for c in range(n_clusters):
         sx = sy = sz = 0.0
         first = cluster_start[c]
-        last = first
-        while last < cluster_start[c + 1] and order[last] < n_newest:
-            i = order[last]
+        last = _newest_end(order, first, cluster_start[c + 1], n_newest)
+        for s in range(first, last):
+            i = order[s]
             sx += win[i, X]
             sy += win[i, Y]
             sz += win[i, Z]
-            last += 1
         if last == first:
             repeated += 1
             continue
@@ -375,9 +384,7 @@ def candidates_stage(win: np.ndarray, n_win: int, n_newest: int, labels: np.ndar
     for j in range(kept):
         c = selected[j]
         first = cluster_start[c]
-        last = first
-        while last < cluster_start[c + 1] and order[last] < n_newest:
-            last += 1
+        last = _newest_end(order, first, cluster_start[c + 1], n_newest)
         if _cluster_candidate(win, order, first, last, rot,
                               origin, vel_ned, sigma_r_m, sigma_a_rad, sigma_vr_mps, sigma_cr_mps,
                               cluster_var_m2, span_var, max_independent_points, j, meas, cov, centroid,
