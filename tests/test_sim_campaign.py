@@ -166,6 +166,22 @@ def test_rest_and_back_are_timed_from_the_pass() -> None:
     assert never[0] == pytest.approx(1.0, abs=0.002) and math.isnan(never[1])
 
 
+def test_the_excursion_covers_its_window_however_short_the_tail() -> None:
+    """A pass-by passes about a second after its release and its escape goes on: the run
+    lasts the whole excursion window (3 s after the release) whatever tail_s says, so the
+    excursion is the same as flown with a long tail (before, it stopped tail_s after the
+    pass and reported what the vehicle had reached by then)."""
+    long_tail = dataclasses.replace(CLEAN, tail_s=4.0)
+    triggered = 0
+    for index in range(3):
+        short = run_throw(CFG, SCENARIOS["pass-by-3"], PX4_SITL, 2026, index, settings=CLEAN)
+        full = run_throw(CFG, SCENARIOS["pass-by-3"], PX4_SITL, 2026, index,
+                         settings=long_tail)
+        assert short.excursion_m == pytest.approx(full.excursion_m, abs=1e-9), index
+        triggered += short.triggered
+    assert triggered >= 1
+
+
 # ------------------------------------------------- avoidance judged in closed loop
 def _rows(vehicle: str, names: list[str], throws: int, settings: SimSettings = CLEAN,
           **kw) -> dict[str, object]:

@@ -47,8 +47,8 @@ What is scored, per throw:
   velocity is not yet observed), not to the manoeuvre;
 * triggered, d_t, d_crit (at the first trigger), the lead of the first trigger
   before the closest approach, the excursion (the vehicle's largest horizontal
-  distance from its nominal path in the 3 s after the release, the run ending
-  ``tail_s`` after the pass), the time from the pass until the vehicle is at rest
+  distance from its nominal path in the 3 s after the release; the run lasts at least
+  that long, and ``tail_s`` past the pass), the time from the pass until the vehicle is at rest
   and until it is back on its path (``--tail 4`` or more to see both), side flips (the
   sign of the lateral evasive correction changing during one threat), the ball's
   track ids, and whether the manoeuvre ended before the ball had passed.
@@ -272,7 +272,7 @@ class ThrowOutcome:
     side_saveable: bool = False
     # the vehicle's largest horizontal distance from its nominal path (the hold point, or
     # where forward flight would have taken it), in the excursion window after the
-    # first release (or until tail_s after the pass, if that comes first) [m]
+    # first release (the run lasts at least that long) [m]
     excursion_m: float = 0.0
     # from the last ball's closest approach: until the vehicle is at rest (its horizontal
     # speed below rest_speed_mps for rest_dwell_s), and until it is back (within
@@ -417,7 +417,10 @@ def _fly_throw(cfg: Config, scenario: Scenario, params: VehicleParams, seed: int
     cfg = _nominal_config(cfg, settings, scenario.forward_mps)
     collision = [cfg.avoidance.r_ego_m + ball.radius_m] * len(throws)
     t_pass = max(th.closest_approach(pos0 + vel0 * th.t0_s)[0] for th in throws)
-    t_end = t_pass + settings.tail_s
+    # at least the excursion window after the first release (a pass-by passes early, and
+    # its escape goes on), and tail_s past the pass
+    t_end = max(t_pass + settings.tail_s,
+                min(th.t0_s for th in throws) + settings.excursion_window_s)
     radar = RadarModel(cfg.mounting, settings.radar, seed=int(rng.integers(1 << 31)))
     radar.place_clutter(pos0, _LEVEL, floor_down_m=0.0)
 
