@@ -29,7 +29,11 @@ class ResponseMonitor:
 
     by T after its start (c piecewise constant between decisions). Fed with PX4's
     ego samples, the monitor integrates the displacement achieved along the same
-    direction beyond the initial velocity's, and at ``check_after_s`` into a
+    direction beyond the initial velocity's (the mean of the samples within the dead
+    time, when the command cannot have acted yet; one sample's noise would count over
+    the whole check: 0.05 m/s is 0.025 m of a promise of about 0.27 m at 0.5 s, and a
+    vehicle that meets the model was flagged on it in the simulator), and at
+    ``check_after_s`` into a
     manoeuvre that lasted that long compares the two. ``optimistic`` is set once
     (``report`` holds the figures) when the achieved is below ``tolerance`` of the
     promise. Nothing is allocated per call: the commands of the first
@@ -41,6 +45,7 @@ class ResponseMonitor:
                  check_after_s: float = 0.5, tolerance: float = 0.85,
                  max_commands: int = 256) -> None:
         self.t_act_s = actuation_delay_s + actuation_lag_s
+        self.delay_s = actuation_delay_s
         self.a_lat = lateral_accel_mps2
         self.a_max = a_max_mps2
         self.check_after_s = check_after_s
@@ -58,7 +63,8 @@ class ResponseMonitor:
         self._disp = 0.0
         self._last_t = 0.0
         self._last_v = math.nan
-        self._v0 = 0.0
+        self._v0_sum = 0.0
+        self._v0_n = 0
 
     @classmethod
     def from_config(cls, cfg) -> ResponseMonitor:
@@ -96,17 +102,20 @@ class ResponseMonitor:
         if not self._active or self._checked:
             return
         v = float(vel_ned_mps[0] * self._d0 + vel_ned_mps[1] * self._d1)
+        elapsed = t_s - self._t0
         if math.isnan(self._last_v):
-            self._v0 = v
+            self._v0_sum, self._v0_n = v, 1
         else:
             self._disp += 0.5 * (v + self._last_v) * (t_s - self._last_t)
+            if elapsed <= self.delay_s:
+                self._v0_sum += v
+                self._v0_n += 1
         self._last_t, self._last_v = t_s, v
-        elapsed = t_s - self._t0
         if elapsed < self.check_after_s:
             return
         self._checked = True
         self.manoeuvres_checked += 1
-        achieved = self._disp - self._v0 * elapsed
+        achieved = self._disp - self._v0_sum / self._v0_n * elapsed
         promised = self._promised(elapsed)
         if achieved < self.tolerance * promised and not self.optimistic:
             self.optimistic = True
