@@ -209,6 +209,51 @@ def test_the_escape_turns_back_from_a_fast_threat() -> None:
     assert angle == pytest.approx(expected, abs=0.02)
 
 
+def _first_escape(miss_e_m: float, pos_var: float, vel_var: float,
+                  boresight, **changes) -> tuple[np.ndarray, Avoider]:
+    """The escape of a ball from 30 deg west of north at 5 m/s, aimed ``miss_e_m`` east
+    of the vehicle, its track's position and velocity variances given."""
+    av = _avoider(**changes)
+    tr = _tracks()
+    tr.cov[0] = np.diag([pos_var] * 3 + [vel_var] * 3)
+    az = math.radians(-30.0)
+    d = np.array([math.cos(az), math.sin(az), 0.0])
+    aim = np.array([0.0, miss_e_m, 0.0])
+    start = aim + 5.0 * d
+    for k in range(100):
+        t = 0.01 * k
+        _put(tr, 0, start - 5.0 * d * t, -5.0 * d)
+        cmd = av.step(t, Z, Z, Z, tr, boresight_ned=boresight)
+        if cmd.triggered:
+            return cmd.escape_ned.copy(), av
+    raise AssertionError("the trigger never fired")
+
+
+def test_a_side_the_miss_does_not_know_hedges_against_a_ball_not_yet_seen() -> None:
+    """A ball from 30 deg west of the boresight (north) passing 5 cm east, its miss well
+    within a standard deviation: the miss alone would send the vehicle west (south-west,
+    then turned back towards the ball's own path: south-south-west, along the path of a
+    second ball from 30 deg east). The hedge takes the side whose escape lies across the
+    boresight, east. Known misses, no boresight and side_hedge_gap 1 keep the miss's side."""
+    north = np.array([1.0, 0.0, 0.0])
+    hedged, av = _first_escape(0.05, 0.01, 0.04, north)
+    assert hedged[1] > 0.0 and av.counters["sides_hedged"] == 1
+    n = av._mem[0, L.M_N:L.M_N + 3]                      # the escape actually flown
+    assert abs(n[0]) < 0.5 and n[1] > 0.8                # across the boresight
+    miss_side, av = _first_escape(0.05, 0.01, 0.04, None)
+    assert miss_side[1] < 0.0 and av.counters["sides_hedged"] == 0
+    n = av._mem[0, L.M_N:L.M_N + 3]
+    assert n[0] < -0.8                                   # turned back along the boresight
+    off, _ = _first_escape(0.05, 0.01, 0.04, north, side_hedge_gap=1.0)
+    assert off[1] < 0.0
+    # a miss of 0.5 m east, known to a few centimetres: the side of the miss, west
+    known, av = _first_escape(0.5, 1e-4, 1e-4, north)
+    assert known[1] < 0.0 and av.counters["sides_hedged"] == 0
+    # a boresight that is not finite is no boresight
+    nan, _ = _first_escape(0.05, 0.01, 0.04, np.array([math.nan, 0.0, 0.0]))
+    assert nan[1] < 0.0
+
+
 def test_full_mode_uses_all_three_axes() -> None:
     av = _avoider(lateral_only=False)
     tr = _tracks()

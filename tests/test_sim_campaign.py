@@ -332,6 +332,23 @@ def test_brake_when_clear_holds_a_smaller_dodge_in_closed_loop() -> None:
         assert r.excursion_max_m < c.excursion_max_m, (r, c)
 
 
+def test_the_side_hedges_against_the_second_ball_in_closed_loop() -> None:
+    """Two balls from opposite sides (letter radar, ideal vehicle, 20 throws): the side
+    chosen on the first ball alone (side_hedge_gap 1) sends the vehicle, turned back by
+    the retreat, along the second ball's path in 5 of them, and the second ball catches
+    it up; across the boresight (the default) it keeps clear of both (100 throws: 10 % ->
+    2 % contact)."""
+    cfg = Config()
+    miss_side = dataclasses.replace(cfg, avoidance=dataclasses.replace(cfg.avoidance,
+                                                                       side_hedge_gap=1.0))
+    names = [SCENARIOS["two-balls-opposite"]]
+    hedged = run_campaign(cfg, names, "ideal", 20, 2026, settings=sim_settings())[0][0]
+    plain = run_campaign(miss_side, names, "ideal", 20, 2026, settings=sim_settings())[0][0]
+    assert plain.collisions >= 3, plain
+    assert hedged.collisions <= 1, hedged
+    assert hedged.inside_r_sum < plain.inside_r_sum, (hedged, plain)
+
+
 def test_pass_bys_are_reported_by_speed_band() -> None:
     from doa_daemon.sim.acceptance import format_speed_bands
     from doa_daemon.sim.campaign import ThrowOutcome

@@ -612,6 +612,23 @@ class AvoidanceConfig:
         "1/2 a_lat cos(phi) T(phi)^2, T the time the obstacle needs to arrive while the "
         "vehicle retreats at a_lat sin(phi) (the retreat buys time; 0: the letter's pure "
         "sideways escape)", unit="deg", ge=0, le=60)
+    side_known_sigma: float = param(
+        1.0, "the first threat's miss along its perpendicular chooses the manoeuvre's side "
+        "only when the two sides' worst clearances differ by at least twice this many of "
+        "its standard deviations; otherwise the side is not known, and side_hedge_gap "
+        "decides", ge=0)
+    side_hedge_gap: float = param(
+        0.3, "a side that is not known is the one whose escape (the threat's latched "
+        "normal, turned back by its retreat) lies the more across the radar's boresight, "
+        "|n . b| smaller by more than this: a ball not yet seen comes from the field of "
+        "view, travelling away from the boresight, and an escape across it leaves the most "
+        "distance from any such ball's path (an escape turned back along it runs down "
+        "another ball's path). doa-daemon sim, letter radar, 100 throws a row, contact / "
+        "inside R_sum against the miss's side: px4 two balls from opposite sides 27 / 47 "
+        "-> 22 / 46 %, at +-25 deg 9 / 26 -> 7 / 18 %, side 45 deg 11 / 24 -> 9 / 25 %, "
+        "head-on 5 m/s 7 / 22 both; ideal vehicle opposite 10 / 21 -> 3 / 7 %, +-25 deg "
+        "7 / 15 -> 0 / 3 % (0.5 and 0.7 did worse on two balls, 0 made head-on 5 m/s 10 % "
+        "contact). 1: never (the miss's side)", ge=0, le=1)
     decision_latency_s: float = param(0.025, "time until the next decision can act: one "
                                       "radar frame (10 ms) plus t_end (15 ms)", unit="s",
                                       ge=0)

@@ -70,7 +70,8 @@ class Chain:
         self.tracker.step(t_s, det.candidates, st)
         return self.avoider.step(t_s, ego.pos_ned_m, det.radar_velocity_ned_mps,
                                  accel_nominal_ned, self.tracker.tracks, st,
-                                 may_start=may_start, ego_trusted=det.ego_may_start)
+                                 may_start=may_start, ego_trusted=det.ego_may_start,
+                                 boresight_ned=det.boresight_ned)
 
     def run_empty(self, ego: EgoState, accel_nominal_ned: np.ndarray,
                   t_s: float) -> AvoidanceCommand:

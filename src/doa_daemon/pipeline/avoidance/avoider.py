@@ -150,7 +150,7 @@ _BARRIER_COUNTER_NAMES = ("triggers", "manoeuvres", "manoeuvres_ended", "hold_ma
                           "threats_reidentified", "steps_predicting_a_threat",
                           "duplicate_tracks_of_a_threat", "threat_rows_passing_behind",
                           "fires_held_distrusted", "steps_bounded_by_the_volume",
-                          "sides_taken_for_room")
+                          "sides_taken_for_room", "sides_hedged")
 
 
 class Avoider:
@@ -213,6 +213,8 @@ class Avoider:
         q[_layout.Q_BRAKE_GAIN] = cfg.brake_gain_per_s
         q[_layout.Q_REST_SPEED] = cfg.rest_speed_mps
         q[_layout.Q_BRAKE_WHEN_CLEAR] = 1.0 if cfg.brake_when_clear else 0.0
+        q[_layout.Q_SIDE_SIGMA] = cfg.side_known_sigma
+        q[_layout.Q_SIDE_GAP] = cfg.side_hedge_gap
         if cfg.volume:
             q[_layout.Q_VOLUME] = 1.0
             q[_layout.Q_VOL_MIN:_layout.Q_VOL_MIN + 3] = cfg.volume_min_ned_m
@@ -263,6 +265,7 @@ class Avoider:
         self._ego_vel = np.zeros(3)
         self._a_nom = np.zeros(3)
         self._v_evasive = np.zeros(3)
+        self._boresight = np.zeros(3)       # the radar's boresight in NED (0: not known)
         self.command = AvoidanceCommand()
         self.last_status = -1
         self.reset()
@@ -315,7 +318,8 @@ class Avoider:
     def step(self, t_s: float, ego_pos_ned: np.ndarray, ego_vel_ned: np.ndarray,
              a_nominal_ned: np.ndarray, tracks: TracksLike,
              stage_times: StageTimes | None = None, *,
-             may_start: bool = True, ego_trusted: bool = True) -> AvoidanceCommand:
+             may_start: bool = True, ego_trusted: bool = True,
+             boresight_ned: np.ndarray | None = None) -> AvoidanceCommand:
         """One decision at time ``t_s`` [s]; fills ``stage_times`` (trigger, acbf, projection).
 
         ``may_start`` False: no new threat and no new manoeuvre from this call (the
@@ -324,6 +328,9 @@ class Avoider:
         ``ego_trusted`` False: the frame's static world disagreed with the ego state;
         the same, and a track updated on such a frame makes no new threat until
         ``trusted_updates`` updates on trusted frames (:mod:`.provenance`).
+        ``boresight_ned`` (3,): the radar's boresight in NED, which a manoeuvre's side
+        hedges on when the first threat's miss does not decide it (``side_hedge_gap``);
+        None (or non-finite): not known, the side of the miss.
         """
         cfg = self.cfg
         cmd = self.command
@@ -372,7 +379,8 @@ class Avoider:
                               self._mem_obs, self._mem_mc, self._g, self._h,
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
-                              self._bout, self._bcount, self._box, slot_may_start)
+                              self._bout, self._bcount, self._box, slot_may_start,
+                              self._boresight_of(boresight_ned))
         t2 = time.perf_counter_ns()
         if self._bout[_layout.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
@@ -420,6 +428,18 @@ class Avoider:
         return cmd
 
     # --------------------------------------------------------------- warm-up
+    def _boresight_of(self, boresight_ned: np.ndarray | None) -> np.ndarray:
+        """The boresight buffer the kernel reads: ``boresight_ned`` when finite, else 0."""
+        b = self._boresight
+        if boresight_ned is None:
+            b[:] = 0.0
+            return b
+        for j in range(3):
+            b[j] = boresight_ned[j]
+        if not (math.isfinite(b[0]) and math.isfinite(b[1]) and math.isfinite(b[2])):
+            b[:] = 0.0
+        return b
+
     def warm_up(self) -> None:
         """Compile (or load) every kernel on a head-on throw, then reset."""
         tracks = TrackArrays(self.capacity)

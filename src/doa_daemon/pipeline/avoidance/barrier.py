@@ -82,7 +82,20 @@ distrusted) makes no new threat: the static world never starts a manoeuvre.
 Which side. At the start of a manoeuvre the escape direction e is chosen once:
 of the two horizontal perpendiculars of the firing threat's approach, the one
 with the larger worst clearance over every risky obstacle (each obstacle's miss
-measured along its own perpendicular on that side). Every
+measured along its own perpendicular on that side). When the two differ by less
+than 2 k_s sigma (``side_known_sigma`` k_s, sigma the std of the firing threat's
+miss along its perpendicular; with the letter's radar, nearly every first look) the
+miss does not know the side, and the choice hedges against a ball not yet seen
+(:func:`~.escape.choose_escape`). A ball thrown from within the radar's field of
+view travels away from its boresight b, so the side taken is the one whose latched
+normal (the retreat included) lies the more across b, |n . b| smaller by more than
+``side_hedge_gap``. Across b, the escape leaves the path of any ball from the field
+of view at |sin| of their angle per metre, at least cos of the half field of view;
+turned back along b, it runs down the path of a second ball from the other half (two
+balls from +-30 deg: the retreat from the first turns the escape on one side to
+within a few degrees of the second's path, and the second catches the vehicle up
+from behind). The radar's horizontal boresight comes with each frame (detection's
+pose); without one the miss keeps the side. Every
 obstacle row then takes the sign that agrees with e, so several obstacles give
 one consistent escape and a noisy estimate that flips sides never reverses a
 manoeuvre in progress. A threat's normal is latched when it becomes a threat:
@@ -189,6 +202,7 @@ from doa_daemon.pipeline.avoidance.layout import (
     BK_PASSING_BEHIND,
     BK_PREDICTED,
     BK_REIDENTIFIED,
+    BK_SIDE_HEDGED,
     BK_TRIGGERS,
     BK_VOLUME_BOUND,
     BK_VOLUME_SIDE,
@@ -284,7 +298,7 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
                    row_slot: np.ndarray, row_dir: np.ndarray, row_key: np.ndarray,
                    new_threat: np.ndarray, work3: np.ndarray, work66: np.ndarray,
                    v_evasive: np.ndarray, out: np.ndarray, counters: np.ndarray,
-                   box: np.ndarray, may_start: np.ndarray) -> int:
+                   box: np.ndarray, may_start: np.ndarray, boresight: np.ndarray) -> int:
     """Threats, side, hold and the projection's rows (module docstring); returns the rows.
 
     ``obs``/``miss_cov``: the trigger's table for the T track slots; ``pos``, ``vel``,
@@ -302,6 +316,8 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
     evidence came from such frames: :mod:`.provenance`); its fire then counts as a
     rising edge in the next frame that may. box (2, 3): out, the command's per-axis bounds (the actuator box
     |a_j| <= a_max, tightened by the flight volume's faces while a manoeuvre is in force).
+    boresight (3,): the radar's boresight in NED (zero: not known), which a side the
+    first threat's miss does not decide hedges on (module docstring, "Which side").
     """
     n_slots = obs.shape[0]
     n_mem = mem.shape[0]
@@ -396,7 +412,9 @@ def barrier_kernel(t_s: float, ego_pos: np.ndarray, ego_vel: np.ndarray, a_nom: 
             counters[BK_MANOEUVRES] += 1
             for j in range(3):
                 work3[j] = 0.0
-            choose_escape(obs, first, d, mem, mem_obs, work66[0], work3, escape)
+            if choose_escape(obs, first, d, mem, mem_obs, miss_cov, q, boresight,
+                             work66[0], work3, escape):
+                counters[BK_SIDE_HEDGED] += 1
             # no room on that side inside the volume for the clearance: the other side,
             # if it has more
             need = q[Q_R_SUM] + q[Q_D_CL]

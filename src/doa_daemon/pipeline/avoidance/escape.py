@@ -1,8 +1,10 @@
 """The escape's geometry: the side, the escape direction and each obstacle's normal.
 
 The side is chosen once per manoeuvre (:func:`choose_escape`), scored over every
-obstacle at risk and every remembered threat (:func:`side_score`) and, with a flight
-volume, by the room each side leaves (:func:`room`). A head-on obstacle's normal
+obstacle at risk and every remembered threat (:func:`_side_score`); when the first
+threat's miss does not know it, by the hedge against a ball not yet seen (the escape
+the more across the radar's boresight, :func:`_across_gain`) and, with a flight
+volume, by the room each side leaves (:func:`room_ahead_m`). A head-on obstacle's normal
 leans back from the line of sight by the retreat angle (:func:`retreat_angle_rad`)
 when a lateral escape alone cannot make the clearance in time.
 """
@@ -20,6 +22,8 @@ from doa_daemon.pipeline.avoidance.layout import (
     Q_A_LAT,
     Q_RETREAT_MAX,
     Q_R_EGO,
+    Q_SIDE_GAP,
+    Q_SIDE_SIGMA,
     Q_T_ACT,
     Q_VOLUME,
     Q_VOL_MAX,
@@ -207,11 +211,32 @@ def _side_score(obs: np.ndarray, mem: np.ndarray, mem_obs: np.ndarray,
 
 
 @numba.njit(cache=True)
+def _across_gain(row: np.ndarray, q: np.ndarray, boresight: np.ndarray, px: float,
+                 py: float, work: np.ndarray, escape: np.ndarray) -> float:
+    """How much more across the horizontal boresight b the escape on the side -(px, py)
+    lies than on +(px, py): |n+ . b| - |n- . b|, n the latched normal of each side
+    (:func:`line_of_sight_normal`, the retreat included); 0 without a boresight.
+    Leaves ``escape`` at -(px, py)."""
+    bx, by = boresight[0], boresight[1]
+    bn = math.sqrt(bx * bx + by * by)
+    escape[0], escape[1] = px, py
+    line_of_sight_normal(row, escape, q, work)
+    along_this = abs(work[0] * bx + work[1] * by)
+    escape[0], escape[1] = -px, -py
+    line_of_sight_normal(row, escape, q, work)
+    along_other = abs(work[0] * bx + work[1] * by)
+    return (along_this - along_other) / bn if bn > TINY else 0.0
+
+
+@numba.njit(cache=True)
 def choose_escape(obs: np.ndarray, first: int, d: int, mem: np.ndarray,
-                   mem_obs: np.ndarray, work: np.ndarray, zero3: np.ndarray,
-                   escape: np.ndarray) -> None:
+                   mem_obs: np.ndarray, miss_cov: np.ndarray, q: np.ndarray,
+                   boresight: np.ndarray, work: np.ndarray, zero3: np.ndarray,
+                   escape: np.ndarray) -> bool:
     """The escape direction of a new manoeuvre (module docstring, "Which side");
-    ``mem`` holds no threat yet."""
+    ``mem`` holds no threat yet, ``miss_cov`` (T, 3, 3) is the trigger's miss
+    covariance and ``boresight`` (3,) the radar's boresight in NED (zero: not known).
+    Returns whether the hedge against a ball not yet seen chose the side."""
     for j in range(3):
         escape[j] = 0.0
     # the first threat's perpendicular, on the side of its miss
@@ -222,9 +247,21 @@ def choose_escape(obs: np.ndarray, first: int, d: int, mem: np.ndarray,
     escape[0], escape[1] = -px, -py
     other = _side_score(obs, mem, mem_obs, zero3, escape, zero3, work)
     escape[0], escape[1] = px, py
-    # ties (|m| ~ 0 on a single threat) keep the side of the miss
-    if other > _side_score(obs, mem, mem_obs, zero3, escape, zero3, work) + 1e-9:
+    this = _side_score(obs, mem, mem_obs, zero3, escape, zero3, work)
+    # the std of the first threat's miss along its perpendicular
+    cov = miss_cov[first]
+    s2 = (px * (cov[0, 0] * px + cov[0, 1] * py) + py * (cov[1, 0] * px + cov[1, 1] * py))
+    sigma = math.sqrt(s2) if s2 > 0.0 else 0.0
+    gain = 0.0
+    if d == 2 and abs(other - this) < 2.0 * q[Q_SIDE_SIGMA] * sigma:
+        # the side is not known: hedge against a ball not yet seen (lateral mode; the full
+        # mode escapes along the miss)
+        gain = _across_gain(obs[first], q, boresight, px, py, work, escape)
+    hedged = abs(gain) > q[Q_SIDE_GAP]
+    if gain > q[Q_SIDE_GAP] or (not hedged and other > this + 1e-9):
         escape[0], escape[1] = -px, -py
+    else:
+        escape[0], escape[1] = px, py    # ties (|m| ~ 0) keep the side of the miss
     if d == 3:
         # full mode: the miss direction of the first threat when it is defined
         mn = math.sqrt(obs[first, C_MISS] ** 2 + obs[first, C_MISS + 1] ** 2
@@ -232,6 +269,7 @@ def choose_escape(obs: np.ndarray, first: int, d: int, mem: np.ndarray,
         if mn > TINY:
             for j in range(3):
                 escape[j] = obs[first, C_MISS + j] / mn
+    return hedged
 
 
 @numba.njit(cache=True)

@@ -19,6 +19,7 @@ __all__ = [
     "BK_REIDENTIFIED",
     "BK_TRIGGERS",
     "BK_VOLUME_BOUND",
+    "BK_SIDE_HEDGED",
     "BK_VOLUME_SIDE",
     "M_COLS",
     "M_ENV",
@@ -68,6 +69,8 @@ __all__ = [
     "Q_R_EGO",
     "Q_BRAKE_WHEN_CLEAR",
     "Q_R_SUM",
+    "Q_SIDE_GAP",
+    "Q_SIDE_SIGMA",
     "Q_SPEED_GAIN",
     "Q_T_ACT",
     "Q_VOLUME",
@@ -118,7 +121,9 @@ Q_VOL_MAX = 27       # its upper corner, 3 entries [m]
 Q_VOL_GAIN = 30      # gamma of the face barriers [1/s]
 Q_R_EGO = 31         # the vehicle's radius: its centre stays this far inside [m]
 Q_BRAKE_WHEN_CLEAR = 32  # 1.0: brake during the threats too, as far as their clearance allows
-N_QPARAMS = 33
+Q_SIDE_SIGMA = 33    # the miss chooses the side when the sides differ by 2 this many stds
+Q_SIDE_GAP = 34      # else the side more across the boresight by this much of |n . b|
+N_QPARAMS = 35
 
 # manoeuvre state
 S_ACTIVE = 0
@@ -174,6 +179,7 @@ BK_PASSING_BEHIND = 7  # threat rows left out: it passes beyond R_sum behind the
 BK_HELD = 8           # fires held back: the frame's static world disagreed with the ego
 BK_VOLUME_BOUND = 9   # manoeuvre steps whose command a face of the volume bounded
 BK_VOLUME_SIDE = 10   # manoeuvres that took the other side: no room on the first
-N_BCOUNTERS = 11
+BK_SIDE_HEDGED = 11   # manoeuvres whose side the hedge against an unseen ball chose
+N_BCOUNTERS = 12
 
 TINY = 1e-12

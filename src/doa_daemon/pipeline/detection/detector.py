@@ -257,9 +257,11 @@ class Detector:
         self._points_f32 = np.zeros((self.max_points, 4), dtype=np.float32)
         self._snr_f32 = np.zeros(self.max_points, dtype=np.float32)
         self._no_snr = np.zeros(1, dtype=np.float32)
-        # the radar's pose in NED of the current frame
+        # the radar's pose in NED of the current frame, and its boresight (the radar's y
+        # axis) in NED
         self.rot_ned_from_radar = np.eye(3)
         self.origin_ned_m = np.zeros(3)
+        self.boresight_ned = np.zeros(3)
         # the ego check: parameters, scratch, the velocity used and the verdict's row
         self._ego_params = _ego_check_params(ego_cfg or EgoCheckConfig(), det_cfg)
         self._ego_held = np.full(_em.N_HELD, np.nan)
@@ -377,6 +379,9 @@ class Detector:
             self._ego_idx, self._ego_best, self._ego_a, self._ego_work,
             self.radar_velocity_ned_mps, self.ego_check_stats, self.static_mask, counters)
         self.static_mask_points = min(n_in, self.max_points) if n_win >= 0 else -1
+        rot, boresight = self.rot_ned_from_radar, self.boresight_ned
+        for j in range(3):
+            boresight[j] = rot[j, 1]
         n_clusters = 0
         if n_win > 0:
             n_clusters = _db.dbscan(
