@@ -232,7 +232,9 @@ def test_avoider_command_equals_osqp_on_random_scenes(lateral: bool) -> None:
             continue
         runs += 1
         m = int(av._bout[L.O_ROWS])
-        ref, status = _osqp_a_space(a_nom, av._g[:m], av._h[:m], v_e, lateral)
+        # the QP corrects the manoeuvre's own nominal (the brake, with brake_when_clear)
+        ref, status = _osqp_a_space(cmd.nominal_ned_mps2.copy(), av._g[:m], av._h[:m], v_e,
+                                    lateral)
         assert np.all(np.abs(cmd.accel_ned_mps2) <= CFG.a_max_mps2)
         if status == "primal infeasible":
             # several threats each need full authority in different directions

@@ -124,7 +124,8 @@ def _fire_lateral(av: Avoider, tr: TrackArrays, vel: np.ndarray, a_nom: np.ndarr
 
 
 def test_lateral_mode_moves_horizontally_perpendicular_to_the_line_of_sight() -> None:
-    av = _avoider(max_retreat_deg=0.0)          # the letter's pure sideways escape
+    # the letter's pure sideways escape, correcting the path's nominal (no brake)
+    av = _avoider(max_retreat_deg=0.0, brake_when_clear=False)
     tr = _tracks()
     # coming from the north-east and from above, slightly to the right
     vel = np.array([-4.0, -4.0, 1.0])
@@ -315,8 +316,9 @@ def test_a_predicted_threat_keeps_the_manoeuvres_own_velocity() -> None:
     (the no-return row's v_evasive) is still the vehicle's velocity minus its velocity
     at the start: predicting a threat must not overwrite it (it once shared scratch
     with the prediction's covariance). Once the threat has passed, the row allows
-    braking down to k_ret times that velocity, never less."""
-    av = _avoider()
+    braking down to k_ret times that velocity, never less (the row on the path's
+    nominal: the coasting escape, brake_when_clear off)."""
+    av = _avoider(brake_when_clear=False)
     tr = _tracks()
     _put(tr, 0, (5.0, 0.05, 0.0), (-7.0, 0.0, 0.0))
     t0, cmd = _trigger(av, tr)
@@ -580,8 +582,9 @@ def test_two_threats_get_one_consistent_escape() -> None:
 
 
 def test_speed_barrier_row_and_its_priority() -> None:
-    """v . a <= k_v (v_max^2 - |v|^2) / 2 is a row; it yields to an obstacle barrier."""
-    av = _avoider(max_retreat_deg=0.0)          # the obstacle normal: due east
+    """v . a <= k_v (v_max^2 - |v|^2) / 2 is a row; it yields to an obstacle barrier
+    (written on the path's nominal: brake_when_clear off)."""
+    av = _avoider(max_retreat_deg=0.0, brake_when_clear=False)   # the normal: due east
     tr = _tracks()
     v_e = np.array([0.0, 6.9, 0.0])                          # almost v_max, moving east
     a_nom = np.array([0.5, -1.0, 0.2])

@@ -255,7 +255,7 @@ def _criterion_params():
               "controller at all, and {lost} of those were lost")
     open_ = {
         ("px4 letter", "head-on-5"): letter.format(saveable=94, lost=1),
-        ("px4 letter", "side-45"): letter.format(saveable=92, lost=3),
+        ("px4 letter", "side-45"): letter.format(saveable=92, lost=1),
         ("px4 clean", "pass-by-3"): "a ball faster than ~5 m/s first seen at 4-6 m must be "
         "evaded before its miss is observable: 96 % triggers, 90 % below 5 m/s",
         ("px4 clean", "pass-by-2"): "2 m is inside the letter's risk zone (R_sum + "
@@ -278,7 +278,7 @@ def test_the_acceptance_criteria(acceptance, criterion) -> None:
 def test_in_a_corridor_the_vehicle_never_leaves_it() -> None:
     """A corridor 4 m wide (+-2 m across, open along and up/down), the letter's radar, the
     px4 vehicle 30 % slower than configured and the ideal one (whose escape otherwise
-    runs to 12 m): no throw takes the vehicle's centre outside it, and a dodge of 3.6 m
+    runs to 9 m): no throw takes the vehicle's centre outside it, and a dodge of 2.8 m
     median without it stays within 2 m."""
     cfg = corridor(CFG, 4.0)
     for vehicle, factor, names in (("px4", 1.3, ["head-on-5", "side-45", "two-balls"]),
@@ -301,8 +301,8 @@ def test_in_a_corridor_the_vehicle_never_leaves_it() -> None:
 
 def test_after_the_pass_the_vehicle_comes_to_rest_and_back() -> None:
     """Flown 8 s past the pass (px4 vehicle, clean radar): braked to rest within 2 s of
-    the pass (1.6 s measured), then back on its path, no faster than the cruise speed
-    allows: the hold where it stopped, then the ~4 m of the dodge at 1 m/s."""
+    the pass (1.4-1.5 s measured), then back on its path, no faster than the cruise speed
+    allows: the hold where it stopped, then the ~3 m of the dodge at 1 m/s."""
     rows, outcomes = run_campaign(CFG, [SCENARIOS["head-on-5"]], "px4", 6, 2026,
                                   settings=dataclasses.replace(CLEAN, tail_s=8.0))
     r = rows[0]
@@ -316,15 +316,16 @@ def test_after_the_pass_the_vehicle_comes_to_rest_and_back() -> None:
 
 
 def test_brake_when_clear_holds_a_smaller_dodge_in_closed_loop() -> None:
-    """avoidance.brake_when_clear, the letter's radar and the px4 vehicle, 10 head-on
-    throws at 3 and 5 m/s: no more contact than without, and a smaller excursion (at 100
-    throws a row 2.7-2.8 / 4.0-4.2 m against 3.2-3.6 / 5.6-6.6 m, median / max)."""
+    """avoidance.brake_when_clear (the default), the letter's radar and the px4 vehicle,
+    10 head-on throws at 3 and 5 m/s: no more contact than the coasting escape, and a
+    smaller excursion (at 100 throws a row 2.7-2.8 / 4.2-5.2 m against 3.5-3.8 /
+    7.1 m, median / max)."""
     names = ["head-on-3", "head-on-5"]
-    coast = _rows("px4", names, 10, sim_settings())
+    rows = list(_rows("px4", names, 10, sim_settings()).values())
     cfg = dataclasses.replace(CFG, avoidance=dataclasses.replace(CFG.avoidance,
-                                                                 brake_when_clear=True))
-    rows, _ = run_campaign(cfg, [SCENARIOS[n] for n in names], "px4", 10, 2026,
-                           settings=sim_settings())
+                                                                 brake_when_clear=False))
+    coast = {r.scenario: r for r in run_campaign(cfg, [SCENARIOS[n] for n in names], "px4",
+                                                  10, 2026, settings=sim_settings())[0]}
     for r in rows:
         c = coast[r.scenario]
         assert r.collisions <= c.collisions, (r, c)

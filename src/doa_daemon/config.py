@@ -653,18 +653,19 @@ class AvoidanceConfig:
         "keeps the altitude hold), instead of coasting on acceleration setpoints",
         unit="1/s", gt=0, le=100)
     brake_when_clear: bool = param(
-        False, "brake while the threats are still coming, as far as their clearance "
+        True, "brake while the threats are still coming, as far as their clearance "
         "allows: the manoeuvre's nominal is the brake -k_b v_e from the start, and each "
         "threat's row asks the acceleration its clearance needs (n . a >= a_req) instead "
         "of that much on top of the nominal, so the escape ends once the predicted miss "
-        "is reached. Off by default: it takes away the hedge the coasting escape is "
-        "against a second ball the radar has barely seen. doa-daemon sim, letter radar, "
-        "100 throws a row, excursion median / max: px4 head-on 3 m/s 3.6 / 6.6 -> 2.8 / "
-        "4.0 m, 5 m/s 3.2 / 5.6 -> 2.7 / 4.2, side 45 deg 3.1 / 4.9 -> 2.6 / 3.6, pass-by "
-        "3 m 1.8 / 4.0 -> 1.7 / 3.4, the ideal vehicle's maxima 11.5-18.9 -> 5.5-8.2 m, "
-        "single balls' contact unchanged (0, 7 and 10-11 %); but two balls at +-25 deg "
-        "7 % -> 11 % contact (px4), from opposite sides 4 % -> 10 % (ideal): the vehicle "
-        "stops on the path of the ball that arrives second. For a room and one thrower")
+        "is reached. False: the escape coasts at its speed until the threats have "
+        "passed. doa-daemon sim, letter radar, 100 throws a row, px4: the same contact in "
+        "every row, inside R_sum within 1 point, excursion median / max head-on 3 m/s "
+        "3.8 / 7.1 -> 2.8 / 4.2 m, 5 m/s 3.5 / 7.1 -> 2.7 / 5.2, side 45 deg 3.4 / 6.0 -> "
+        "2.7 / 4.0, two balls from opposite sides 3.7 / 6.7 -> 3.1 / 4.7; the ideal "
+        "vehicle's maxima 18-38 m -> 3-9 m (pass-bys 22-25 m), at a cost at its fastest "
+        "balls: 8.4 m/s 21 -> 23 % contact, 6.5 m/s 9 -> 13 % inside R_sum. Before the "
+        "side hedge (side_hedge_gap) it stopped the vehicle on a second ball's path: two "
+        "balls 7 -> 11 % contact")
     rest_speed_mps: float = param(
         0.2, "the settling ends once the velocity the manoeuvre added is below this (the "
         "vehicle is at rest), at t_max at the latest; the daemon then holds there and "

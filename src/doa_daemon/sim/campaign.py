@@ -50,7 +50,8 @@ What is scored, per throw:
   distance from its nominal path in the 3 s after the release; the run lasts at least
   that long, and ``tail_s`` past the pass), the time from the pass until the vehicle is at rest
   and until it is back on its path (``--tail 4`` or more to see both), side flips (the
-  sign of the lateral evasive correction changing during one threat), the ball's
+  sign of the lateral evasive correction, against the manoeuvre's own nominal, changing
+  during one threat), the ball's
   track ids, and whether the manoeuvre ended before the ball had passed.
 
 Each throw is seeded by (campaign seed, scenario, index), so a row is the same
@@ -570,8 +571,9 @@ class _Bookkeeping:
             self.side_sign = 0             # a settling): its own side
         if core.evasive_active and self.evade and t_s < self.t_pass and cmd.threats:
             # (a settling manoeuvre, with no threat left, brakes: its correction turns
-            # by design)
-            corr = core.evasive_accel - core.nominal.accel_nominal_ned_mps2
+            # by design). The correction is the one of the manoeuvre's own nominal: the
+            # brake, with avoidance.brake_when_clear, is no side flip
+            corr = core.evasive_accel - cmd.nominal_ned_mps2
             corr[2] = 0.0
             norm = np.linalg.norm(corr)
             if self.side_ref is None and norm > 1.0:

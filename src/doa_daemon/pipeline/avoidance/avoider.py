@@ -110,15 +110,18 @@ class AvoidanceCommand:
     idle); ``threats``, the threats the manoeuvre acts on, of which
     ``predicted_threats`` are evaded on their last state (their track is lost);
     ``volume_limited``, a face of the flight volume (``avoidance.volume_*``) bounded
-    this command: the escape is the best that stays inside.
+    this command: the escape is the best that stays inside; ``nominal_ned_mps2`` (3,),
+    the acceleration the command corrects: the nominal path's, or the manoeuvre's brake
+    (while it settles, and throughout with ``avoidance.brake_when_clear``).
     """
 
     __slots__ = ("accel_ned_mps2", "active", "d_crit_m", "d_t_m", "escape_ned", "fallback",
-                 "obstacle_id", "predicted_threats", "residual", "threats", "triggered",
-                 "volume_limited", "widening_m")
+                 "nominal_ned_mps2", "obstacle_id", "predicted_threats", "residual",
+                 "threats", "triggered", "volume_limited", "widening_m")
 
     def __init__(self) -> None:
         self.accel_ned_mps2 = np.zeros(3)
+        self.nominal_ned_mps2 = np.zeros(3)
         self.escape_ned = np.zeros(3)
         self.threats = 0
         self.predicted_threats = 0
@@ -422,6 +425,7 @@ class Avoider:
         cmd.obstacle_id = int(bout[_layout.O_THREAT_ID]) if cmd.active else -1
         cmd.widening_m = float(bout[_layout.O_WIDEN]) if cmd.active else 0.0
         cmd.escape_ned[:] = bout[_layout.O_ESCAPE:_layout.O_ESCAPE + 3]
+        cmd.nominal_ned_mps2[:] = a_nom           # the barrier's: the brake while it brakes
         cmd.threats = int(bout[_layout.O_THREATS])
         cmd.predicted_threats = int(bout[_layout.O_PREDICTED])
         cmd.volume_limited = bool(bout[_layout.O_VOLUME] > 0.5)
