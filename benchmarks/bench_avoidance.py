@@ -111,7 +111,7 @@ def bench_scene(k: int, repeats: int) -> dict:
                          a._mem, a._mem_cov, a._mem_obs, a._mem_mc, a._g, a._h,
                          a._row_slot, a._row_dir, a._row_key, a._new_threat[:n], a._work3,
                          a._work66, a._v_evasive, a._bout, a._bcount, a._box,
-                         a._may_start[:n], a._boresight)
+                         a._may_start[:n], a._no_boresight)
 
     out = np.zeros(3)
 

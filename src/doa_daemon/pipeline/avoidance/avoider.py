@@ -268,7 +268,7 @@ class Avoider:
         self._ego_vel = np.zeros(3)
         self._a_nom = np.zeros(3)
         self._v_evasive = np.zeros(3)
-        self._boresight = np.zeros(3)       # the radar's boresight in NED (0: not known)
+        self._no_boresight = np.zeros(3)    # no boresight: the side of the miss
         self.command = AvoidanceCommand()
         self.last_status = -1
         self.reset()
@@ -331,9 +331,10 @@ class Avoider:
         ``ego_trusted`` False: the frame's static world disagreed with the ego state;
         the same, and a track updated on such a frame makes no new threat until
         ``trusted_updates`` updates on trusted frames (:mod:`.provenance`).
-        ``boresight_ned`` (3,): the radar's boresight in NED, which a manoeuvre's side
-        hedges on when the first threat's miss does not decide it (``side_hedge_gap``);
-        None (or non-finite): not known, the side of the miss.
+        ``boresight_ned`` (3,) float64: the radar's boresight in NED, which a manoeuvre's
+        side hedges on when the first threat's miss does not decide it
+        (``side_hedge_gap``); None (or non-finite, or horizontal length 0): not known,
+        the side of the miss.
         """
         cfg = self.cfg
         cmd = self.command
@@ -383,7 +384,7 @@ class Avoider:
                               self._row_slot, self._row_dir, self._row_key,
                               new_threat, self._work3, self._work66, self._v_evasive,
                               self._bout, self._bcount, self._box, slot_may_start,
-                              self._boresight_of(boresight_ned))
+                              self._no_boresight if boresight_ned is None else boresight_ned)
         t2 = time.perf_counter_ns()
         if self._bout[_layout.O_TRIGGERED] > 0.5:
             self._lam_store.fill(0.0)          # a new threat: a cold start
@@ -432,18 +433,6 @@ class Avoider:
         return cmd
 
     # --------------------------------------------------------------- warm-up
-    def _boresight_of(self, boresight_ned: np.ndarray | None) -> np.ndarray:
-        """The boresight buffer the kernel reads: ``boresight_ned`` when finite, else 0."""
-        b = self._boresight
-        if boresight_ned is None:
-            b[:] = 0.0
-            return b
-        for j in range(3):
-            b[j] = boresight_ned[j]
-        if not (math.isfinite(b[0]) and math.isfinite(b[1]) and math.isfinite(b[2])):
-            b[:] = 0.0
-        return b
-
     def warm_up(self) -> None:
         """Compile (or load) every kernel on a head-on throw, then reset."""
         tracks = TrackArrays(self.capacity)

@@ -215,17 +215,19 @@ def _across_gain(row: np.ndarray, q: np.ndarray, boresight: np.ndarray, px: floa
                  py: float, work: np.ndarray, escape: np.ndarray) -> float:
     """How much more across the horizontal boresight b the escape on the side -(px, py)
     lies than on +(px, py): |n+ . b| - |n- . b|, n the latched normal of each side
-    (:func:`line_of_sight_normal`, the retreat included); 0 without a boresight.
-    Leaves ``escape`` at -(px, py)."""
+    (:func:`line_of_sight_normal`, the retreat included); 0 without a boresight (zero,
+    vertical or not finite). Overwrites ``escape`` and ``work``."""
     bx, by = boresight[0], boresight[1]
     bn = math.sqrt(bx * bx + by * by)
+    if not (bn > TINY and math.isfinite(bn)):
+        return 0.0
     escape[0], escape[1] = px, py
     line_of_sight_normal(row, escape, q, work)
     along_this = abs(work[0] * bx + work[1] * by)
     escape[0], escape[1] = -px, -py
     line_of_sight_normal(row, escape, q, work)
     along_other = abs(work[0] * bx + work[1] * by)
-    return (along_this - along_other) / bn if bn > TINY else 0.0
+    return (along_this - along_other) / bn
 
 
 @numba.njit(cache=True)
