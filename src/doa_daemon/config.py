@@ -626,8 +626,8 @@ class AvoidanceConfig:
         "another ball's path). doa-daemon sim, letter radar, 100 throws a row, contact / "
         "inside R_sum against the miss's side: px4 two balls from opposite sides 27 / 47 "
         "-> 22 / 46 %, at +-25 deg 9 / 26 -> 7 / 18 %, side 45 deg 11 / 24 -> 9 / 25 %, "
-        "head-on 5 m/s 7 / 22 both; ideal vehicle opposite 10 / 21 -> 3 / 7 %, +-25 deg "
-        "7 / 15 -> 0 / 3 % (0.5 and 0.7 did worse on two balls, 0 made head-on 5 m/s 10 % "
+        "head-on 5 m/s 7 / 22 both; ideal vehicle opposite 10 / 21 -> 2 / 6 %, +-25 deg "
+        "7 / 15 -> 0 / 4 % (0.5 and 0.7 did worse on two balls, 0 made head-on 5 m/s 10 % "
         "contact). 1: never (the miss's side)", ge=0, le=1)
     decision_latency_s: float = param(0.025, "time until the next decision can act: one "
                                       "radar frame (10 ms) plus t_end (15 ms)", unit="s",

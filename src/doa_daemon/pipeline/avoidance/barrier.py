@@ -135,12 +135,14 @@ positive and 0 < t_ca <= H. A manoeuvre lasts at least t_min; when no threat is
 left and no obstacle is constrained (a threat without a row, passing behind,
 still holds it and its side) it settles, and it ends at t_max at the latest.
 
-Just enough (``brake_when_clear``, off by default). The brake below is the manoeuvre's
+Just enough (``brake_when_clear``, on by default). The brake below is the manoeuvre's
 nominal from its start, and a threat's row asks n . a >= a_req itself rather than a_req
 on top of the nominal (``rows.row_for``), so the vehicle brakes as far as the clearance of
 its threats allows and its escape ends once the predicted miss is reached. Off, it
-coasts at the escape's speed until the threats have passed: a hedge against a second
-ball the radar has barely seen (README, "A dodge a room can hold").
+coasts at the escape's speed until the threats have passed (the letter's formulation:
+the rows correct the path's nominal). Braking once clear used to stop the vehicle on a
+second ball's path, down which the retreat had turned the escape; the side hedge above
+keeps the escape across the boresight instead (README, "A dodge a room can hold").
 
 Settling. An acceleration setpoint carries no velocity feedback: a manoeuvre that
 simply ended would leave the vehicle coasting at the speed of its escape until
