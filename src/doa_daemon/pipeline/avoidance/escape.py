@@ -30,6 +30,7 @@ from doa_daemon.pipeline.avoidance.layout import (
     Q_VOL_MIN,
     TINY,
 )
+from doa_daemon.pipeline.avoidance.rows import std_along
 from doa_daemon.pipeline.avoidance.trigger import (
     C_LOSS,
     C_MISS,
@@ -251,9 +252,8 @@ def choose_escape(obs: np.ndarray, first: int, d: int, mem: np.ndarray,
     escape[0], escape[1] = px, py
     this = _side_score(obs, mem, mem_obs, zero3, escape, zero3, work)
     # the std of the first threat's miss along its perpendicular
-    cov = miss_cov[first]
-    s2 = (px * (cov[0, 0] * px + cov[0, 1] * py) + py * (cov[1, 0] * px + cov[1, 1] * py))
-    sigma = math.sqrt(s2) if s2 > 0.0 else 0.0
+    work[0], work[1], work[2] = px, py, 0.0
+    sigma = std_along(miss_cov[first], work)
     gain = 0.0
     if d == 2 and abs(other - this) < 2.0 * q[Q_SIDE_SIGMA] * sigma:
         # the side is not known: hedge against a ball not yet seen (lateral mode; the full

@@ -34,7 +34,17 @@ from doa_daemon.pipeline.avoidance.layout import (
 )
 from doa_daemon.pipeline.avoidance.trigger import C_ENV, C_MISS, C_TCA
 
-__all__ = ["brake", "passes_behind", "row_for", "volume_box"]
+__all__ = ["brake", "passes_behind", "row_for", "std_along", "volume_box"]
+
+
+@numba.njit(cache=True)
+def std_along(mc: np.ndarray, n: np.ndarray) -> float:
+    """sqrt(n^T S n): the std of the miss along n, S the (3, 3) miss covariance."""
+    s2 = 0.0
+    for a in range(3):
+        for b in range(3):
+            s2 += n[a] * mc[a, b] * n[b]
+    return math.sqrt(s2) if s2 > 0.0 else 0.0
 
 
 @numba.njit(cache=True)
@@ -44,12 +54,9 @@ def passes_behind(row: np.ndarray, mc: np.ndarray, n: np.ndarray, r_sum: float,
     stds along n: escaping along n would cross the obstacle's path (module docstring,
     "Which side")."""
     c = 0.0
-    s2 = 0.0
     for a in range(3):
         c += n[a] * row[C_MISS + a]
-        for b in range(3):
-            s2 += n[a] * mc[a, b] * n[b]
-    return c < -(r_sum + kappa_c * math.sqrt(s2 if s2 > 0.0 else 0.0))
+    return c < -(r_sum + kappa_c * std_along(mc, n))
 
 
 @numba.njit(cache=True)
@@ -62,11 +69,7 @@ def row_for(row: np.ndarray, mc: np.ndarray, n: np.ndarray, d: int, a_nom: np.nd
     c = 0.0
     for j in range(3):
         c += n[j] * row[C_MISS + j]
-    s2 = 0.0
-    for a in range(3):
-        for b in range(3):
-            s2 += n[a] * mc[a, b] * n[b]
-    sig = math.sqrt(s2) if s2 > 0.0 else 0.0
+    sig = std_along(mc, n)
     t_ca = row[C_TCA]
     widen = kappa_c * sig
     dr = q[Q_C_ALPHA] * sig + q[Q_W_THETA]
